@@ -14,6 +14,8 @@ def test_generated_benchmark_pipelines_are_fresh_and_valid():
     presets = {"benchmark.yaml": benchmark.SMALL, "benchmark_paper.yaml": benchmark.PAPER}
     for path, text in benchmark.files().items():
         assert path.exists() and path.read_text() == text, f"{path} is stale: run python -m curator.benchmark"
+        if path.name not in presets:  # exploration.yaml: tests/test_compare_exploration.py
+            continue
         preset = presets[path.name]
         p = load_pipeline(path)
         assert p.stages[-1].name == "report"

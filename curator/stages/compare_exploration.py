@@ -1,0 +1,132 @@
+"""``compare_exploration``: how many high-uncertainty frames each exploration policy gathers.
+
+The paper's first claim is that the EITS policy *goes where the detector is confused*. This stage
+measures it directly, without any labeling or fine-tuning noise: per policy (several seeds, each a
+``score`` stage over episodes collected on held-out houses with the same detector), the number of
+frames per episode in which some object has u = second-largest class probability above each
+threshold, and the area explored per episode. Rows are reported as mean ± sample std over seeds; a
+difference to the reference row counts as larger than the spread when |Δ| > std_a + std_b.
+
+Writes ``exploration.md`` (the table and the comparisons), ``exploration.csv`` (one row per policy,
+seed and threshold) and ``uncertain_frames.png`` (frames per episode against the threshold).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from pydantic import Field
+
+from curator.pipeline import StageContext, StageInputError, StageParams, stage
+
+
+class CompareExplorationParams(StageParams):
+    policies: dict[str, list[str]] = Field(
+        ..., description="Display name -> its score stages, one per seed (e.g. {Random: [score_random_s0, ...]})."
+    )
+    thresholds: list[float] = Field([0.1, 0.2, 0.25, 0.3], min_length=1, description="Values of delta to count frames with u > delta at.")
+    reference: str | None = Field(None, description="Row the others are compared with (e.g. Random).")
+    title: str = Field("Uncertain frames gathered per exploration policy", description="Report heading.")
+    publish_dir: str | None = Field(None, description="Also copy the report, CSV and plot here (e.g. benchmarks/results).")
+
+
+def per_episode(scores: pd.DataFrame, thresholds: list[float]) -> dict[str, float]:
+    """Means over episodes of one ``scores`` table: frames with u_max > each threshold, m² explored, frames."""
+    episodes = scores.groupby(["scene_id", "episode_index"])
+    out = {f"u>{t:g}": float(episodes["u_max"].apply(lambda u, t=t: int((u > t).sum())).mean()) for t in thresholds}
+    out["explored_m2"] = float(episodes["coverage_gain_m2"].sum().mean())
+    out["frames"] = float(episodes.size().mean())
+    out["episodes"] = float(episodes.ngroups)
+    return out
+
+
+def summarize(rows: pd.DataFrame) -> pd.DataFrame:
+    """(policy, measure) -> mean, std (ddof=1, 0 for one seed), n over seeds."""
+    long = rows.melt(id_vars=["policy", "seed_stage"], var_name="measure", value_name="value")
+    g = long.groupby(["policy", "measure"], sort=False)["value"]
+    return pd.DataFrame({"mean": g.mean(), "std": g.std(ddof=1).fillna(0.0), "n": g.count()}).reset_index()
+
+
+def _stat(stats: pd.DataFrame, policy: str, measure: str) -> tuple[float, float]:
+    row = stats[(stats.policy == policy) & (stats.measure == measure)].iloc[0]
+    return float(row["mean"]), float(row["std"])
+
+
+def markdown(stats: pd.DataFrame, policies: list[str], measures: list[str]) -> str:
+    header = "| policy | seeds | " + " | ".join(f"frames/episode with {m}" if m.startswith("u>") else "m² explored/episode" for m in measures) + " |"
+    lines = [header, "|" + "---|" * (len(measures) + 2)]
+    for p in policies:
+        n = int(stats[(stats.policy == p)]["n"].max())
+        cells = [f"{m:.1f} ± {s:.1f}" for m, s in (_stat(stats, p, x) for x in measures)]
+        lines.append(f"| {p} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def comparisons(stats: pd.DataFrame, reference: str, policies: list[str], measures: list[str]) -> list[str]:
+    out = []
+    for p in policies:
+        if p == reference:
+            continue
+        for m in measures:
+            (ma, sa), (mb, sb) = _stat(stats, p, m), _stat(stats, reference, m)
+            verdict = "larger than the spread" if abs(ma - mb) > sa + sb else "within the spread"
+            out.append(f"- {p} vs {reference}, {m}: {ma - mb:+.1f} (spreads ±{sa:.1f} / ±{sb:.1f}) — {verdict}")
+    return out
+
+
+def plot(stats: pd.DataFrame, policies: list[str], thresholds: list[float], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for p in policies:
+        ms = [_stat(stats, p, f"u>{t:g}") for t in thresholds]
+        ax.errorbar(thresholds, [m for m, _ in ms], yerr=[s for _, s in ms], marker="o", capsize=3, label=p)
+    ax.set_xlabel("delta (an object's second-largest class probability u > delta)")
+    ax.set_ylabel("frames per episode (mean ± std over seeds)")
+    ax.set_title("High-uncertainty frames gathered on held-out houses")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+@stage("compare_exploration", params=CompareExplorationParams, outputs=(), version="1", needs=("scores",))
+def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> dict:
+    """Frames per episode with u > delta and area explored, per policy, mean ± std over seeds."""
+    rows = []
+    for policy, stage_names in params.policies.items():
+        for name in stage_names:
+            if name not in ctx.inputs:
+                raise StageInputError(f"stage {ctx.stage_name!r}: policy {policy!r} names {name!r}, which is not among its inputs")
+            scores = ctx.inputs[name].table("scores").read(["scene_id", "episode_index", "u_max", "coverage_gain_m2"]).to_pandas()
+            if scores.empty:
+                raise StageInputError(f"stage {ctx.stage_name!r}: score stage {name!r} has no frames")
+            rows.append({"policy": policy, "seed_stage": name, **per_episode(scores, params.thresholds)})
+    table = pd.DataFrame(rows)
+    policies = list(params.policies)
+    measures = [f"u>{t:g}" for t in params.thresholds] + ["explored_m2"]
+    stats = summarize(table.drop(columns=["frames", "episodes"]))
+    episodes = int(table["episodes"].min())
+    frames = float(table["frames"].mean())
+    text = (f"# {params.title}\n\nPer seed: {episodes}+ episodes of {frames:.0f} frames on average; "
+            "mean ± standard deviation over seeds.\n\n" + markdown(stats, policies, measures))
+    if params.reference:
+        if params.reference not in params.policies:
+            raise StageInputError(f"stage {ctx.stage_name!r}: reference {params.reference!r} is not one of the policies {policies}")
+        text += f"\n### Differences to {params.reference}\n\n" + "\n".join(comparisons(stats, params.reference, policies, measures)) + "\n"
+    text += "\n![frames per episode against delta](uncertain_frames.png)\n"
+    (ctx.stage_dir / "exploration.md").write_text(text)
+    table.to_csv(ctx.stage_dir / "exploration.csv", index=False)
+    plot(stats, policies, params.thresholds, ctx.stage_dir / "uncertain_frames.png")
+    if params.publish_dir:
+        dest = Path(params.publish_dir)
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in ("exploration.md", "exploration.csv", "uncertain_frames.png"):
+            shutil.copy2(ctx.stage_dir / f, dest / f)
+    return {"report": text, "policies": len(policies), "seeds": int(stats["n"].max())}

@@ -1,0 +1,81 @@
+"""The compare_exploration stage: frames with u > delta per episode, per policy, over seeds."""
+
+from __future__ import annotations
+
+import pytest
+
+from curator import benchmark
+from curator.pipeline import StageInputError, load_pipeline
+from curator.pipeline.config import Settings
+from curator.pipeline.context import InputStage, StageContext
+from curator.pipeline.manifest import Manifest, read_manifest, write_manifest
+from curator.stages import compare_exploration as cmp
+from curator.store.schemas import SCORES
+from curator.store.tables import ShardWriter
+
+
+def _score_row(scene: str, episode: int, frame: int, u: float, gain: float) -> dict:
+    zeros = dict.fromkeys(["u_mean", "entropy_max", "entropy_mean", "margin_max", "least_confidence_max", "disagreement",
+                           "label_inconsistency"], 0.0)
+    return {"scene_id": scene, "episode_index": episode, "frame_index": frame, "n_objects": 1, "u_max": u, "u_count": 0,
+            "entropy_count": 0, "coverage_gain_m2": gain, "drivers": [0], **zeros}
+
+
+def _score_stage(workdir, name: str, us_per_episode: list[list[float]]) -> None:
+    rows = [_score_row(f"test-{e:04d}", e, f, u, 0.5) for e, us in enumerate(us_per_episode) for f, u in enumerate(us)]
+    d = workdir / name
+    w = ShardWriter(d, SCORES, 0)
+    w.write(rows)
+    w.flush()
+    write_manifest(d, Manifest(stage=name, type="score", params={}, cache_key=name, input_keys={}, code_version="1",
+                               curator_version="x", schema_versions={"scores": 1},
+                               tables={"scores": {"rows": len(rows), "shards": [s.__dict__ for s in w.shards]}},
+                               files=[], summary={}, started_at="", finished_at="", seconds=0))
+
+
+def _ctx(work, names):
+    (work / "compare").mkdir()
+    return StageContext(stage_name="compare", stage_type="compare_exploration", stage_dir=work / "compare", workdir=work,
+                        seed=0, settings=Settings(), outputs=(), cache_key="abc",
+                        inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in names})
+
+
+def test_counts_uncertain_frames_per_episode_and_compares_with_the_reference(tmp_path):
+    work = tmp_path / "work"
+    # Random: per episode 1 of 4 frames above 0.25 (two seeds, two episodes each); EITS: 3 and 4 of 4
+    _score_stage(work, "r0", [[0.1, 0.3, 0.2, 0.0], [0.26, 0.1, 0.1, 0.1]])
+    _score_stage(work, "r1", [[0.9, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.5]])
+    _score_stage(work, "e0", [[0.3, 0.3, 0.3, 0.0], [0.3, 0.3, 0.3, 0.0]])
+    _score_stage(work, "e1", [[0.3, 0.3, 0.3, 0.3], [0.3, 0.3, 0.3, 0.3]])
+    params = cmp.CompareExplorationParams(policies={"Random": ["r0", "r1"], "EITS": ["e0", "e1"]}, thresholds=[0.25],
+                                          reference="Random", publish_dir=str(tmp_path / "pub"))
+    summary = cmp.compare_exploration(_ctx(work, ["r0", "r1", "e0", "e1"]), params)
+    text = summary["report"]
+    assert "| Random | 2 | 1.0 ± 0.0 | 2.0 ± 0.0 |" in text  # 4 frames x 0.5 m² per episode
+    assert "| EITS | 2 | 3.5 ± 0.7 | 2.0 ± 0.0 |" in text
+    assert "EITS vs Random, u>0.25: +2.5 (spreads ±0.7 / ±0.0) — larger than the spread" in text
+    for f in ("exploration.md", "exploration.csv", "uncertain_frames.png"):
+        assert (tmp_path / "pub" / f).stat().st_size > 0
+
+
+def test_a_policy_naming_a_missing_stage_is_a_clear_error(tmp_path):
+    work = tmp_path / "work"
+    _score_stage(work, "r0", [[0.3]])
+    params = cmp.CompareExplorationParams(policies={"Random": ["r0", "r9"]})
+    with pytest.raises(StageInputError, match="'r9', which is not among its inputs"):
+        cmp.compare_exploration(_ctx(work, ["r0"]), params)
+
+
+def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_houses():
+    path = benchmark.PIPELINES / "exploration.yaml"
+    assert path.read_text() == benchmark.render_exploration(), "stale: run python -m curator.benchmark"
+    p = load_pipeline(path)
+    by_name = {s.name: s for s in p.stages}
+    assert p.stages[-1].type.name == "compare_exploration"
+    for s in p.stages:
+        if s.type.name == "train_policy":
+            assert s.params.scene_set == "train"
+        if s.type.name == "collect":
+            assert s.params.scene_set == "test" and s.params.policy == "learned"
+    assert by_name["policy_eits_s0"].params.delta == benchmark.EXPLORATION.delta
+    assert len(by_name["compare"].params.policies["EITS"]) == len(benchmark.EXPLORATION.seeds)
