@@ -54,6 +54,17 @@ def test_two_touching_objects_split_at_the_predicted_seam():
     assert np.all(np.diff(det.scores) <= 0)  # best first
 
 
+def test_touching_regions_of_different_classes_are_different_instances_without_a_seam():
+    # a chair region and a couch region share an edge; the boundary head sees nothing there
+    probs = _dense([(slice(5, 20), slice(5, 20), 1, 0.8), (slice(5, 20), slice(20, 40), 2, 0.7)])
+    det = instances_from_dense(probs, np.zeros((H, W), np.float32)).validate()
+    assert sorted(det.labels.tolist()) == [1, 2]
+    chair = det.masks[det.labels.tolist().index(1)]
+    assert chair.sum() == 15 * 15 and chair[5:20, 5:20].all()
+    # each instance's distribution is its own region's, not a mix of the two
+    np.testing.assert_allclose(det.probs[det.labels == 1][0, 1], 0.8, atol=1e-5)
+
+
 def test_masks_boxes_and_rle_agree():
     probs = _dense([(slice(3, 11), slice(7, 30), 4, 0.9), (slice(25, 39), slice(40, 59), 6, 0.8)])
     det = instances_from_dense(probs, np.zeros((H, W), np.float32)).validate()

@@ -2,8 +2,13 @@
 
 Per frame, in steps (see ``instances_from_dense``): foreground = argmax is not background;
 seeds = foreground minus predicted instance boundaries; instances = connected components of the
-seeds, grown back over the foreground pixels the boundary removed; per-instance distribution =
-mean of the per-pixel softmax over the instance's mask, renormalised.
+seeds *of one predicted class each*, grown back over the foreground pixels the boundary removed;
+per-instance distribution = mean of the per-pixel softmax over the instance's mask, renormalised.
+
+Why components per class: where the network paints half a blob "chair" and half "couch", it has
+itself said these are different things; merging them into one instance gave masks no ground-truth
+object matches (AP50 on held-out houses 4.7 -> 6.6 for the default pre-trained model, 12.2 ->
+12.8 for one trained on houses, 65.5 -> 64.0 on catalog images, same 200 frames each).
 """
 
 from __future__ import annotations
@@ -41,6 +46,18 @@ def dense_probabilities(output: DenseOutput) -> tuple[torch.Tensor, torch.Tensor
     return output.class_logits.softmax(dim=1), output.boundary_logits[:, 0].sigmoid()
 
 
+def _components_per_class(seeds: np.ndarray, classes: np.ndarray) -> tuple[np.ndarray, int]:
+    """8-connected components of ``seeds``, labelled separately for each predicted class; ids 1..n overall."""
+    components = np.zeros(seeds.shape, np.int32)
+    n = 0
+    for k in np.unique(classes[seeds]):
+        labels, count = ndimage.label(seeds & (classes == k), structure=_EIGHT_CONNECTED)
+        inside = labels > 0
+        components[inside] = labels[inside] + n
+        n += count
+    return components, n
+
+
 def instances_from_dense(
     probs: np.ndarray, boundary: np.ndarray, config: PostprocessConfig = PostprocessConfig()
 ) -> FrameDetections:
@@ -48,15 +65,16 @@ def instances_from_dense(
     c1, h, w = probs.shape
 
     # 1. foreground: pixels whose most likely class is not background
-    foreground = probs.argmax(axis=0) != 0
+    classes = probs.argmax(axis=0)
+    foreground = classes != 0
     if not foreground.any():
         return FrameDetections.empty(h, w, probs)
 
     # 2. seeds: foreground pixels away from predicted seams between touching instances
     seeds = foreground & (boundary < config.boundary_threshold)
 
-    # 3. connected components of the seeds; drop specks
-    components, n = ndimage.label(seeds, structure=_EIGHT_CONNECTED)
+    # 3. connected components of the seeds, one class at a time; drop specks
+    components, n = _components_per_class(seeds, classes)
     if n == 0:
         return FrameDetections.empty(h, w, probs)
     areas = np.bincount(components.ravel(), minlength=n + 1)

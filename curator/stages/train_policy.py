@@ -122,7 +122,7 @@ def _train_config(ctx: StageContext, params: TrainPolicyParams):
     )
 
 
-@stage("train_policy", params=TrainPolicyParams, outputs=("policy_curves",), version="1")
+@stage("train_policy", params=TrainPolicyParams, outputs=("policy_curves",), version="2")
 def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     """Train the exploration policy with PPO (eits, ablations, coverage, semantic_curiosity) or write 'random'."""
     import torch
