@@ -43,6 +43,21 @@ def test_lifestyle_shots_show_targets_among_background_furniture():
         catalog_scene("train", 0, 0, context=1.5)
 
 
+def test_home_photos_show_targets_in_catalog_homes_from_eye_height():
+    from curator.sim.catalog import PHOTOS_PER_HOME
+
+    photos = list(catalog_samples(PHOTOS_PER_HOME * 2, seed=0, width=96, height=72, context=0.0, homes=1.0))
+    assert sum(bool(s.categories) for s in photos) >= len(photos) * 3 // 4  # aimed at a target: mostly visible
+    for s in photos:
+        assert set(s.categories) <= set(np.unique(s.instance_ids).tolist()) and all(1 <= c <= 6 for c in s.categories.values())
+    scenes = [catalog_scene("train", 0, k, context=0.0, homes=1.0) for k in range(PHOTOS_PER_HOME + 1)]
+    assert len({sc.key for sc, _, _ in scenes[:PHOTOS_PER_HOME]}) == 1 and scenes[-1][0].key != scenes[0][0].key
+    for _, T, _ in scenes:
+        assert 1.1 <= T[2, 3] <= 1.7  # a standing person's eye height (the robot's camera is at 0.88 m)
+    with pytest.raises(ValueError, match="context \\+ homes"):
+        catalog_scene("train", 0, 0, context=0.7, homes=0.5)
+
+
 def test_same_seed_same_images_and_splits_differ():
     a = list(catalog_samples(3, seed=7, width=64, height=48))
     b = list(catalog_samples(3, seed=7, width=64, height=48))
@@ -71,6 +86,7 @@ def test_catalog_instances_and_textures_never_appear_in_houses():
         for k in range(30):
             scene, _, cats = catalog_scene(split, 0, k)
             cat_meshes.append(scene.mesh)
+        cat_meshes.append(catalog_scene(split, 0, 0, context=0.0, homes=1.0)[0].mesh)  # a catalog home
     houses = [load_house(f"train-{k:04d}") for k in range(4)] + [load_house("val-0000"), load_house("test-0000")]
     cat_seeds = np.concatenate([_textured_seeds(m.attrs) for m in cat_meshes])
     house_seeds = np.concatenate([_textured_seeds(h.scene.mesh.attrs) for h in houses])

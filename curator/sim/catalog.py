@@ -14,6 +14,14 @@ stand on a table, a TV on a cabinet; a quarter of them show no target at all) un
 from further away. They teach the detector that walls, doors of cabinets and framed pictures are
 not objects; without them a catalog-trained detector fires on every textured wall of a house.
 Their pieces and textures come from the same disjoint catalog streams.
+
+Another share (``homes``, default 0) are *home photos*: pictures of whole furnished homes that
+the catalog builds with the house generator but from its own random stream and texture range
+(so, again, no instance or texture of a scene set's house), taken the way people photograph
+rooms: from a standing person's eye height (1.1-1.7 m), a few metres from one of the targets,
+aimed at it and tilted down, with a clean camera (no vignetting). What still separates them from
+the robot's frames is the viewpoint (the robot's camera is at 0.88 m, level, and pointed wherever
+it happens to walk), the framing and the houses themselves.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy import ndimage
@@ -28,6 +37,7 @@ from scipy import ndimage
 from curator.categories import CATEGORIES, CATEGORY_IDS
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.sim.furniture import BUILDERS, Furniture
+from curator.sim.house import House, build_house
 from curator.sim.materials import CATALOG_SEED_RANGE, Material, Palette, Pattern, hsv
 from curator.sim.mesh import Mesh, MeshBuilder, pose
 from curator.sim.scene import Light, Scene
@@ -42,6 +52,8 @@ _BATCH = 16
 DISTRACTORS = ("table", "coffee_table", "cabinet", "bookshelf", "lamp", "stool", "bench", "desk", "clutter", "sink", "wardrobe", "picture", "rug", "counter")
 """Non-target pieces a lifestyle shot may show (they render as background)."""
 _AGAINST_WALL = {"cabinet", "bookshelf", "wardrobe", "counter", "sink", "desk"}
+PHOTOS_PER_HOME = 8
+"""Consecutive home photos taken in one catalog home (building a home takes ~0.15 s)."""
 
 
 @dataclass
@@ -85,20 +97,56 @@ def _studio_lights(rng: np.random.Generator, center: np.ndarray, scale: float) -
     return ambient, lights  # type: ignore[return-value]
 
 
-def catalog_scene(split: str, seed: int, index: int, aspect: float = 4 / 3, context: float = 0.5) -> tuple[Scene, np.ndarray, dict[int, int]]:
+def catalog_scene(split: str, seed: int, index: int, aspect: float = 4 / 3, context: float = 0.5,
+                  homes: float = 0.0) -> tuple[Scene, np.ndarray, dict[int, int]]:
     """One catalog image: (scene, 4x4 camera pose, instance id -> category id).
 
-    With probability ``context`` a lifestyle shot in a furnished room corner, else a product shot.
+    With probability ``homes`` a home photo, ``context`` a lifestyle shot in a furnished room
+    corner, else a product shot. Home photos come in runs of PHOTOS_PER_HOME images per home.
     """
     if split not in SPLITS:
         raise ValueError(f"unknown catalog split {split!r}; known: {', '.join(SPLITS)}")
-    if not 0.0 <= context <= 1.0:
-        raise ValueError(f"context must be a fraction in [0, 1], got {context}")
+    if not (0.0 <= context <= 1.0 and 0.0 <= homes <= 1.0 and context + homes <= 1.0):
+        raise ValueError(f"context and homes must be fractions in [0, 1] with context + homes <= 1, got {context} and {homes}")
     rng = np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, index])
     pal = Palette(np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, index, 1]), CATALOG_SEED_RANGE)
-    if rng.random() < context:
+    home = index // PHOTOS_PER_HOME
+    if np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, home, 2]).random() < homes:  # the whole run
+        return _home_photo(rng, _catalog_home(split, seed, home), aspect)
+    kind = rng.random() * (1.0 - homes)
+    if kind < context:
         return _context_scene(rng, pal, f"catalog-{split}-{seed}-{index}", aspect)
     return _product_scene(rng, pal, f"catalog-{split}-{seed}-{index}", aspect)
+
+
+@lru_cache(maxsize=2)
+def _catalog_home(split: str, seed: int, home: int) -> House:
+    """A home of the catalog: the house generator on the catalog's own stream and texture range."""
+    return build_house(f"catalog-{split}-{seed}-home{home}", (SPLITS[split] << 40) | (seed << 20) | home,
+                       stream=CATALOG_STREAM, seed_range=CATALOG_SEED_RANGE)
+
+
+def _home_photo(rng: np.random.Generator, house: House, aspect: float) -> tuple[Scene, np.ndarray, dict[int, int]]:
+    """A person's photo of one target in a catalog home: standing 1-4 m away in the same room,
+    eye height 1.1-1.7 m, aimed at the object (give or take), so the camera tilts down."""
+    targets = [i for i in house.instances if i.category_id > 0]
+    if not targets:  # a home with no target: a photo of a random spot
+        x, y = house.topdown.navigable_points(rng, 1)[0]
+        aim = np.array([x + 1.0, y, 1.0])
+    else:
+        t = targets[int(rng.integers(len(targets)))]
+        aim = (t.box_min + t.box_max) / 2 + rng.normal(0.0, 0.2, 3)
+        aim[2] = float(rng.uniform(t.box_min[2], t.box_max[2]))
+        room = house.plan.rooms[t.room].interior.shrink(0.3)
+        for _ in range(40):
+            d, a = float(rng.uniform(1.0, 4.0)), float(rng.uniform(-np.pi, np.pi))
+            x, y = aim[0] + d * math.cos(a), aim[1] + d * math.sin(a)
+            if room.x0 < x < room.x1 and room.y0 < y < room.y1 and bool(np.asarray(house.topdown.is_navigable(x, y))):
+                break
+        else:  # no free spot in the room: from anywhere free (it may show something else)
+            x, y = house.topdown.navigable_points(rng, 1)[0]
+    cam = np.array([float(x), float(y), float(rng.uniform(1.1, 1.7))])
+    return house.scene, _look_at(cam, aim), house.categories()
 
 
 def _look_at(cam: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -256,10 +304,12 @@ def _product_scene(rng: np.random.Generator, pal: Palette, key: str, aspect: flo
     return scene, T, categories
 
 
-def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, split: str = "train", context: float = 0.5) -> Iterator[CatalogSample]:
+def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, split: str = "train", context: float = 0.5,
+                    homes: float = 0.0) -> Iterator[CatalogSample]:
     """``count`` catalog images; (seed, split) fixes them all, and splits never share a sample.
 
-    ``context``: the share of lifestyle shots (targets in a furnished room corner), see the module.
+    ``context`` / ``homes``: the shares of lifestyle shots (targets in a furnished room corner) and
+    of home photos (see the module); the rest are product shots.
 
     Instance ids are 1..n per image (targets only; distractors, stands and walls are 0); only
     instances with visible pixels are in ``categories``.
@@ -269,11 +319,12 @@ def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, 
     renderer = Renderer(width, height, max_batch=_BATCH, cache_size=_BATCH)
     K = intrinsics_from_hfov(width, height, HFOV_DEG)
     for start in range(0, count, _BATCH):
-        shots = [catalog_scene(split, seed, k, width / height, context) for k in range(start, min(count, start + _BATCH))]
+        shots = [catalog_scene(split, seed, k, width / height, context, homes) for k in range(start, min(count, start + _BATCH))]
         out = renderer.render([s for s, _, _ in shots], [T for _, T, _ in shots], K, sensor_noise=0.01, noise_seeds=[float(start + k) for k in range(len(shots))])
         for k, (scene, _, cats) in enumerate(shots):
             ids = out.ids[k]
             present = set(np.unique(ids).tolist())
             yield CatalogSample(out.rgb[k], ids, {i: c for i, c in cats.items() if i in present})
-            renderer.forget(scene.key)
+        for key in {scene.key for scene, _, _ in shots}:
+            renderer.forget(key)
     renderer.release()

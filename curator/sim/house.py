@@ -107,13 +107,16 @@ def load_house(sid: str) -> House:
     return build_house(sid, scene_seed(sid))
 
 
-def build_house(sid: str, seed: int) -> House:
-    rng = np.random.default_rng([HOUSE_STREAM, seed])
-    pal = Palette(np.random.default_rng([HOUSE_STREAM, seed, 1]), HOUSE_SEED_RANGE)
+def build_house(sid: str, seed: int, stream: int = HOUSE_STREAM, seed_range: tuple[float, float] = HOUSE_SEED_RANGE) -> House:
+    """The house of ``seed``. ``stream`` and ``seed_range`` (texture noise offsets) are the houses'
+    own; the catalog passes its own to build the homes of its photos, which share no instance or
+    texture with any scene set's house."""
+    rng = np.random.default_rng([stream, seed])
+    pal = Palette(np.random.default_rng([stream, seed, 1]), seed_range)
     plan = generate_floor_plan(rng)
     placed = furnish(plan, rng, pal)
     instances = _instances(placed)
-    light_rng = np.random.default_rng([HOUSE_STREAM, seed, 2])
+    light_rng = np.random.default_rng([stream, seed, 2])
     ambient, lights, exposure = _lighting(plan, light_rng)
     structure = _structure_meshes(plan, pal, lights)
     topdown = _topdown(plan, instances)

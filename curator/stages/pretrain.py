@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from curator.pipeline import StageContext, StageParams, stage
 
@@ -45,14 +45,26 @@ class PretrainParams(StageParams):
         description="Share of catalog images that are lifestyle shots (targets among other furniture in a room corner) "
                     "rather than product shots; see curator.sim.catalog.",
     )
+    homes: float = Field(
+        0.0, ge=0, le=1,
+        description="Share of catalog images that are home photos (whole catalog homes photographed from eye height); "
+                    "context + homes <= 1, the rest are product shots.",
+    )
+
+    @model_validator(mode="after")
+    def _shares(self) -> PretrainParams:
+        if self.context + self.homes > 1.0:
+            raise ValueError(f"context + homes must be at most 1 (they are shares of the images), got {self.context} + {self.homes}")
+        return self
 
 
-def load_catalog(count: int, seed: int, width: int, height: int, split: str, boundary_radius: int, context: float = 0.5):
+def load_catalog(count: int, seed: int, width: int, height: int, split: str, boundary_radius: int, context: float = 0.5,
+                 homes: float = 0.0):
     """Catalog images as a TrainingSet (plus the samples, for evaluation)."""
     from curator.perception.train import TrainingSet
     from curator.sim.catalog import catalog_samples
 
-    samples = list(catalog_samples(count, seed, width=width, height=height, split=split, context=context))
+    samples = list(catalog_samples(count, seed, width=width, height=height, split=split, context=context, homes=homes))
     return TrainingSet.from_samples(samples, boundary_radius=boundary_radius), samples
 
 
@@ -98,14 +110,14 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
 
     # 1. training images (cached in the folder so a resumed run does not render them again)
     for unit in ctx.pending_units(["catalog"], label="catalog images"):
-        data, _ = load_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context)
+        data, _ = load_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
         _save_data(cache, data)
         with ctx.unit(unit):
             pass
     if cache.exists():
         data = _load_data(cache)
     else:  # killed after the image cache was dropped: render again (deterministic)
-        data, _ = load_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context)
+        data, _ = load_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
 
     # 2. train, one resumable unit per epoch
     torch.manual_seed(seed)
@@ -135,7 +147,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     if params.val_images:
         from curator.sim.catalog import catalog_samples
 
-        val = list(catalog_samples(params.val_images, seed, width=width, height=height, split="val", context=params.context))
+        val = list(catalog_samples(params.val_images, seed, width=width, height=height, split="val", context=params.context, homes=params.homes))
         truths = [objects_from_instance_ids(s.instance_ids, s.categories) for s in val]
         ap = evaluate_detector(detector, np.stack([s.rgb for s in val]), truths)
         metrics.update({"catalog_val_ap50_bbox": ap.bbox, "catalog_val_ap50_segm": ap.segm, "catalog_val_images": len(val)})
@@ -145,7 +157,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
         ctx.stage_dir,
         input_size={"width": width, "height": height},
         training_data={"source": "curator.sim.catalog", "split": "train", "images": params.images, "seed": seed,
-                       "lifestyle_share": params.context},
+                       "lifestyle_share": params.context, "home_photo_share": params.homes},
         training={**params.model_dump(), "steps": result.steps, "seconds_this_run": round(result.seconds, 1)},
         seed=seed,
         metrics=metrics,
