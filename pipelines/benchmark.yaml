@@ -176,8 +176,7 @@ stages:
     epochs: 20
     batch_size: 16
     lr: 0.001
-    holdout_fraction: 0.15
-    patience: 4
+    holdout_fraction: 0.0
   inputs:
   - pretrain
   - collect_random_s0

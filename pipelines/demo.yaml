@@ -52,7 +52,7 @@ stages:
 
   - name: finetune
     type: finetune
-    params: {epochs: 60, batch_size: 16, lr: 0.001, holdout_fraction: 0.15, patience: 8}
+    params: {epochs: 60, batch_size: 16, lr: 0.001}  # all 60 epochs: no held-out early stopping (see curator.training.finetune)
     inputs: [pretrain, collect, label]
 
   - name: collect_test

@@ -63,7 +63,7 @@ stages:
     inputs: [collect_1, select_1]
   - name: finetune_1
     type: finetune
-    params: &finetune {epochs: 30, batch_size: 16, lr: 0.001, holdout_fraction: 0.15, patience: 5}
+    params: &finetune {epochs: 30, batch_size: 16, lr: 0.001, holdout_fraction: 0.0}
     inputs: [pretrain, collect_1, label_1]
 
   # ---------------------------------------------------------------- n = 2

@@ -3,8 +3,9 @@
 Inputs: the starting model (an input stage of type ``pretrain`` or ``finetune``, or the
 ``checkpoint`` param), a ``labels`` table (label or import stage) and the ``frames`` table those
 labels refer to (collect or a robot-log source). The work is curator.training.finetune on top of
-curator.perception.train: fixed learning rate, seeded data order and augmentation, the tail of
-each episode's labeled frames held out for early stopping, the best epoch kept.
+curator.perception.train: fixed learning rate, seeded data order and augmentation, all
+``epochs`` by default; optionally the tail of each episode's labeled frames held out for early
+stopping, the best epoch kept.
 
 Stage folder (a model folder like pretrain's, so detect / evaluate / another finetune load it)::
 
@@ -38,7 +39,9 @@ class FinetuneParams(StageParams):
     warmup_steps: int = Field(10, ge=0, description="Linear warm-up steps before the fixed rate.")
     augment: bool = Field(True, description="Random flips, zoom, shifts and colour jitter (as in pre-training).")
     holdout_fraction: float = Field(
-        0.15, ge=0, lt=1, description="Tail of each episode's labeled frames held out for early stopping (0: none, train all epochs)."
+        0.0, ge=0, lt=1,
+        description="Tail of each episode's labeled frames held out for early stopping (default 0: none, train all epochs; "
+                    "on a few hundred frames the held-out loss stops far too early, see curator.training.finetune).",
     )
     patience: int = Field(8, ge=1, description="Stop after this many epochs without a better held-out loss.")
     boundary_radius: int = Field(1, ge=1, le=4, description="Half-width (px) of the seam targets between touching objects.")

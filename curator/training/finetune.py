@@ -14,9 +14,17 @@ checkpoints, resume); this module only decides *what* it trains on and *when* it
    without improvement. Its state (``checkpoint.pt``, ``best.pt``, ``history.json``) lives in the
    stage folder, so a killed run resumes at the step it last saved.
 
+Why no held-out set by default (``holdout_fraction`` 0: all epochs, the last weights kept): on the
+demo's 150 labeled frames the held-out loss is lowest after 7-18 epochs, while AP50 on held-out
+*houses* keeps rising to epoch 60 (same frames, same start, 4.11 pre-trained: early stopping 3.61,
+all 60 epochs 6.18; earlier selection: 1.71 vs 5.18). The pixel loss on a tail of the same
+trajectories measures how well near-duplicate frames are memorised, not how well objects are
+found elsewhere. Early stopping stays available for labeled sets large enough to spare frames.
+
 Why a fixed 1e-3 (AdamW) for the built-in model: it is a third of the pre-training peak
 (3e-3, curator.stages.pretrain), high enough to adapt in the few hundred steps a CPU budget
-allows, low enough not to wreck the pre-trained features on a hundred frames; the paper fine-tunes
+allows, low enough not to wreck the pre-trained features on a hundred frames (3e-4 gave 5.50
+against 6.18 on the demo's frames above, 7.77 on another selection: within noise); the paper fine-tunes
 Mask R-CNN at a fixed 1e-3 with SGD, which is a different optimiser on a different model.
 """
 
