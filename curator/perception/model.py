@@ -14,8 +14,8 @@ A dense network does fit. It predicts, for every pixel,
 - one *instance boundary* logit: "this pixel lies where two different objects touch".
 
 Instances are then recovered by post-processing (curator.perception.postprocess): foreground
-pixels minus predicted boundaries, split into connected components, grown back over the boundary
-pixels. Each instance's class distribution is the mean of the per-pixel softmax over its mask,
+pixels minus predicted boundaries, split into connected components of one predicted class each,
+grown back over the boundary pixels. Each instance's class distribution is the mean of the per-pixel softmax over its mask,
 so it is a real distribution over C + 1 classes, background included, as EITS needs; the dense
 per-pixel distribution for the 3D semantic map comes for free.
 
@@ -27,7 +27,7 @@ images: ~900 CPU-s). The smaller 16-32-48-64 / 64-48-32 network is 1.7x cheaper 
 
 What it trades away against Mask R-CNN: no overlapping instances (every pixel belongs to at most
 one object, so an occluded object is only its visible part, as in the ground truth); two touching
-objects of any class are split only where the boundary head sees the seam; no per-box
+objects of the same class are split only where the boundary head sees the seam; no per-box
 non-maximum suppression or class-specific boxes; small receptive field compared with a ResNet-50
 FPN, hence weaker context. The model is composed of three parts — Encoder, Decoder, DenseHeads —
 and its forward pass returns one typed result, DenseOutput, in train and eval mode alike.
