@@ -186,17 +186,18 @@ class ExplorationPreset:
     workdir: str = "runs/exploration"
     seeds: tuple[int, ...] = (0, 1, 2)
     rewards: tuple[str, ...] = ("random", "coverage", "eits")
-    delta: float = 0.25
+    delta: float = 0.28
     """delta of EITS's r_u. The paper's 0.1 fits Mask R-CNN's calibration; with the built-in detector
-    nearly every frame has an object with u > 0.1 (r_u would be 1 at every step), while u > 0.25
-    holds for about a third of the frames of random walks in `train` houses (set from the `small`
-    benchmark's `train`-house collections, never from the held-out houses)."""
+    98 % of frames have an object with u > 0.1 (r_u would be 1 at every step). u > 0.28 holds for
+    31 % of the frames of the demo's random-goal walks in `train` houses (1,208 frames, default
+    pre-trained detector): a reward that is on for about a third of the steps. Set on `train`
+    houses only, never from the held-out ones."""
     policy: dict[str, Any] = field(default_factory=lambda: {
         "env_steps": 30000, "learning_rate": 0.001, "scenes": 8, "num_envs": 4, "width": 128, "height": 128,
         "episode_steps": 250})
     collect: dict[str, Any] = field(default_factory=lambda: {
         "scene_set": "test", "scenes": 6, "episodes_per_scene": 1, "steps": 150})
-    thresholds: tuple[float, ...] = (0.1, 0.2, 0.25, 0.3)
+    thresholds: tuple[float, ...] = (0.1, 0.2, 0.25, 0.28, 0.3)
 
 
 EXPLORATION = ExplorationPreset()

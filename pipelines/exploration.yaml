@@ -7,8 +7,8 @@
 # Per seed, Random (random long-term goals, no training), Coverage and EITS policies are trained on
 # `train` houses (30000 env steps), then each walks the same held-out `test` houses; every
 # frame is scored with the same pre-trained detector and the `compare` stage counts, per episode,
-# the frames where some object has u > delta (delta = 0.1, 0.2, 0.25, 0.3).
-# EITS's reward uses delta = 0.25 (see ExplorationPreset.delta for why not the paper's 0.1).
+# the frames where some object has u > delta (delta = 0.1, 0.2, 0.25, 0.28, 0.3).
+# EITS's reward uses delta = 0.28 (see ExplorationPreset.delta for why not the paper's 0.1).
 workdir: runs/exploration
 seed: 0
 settings:
@@ -54,7 +54,7 @@ stages:
 - name: score_random_s0
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_random_s0
   - detect_random_s0
@@ -93,7 +93,7 @@ stages:
 - name: score_coverage_s0
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_coverage_s0
   - detect_coverage_s0
@@ -109,7 +109,7 @@ stages:
     height: 128
     episode_steps: 250
     reward: eits
-    delta: 0.25
+    delta: 0.28
   inputs:
   - pretrain
   seed: 0
@@ -133,7 +133,7 @@ stages:
 - name: score_eits_s0
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_eits_s0
   - detect_eits_s0
@@ -172,7 +172,7 @@ stages:
 - name: score_random_s1
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_random_s1
   - detect_random_s1
@@ -211,7 +211,7 @@ stages:
 - name: score_coverage_s1
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_coverage_s1
   - detect_coverage_s1
@@ -227,7 +227,7 @@ stages:
     height: 128
     episode_steps: 250
     reward: eits
-    delta: 0.25
+    delta: 0.28
   inputs:
   - pretrain
   seed: 1
@@ -251,7 +251,7 @@ stages:
 - name: score_eits_s1
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_eits_s1
   - detect_eits_s1
@@ -290,7 +290,7 @@ stages:
 - name: score_random_s2
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_random_s2
   - detect_random_s2
@@ -329,7 +329,7 @@ stages:
 - name: score_coverage_s2
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_coverage_s2
   - detect_coverage_s2
@@ -345,7 +345,7 @@ stages:
     height: 128
     episode_steps: 250
     reward: eits
-    delta: 0.25
+    delta: 0.28
   inputs:
   - pretrain
   seed: 2
@@ -369,7 +369,7 @@ stages:
 - name: score_eits_s2
   type: score
   params:
-    u_threshold: 0.25
+    u_threshold: 0.28
   inputs:
   - collect_eits_s2
   - detect_eits_s2
@@ -395,6 +395,7 @@ stages:
     - 0.1
     - 0.2
     - 0.25
+    - 0.28
     - 0.3
     reference: Random
   inputs:
