@@ -6,8 +6,8 @@ import pyarrow as pa
 
 from curator import benchmark
 from curator.pipeline import load_pipeline
+from curator.pipeline.testing import write_table_stage
 from curator.store.schemas import METRICS
-from curator.store.tables import ShardWriter
 
 
 def test_generated_benchmark_pipelines_are_fresh_and_valid():
@@ -30,16 +30,7 @@ def test_generated_benchmark_pipelines_are_fresh_and_valid():
 
 
 def _metrics_stage(workdir, name, rows):
-    from curator.pipeline.manifest import Manifest, write_manifest
-
-    d = workdir / name
-    w = ShardWriter(d, METRICS, 0)
-    w.write(rows)
-    w.flush()
-    write_manifest(d, Manifest(stage=name, type="evaluate", params={}, cache_key=name, input_keys={}, code_version="1",
-                               curator_version="x", schema_versions={"metrics": 1},
-                               tables={"metrics": {"rows": len(rows), "shards": [s.__dict__ for s in w.shards]}},
-                               files=[], summary={}, started_at="", finished_at="", seconds=0))
+    write_table_stage(workdir, name, "evaluate", METRICS, rows)
 
 
 def test_report_means_stds_and_plots(tmp_path):

@@ -8,10 +8,10 @@ from curator import benchmark
 from curator.pipeline import StageInputError, load_pipeline
 from curator.pipeline.config import Settings
 from curator.pipeline.context import InputStage, StageContext
-from curator.pipeline.manifest import Manifest, read_manifest, write_manifest
+from curator.pipeline.manifest import read_manifest
+from curator.pipeline.testing import write_table_stage
 from curator.stages import compare_exploration as cmp
 from curator.store.schemas import SCORES
-from curator.store.tables import ShardWriter
 
 
 def _score_row(scene: str, episode: int, frame: int, u: float, gain: float) -> dict:
@@ -23,14 +23,7 @@ def _score_row(scene: str, episode: int, frame: int, u: float, gain: float) -> d
 
 def _score_stage(workdir, name: str, us_per_episode: list[list[float]]) -> None:
     rows = [_score_row(f"test-{e:04d}", e, f, u, 0.5) for e, us in enumerate(us_per_episode) for f, u in enumerate(us)]
-    d = workdir / name
-    w = ShardWriter(d, SCORES, 0)
-    w.write(rows)
-    w.flush()
-    write_manifest(d, Manifest(stage=name, type="score", params={}, cache_key=name, input_keys={}, code_version="1",
-                               curator_version="x", schema_versions={"scores": 1},
-                               tables={"scores": {"rows": len(rows), "shards": [s.__dict__ for s in w.shards]}},
-                               files=[], summary={}, started_at="", finished_at="", seconds=0))
+    write_table_stage(workdir, name, "score", SCORES, rows)
 
 
 def _ctx(work, names):

@@ -9,10 +9,10 @@ import pyarrow as pa
 import yaml
 
 from curator.pipeline.config import Pipeline, load_pipeline
-from curator.pipeline.manifest import read_manifest
+from curator.pipeline.manifest import Manifest, read_manifest, write_manifest
 from curator.pipeline.runner import StageResult, plan, run_pipeline as _run
-from curator.store.schemas import get_table
-from curator.store.tables import TableReader
+from curator.store.schemas import TableSchema, get_table
+from curator.store.tables import ShardWriter, TableReader
 
 
 def write_pipeline(spec: dict[str, Any], path: Path) -> Path:
@@ -42,3 +42,16 @@ def read_table(workdir: Path, stage: str, table: str) -> pa.Table:
     if m is None:
         raise FileNotFoundError(f"stage {stage!r} has no manifest in {workdir}")
     return TableReader(Path(workdir) / stage, get_table(table), m.shard_files(table)).read()
+
+
+def write_table_stage(workdir: Path, name: str, stage_type: str, table: TableSchema, rows: list[dict[str, Any]]) -> Path:
+    """A finished stage folder holding one table of ``rows`` (for testing stages that read it)."""
+    d = Path(workdir) / name
+    w = ShardWriter(d, table, 0)
+    w.write(rows)
+    w.flush()
+    write_manifest(d, Manifest(stage=name, type=stage_type, params={}, cache_key=name, input_keys={}, code_version="1",
+                               curator_version="test", schema_versions={table.name: table.version},
+                               tables={table.name: {"rows": len(rows), "shards": [s.__dict__ for s in w.shards]}},
+                               files=[], summary={}, started_at="", finished_at="", seconds=0))
+    return d
