@@ -21,7 +21,8 @@ the catalog builds with the house generator but from its own random stream and t
 rooms: from a standing person's eye height (1.1-1.7 m), a few metres from one of the targets,
 aimed at it and tilted down, with a clean camera (no vignetting). What still separates them from
 the robot's frames is the viewpoint (the robot's camera is at 0.88 m, level, and pointed wherever
-it happens to walk), the framing and the houses themselves.
+it happens to walk), the framing and the houses themselves. Off by default: a pre-training with
+40 % home photos scored 7.0 AP50 on test-house frames against 6.6 for the default mix (noise).
 """
 
 from __future__ import annotations
@@ -112,7 +113,7 @@ def catalog_scene(split: str, seed: int, index: int, aspect: float = 4 / 3, cont
     pal = Palette(np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, index, 1]), CATALOG_SEED_RANGE)
     home = index // PHOTOS_PER_HOME
     if np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, home, 2]).random() < homes:  # the whole run
-        return _home_photo(rng, _catalog_home(split, seed, home), aspect)
+        return _home_photo(rng, _catalog_home(split, seed, home))
     kind = rng.random() * (1.0 - homes)
     if kind < context:
         return _context_scene(rng, pal, f"catalog-{split}-{seed}-{index}", aspect)
@@ -126,7 +127,7 @@ def _catalog_home(split: str, seed: int, home: int) -> House:
                        stream=CATALOG_STREAM, seed_range=CATALOG_SEED_RANGE)
 
 
-def _home_photo(rng: np.random.Generator, house: House, aspect: float) -> tuple[Scene, np.ndarray, dict[int, int]]:
+def _home_photo(rng: np.random.Generator, house: House) -> tuple[Scene, np.ndarray, dict[int, int]]:
     """A person's photo of one target in a catalog home: standing 1-4 m away in the same room,
     eye height 1.1-1.7 m, aimed at the object (give or take), so the camera tilts down."""
     targets = [i for i in house.instances if i.category_id > 0]
