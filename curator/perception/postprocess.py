@@ -7,8 +7,9 @@ per-instance distribution = mean of the per-pixel softmax over the instance's ma
 
 Why components per class: where the network paints half a blob "chair" and half "couch", it has
 itself said these are different things; merging them into one instance gave masks no ground-truth
-object matches (AP50 on held-out houses 4.7 -> 6.6 for the default pre-trained model, 12.2 ->
-12.8 for one trained on houses, 65.5 -> 64.0 on catalog images, same 200 frames each).
+object matches (AP50 on 200 held-out house frames: 4.7 -> 6.6 for the default pre-trained model,
+12.2 -> 12.8 for one trained on houses; a product-shot-only model 5.7 -> 7.2 on houses and
+65.5 -> 64.0 on 200 catalog images).
 """
 
 from __future__ import annotations
