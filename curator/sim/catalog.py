@@ -112,7 +112,7 @@ def catalog_scene(split: str, seed: int, index: int, aspect: float = 4 / 3, cont
     rng = np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, index])
     pal = Palette(np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, index, 1]), CATALOG_SEED_RANGE)
     home = index // PHOTOS_PER_HOME
-    if np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, home, 2]).random() < homes:  # the whole run
+    if homes and np.random.default_rng([CATALOG_STREAM, SPLITS[split], seed, home, 2]).random() < homes:  # the whole run
         return _home_photo(rng, _catalog_home(split, seed, home))
     kind = rng.random() * (1.0 - homes)
     if kind < context:

@@ -13,7 +13,6 @@ seed and threshold) and ``uncertain_frames.png`` (frames per episode against the
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ import pandas as pd
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.stages.report import publish, spread_verdict
 
 
 class CompareExplorationParams(StageParams):
@@ -72,8 +72,7 @@ def comparisons(stats: pd.DataFrame, reference: str, policies: list[str], measur
             continue
         for m in measures:
             (ma, sa), (mb, sb) = _stat(stats, p, m), _stat(stats, reference, m)
-            verdict = "larger than the spread" if abs(ma - mb) > sa + sb else "within the spread"
-            out.append(f"- {p} vs {reference}, {m}: {ma - mb:+.1f} (spreads ±{sa:.1f} / ±{sb:.1f}) — {verdict}")
+            out.append(f"- {p} vs {reference}, {m}: {ma - mb:+.1f} (spreads ±{sa:.1f} / ±{sb:.1f}) — {spread_verdict(ma, sa, mb, sb)}")
     return out
 
 
@@ -125,8 +124,5 @@ def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> 
     table.to_csv(ctx.stage_dir / "exploration.csv", index=False)
     plot(stats, policies, params.thresholds, ctx.stage_dir / "uncertain_frames.png")
     if params.publish_dir:
-        dest = Path(params.publish_dir)
-        dest.mkdir(parents=True, exist_ok=True)
-        for f in ("exploration.md", "exploration.csv", "uncertain_frames.png"):
-            shutil.copy2(ctx.stage_dir / f, dest / f)
+        publish(ctx.stage_dir, ("exploration.md", "exploration.csv", "uncertain_frames.png"), params.publish_dir)
     return {"report": text, "policies": len(policies), "seeds": int(stats["n"].max())}

@@ -77,6 +77,19 @@ def markdown_table(stats: pd.DataFrame, table: ReportTable, counts: dict[str, li
     return f"### {table.title}\n\n{head}" + "\n".join(lines) + "\n"
 
 
+def spread_verdict(mean_a: float, std_a: float, mean_b: float, std_b: float) -> str:
+    """The comparison rule of every curator report: a difference counts when |Δ| > std_a + std_b."""
+    return "larger than the spread" if abs(mean_a - mean_b) > std_a + std_b else "within the spread"
+
+
+def publish(stage_dir: Path, names: tuple[str, ...], dest: str | Path) -> None:
+    """Copy a report's files out of the stage folder (e.g. into benchmarks/results)."""
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        shutil.copy2(stage_dir / name, dest / name)
+
+
 def comparisons(stats: pd.DataFrame, reference: str, methods: list[str]) -> list[str]:
     ref_m, ref_s = _mean_std(stats, reference)
     out = []
@@ -86,10 +99,8 @@ def comparisons(stats: pd.DataFrame, reference: str, methods: list[str]) -> list
         mm, ms = _mean_std(stats, m)
         if np.isnan(mm) or np.isnan(ref_m):
             continue
-        d = ref_m - mm
-        clear = abs(d) > ref_s + ms
-        out.append(f"- {reference} vs {m}: {d:+.2f} AP50 (bbox average; spreads ±{ref_s:.2f} / ±{ms:.2f}) — "
-                   + ("larger than the spread" if clear else "within the spread"))
+        out.append(f"- {reference} vs {m}: {ref_m - mm:+.2f} AP50 (bbox average; spreads ±{ref_s:.2f} / ±{ms:.2f}) — "
+                   + spread_verdict(ref_m, ref_s, mm, ms))
     return out
 
 
@@ -157,8 +168,6 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     stats.to_csv(ctx.stage_dir / "ap50_summary.csv", index=False)
     (ctx.stage_dir / "counts.json").write_text(json.dumps(counts, indent=2))
     if params.publish_dir:
-        dest = Path(params.publish_dir)
-        dest.mkdir(parents=True, exist_ok=True)
-        for f in ("report.md", "ap50_by_method.png", "ap50_vs_images.png", "ap50_summary.csv", "counts.json"):
-            shutil.copy2(ctx.stage_dir / f, dest / f)
+        publish(ctx.stage_dir, ("report.md", "ap50_by_method.png", "ap50_vs_images.png", "ap50_summary.csv", "counts.json"),
+                params.publish_dir)
     return {"report": text, "seeds": n_seeds, "commit": commit}
