@@ -206,7 +206,8 @@ EXPLORATION_NAMES = {"random": "Random", "coverage": "Coverage (Active Neural SL
 
 def build_exploration(preset: ExplorationPreset = EXPLORATION) -> dict[str, Any]:
     """pretrain -> per seed and reward: train_policy (`train` houses) -> collect (held-out `test`
-    houses) -> detect -> score; then compare_exploration over every score stage."""
+    houses) -> detect -> score; then compare_exploration over every score stage, and
+    audit_uncertainty over the first seed's random-goal walks."""
     stages: list[dict] = [_stage("pretrain", "pretrain", {"val_images": 100})]
     policies: dict[str, list[str]] = {}
     for seed in preset.seeds:
@@ -222,6 +223,11 @@ def build_exploration(preset: ExplorationPreset = EXPLORATION) -> dict[str, Any]
         "title": "High-uncertainty frames per episode on held-out houses",
         "policies": policies, "thresholds": list(preset.thresholds), "reference": "Random",
     }, [s for names in policies.values() for s in names]))
+    # where the uncertain detections of the random-goal walks lie (targets, furniture, walls)
+    if "random" in preset.rewards:
+        first = preset.seeds[0]
+        stages.append(_stage("audit", "audit_uncertainty", {"thresholds": list(preset.thresholds)},
+                             [f"collect_random_s{first}", f"detect_random_s{first}"]))
     return {"workdir": preset.workdir, "seed": 0,
             "settings": {"device": "auto", "image_width": 160, "image_height": 120}, "stages": stages}
 
@@ -237,6 +243,8 @@ def render_exploration(preset: ExplorationPreset = EXPLORATION) -> str:
         "# frame is scored with the same pre-trained detector and the `compare` stage counts, per episode,\n"
         f"# the frames where some object has u > delta (delta = {', '.join(f'{t:g}' for t in preset.thresholds)}).\n"
         f"# EITS's reward uses delta = {preset.delta:g} (see ExplorationPreset.delta for why not the paper's 0.1).\n"
+        "# The `audit` stage says where the uncertain detections of the random-goal walks lie (targets,\n"
+        "# other furniture, walls and floors).\n"
     )
     return header + yaml.safe_dump(build_exploration(preset), sort_keys=False, width=120)
 

@@ -9,6 +9,8 @@
 # frame is scored with the same pre-trained detector and the `compare` stage counts, per episode,
 # the frames where some object has u > delta (delta = 0.1, 0.2, 0.25, 0.28, 0.3).
 # EITS's reward uses delta = 0.28 (see ExplorationPreset.delta for why not the paper's 0.1).
+# The `audit` stage says where the uncertain detections of the random-goal walks lie (targets,
+# other furniture, walls and floors).
 workdir: runs/exploration
 seed: 0
 settings:
@@ -408,3 +410,15 @@ stages:
   - score_eits_s0
   - score_eits_s1
   - score_eits_s2
+- name: audit
+  type: audit_uncertainty
+  params:
+    thresholds:
+    - 0.1
+    - 0.2
+    - 0.25
+    - 0.28
+    - 0.3
+  inputs:
+  - collect_random_s0
+  - detect_random_s0

@@ -64,7 +64,7 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
     assert path.read_text() == benchmark.render_exploration(), "stale: run python -m curator.benchmark"
     p = load_pipeline(path)
     by_name = {s.name: s for s in p.stages}
-    assert p.stages[-1].type.name == "compare_exploration"
+    assert by_name["compare"].type.name == "compare_exploration" and by_name["audit"].type.name == "audit_uncertainty"
     for s in p.stages:
         if s.type.name == "train_policy":
             assert s.params.scene_set == "train"
@@ -72,3 +72,4 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
             assert s.params.scene_set == "test" and s.params.policy == "learned"
     assert by_name["policy_eits_s0"].params.delta == benchmark.EXPLORATION.delta
     assert len(by_name["compare"].params.policies["EITS"]) == len(benchmark.EXPLORATION.seeds)
+    assert by_name["audit"].inputs == ["collect_random_s0", "detect_random_s0"]
