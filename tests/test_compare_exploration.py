@@ -51,6 +51,16 @@ def test_counts_uncertain_frames_per_episode_and_compares_with_the_reference(tmp
         assert (tmp_path / "pub" / f).stat().st_size > 0
 
 
+def test_one_seed_rows_are_not_judged_against_a_spread(tmp_path):
+    work = tmp_path / "work"
+    _score_stage(work, "r0", [[0.1, 0.3, 0.2, 0.0]])
+    _score_stage(work, "e0", [[0.3, 0.3, 0.3, 0.0]])
+    params = cmp.CompareExplorationParams(policies={"Random": ["r0"], "EITS": ["e0"]}, thresholds=[0.25], reference="Random")
+    text = cmp.compare_exploration(_ctx(work, ["r0", "e0"]), params)["report"]
+    assert "EITS vs Random, u>0.25: +2.0 (spreads ±0.0 / ±0.0) — one seed: no spread to judge it by" in text
+    assert "larger than the spread" not in text
+
+
 def test_a_policy_naming_a_missing_stage_is_a_clear_error(tmp_path):
     work = tmp_path / "work"
     _score_stage(work, "r0", [[0.3]])

@@ -5,7 +5,8 @@ measures it directly, without any labeling or fine-tuning noise: per policy (sev
 ``score`` stage over episodes collected on held-out houses with the same detector), the number of
 frames per episode in which some object has u = second-largest class probability above each
 threshold, and the area explored per episode. Rows are reported as mean ± sample std over seeds; a
-difference to the reference row counts as larger than the spread when |Δ| > std_a + std_b.
+difference to the reference row counts as larger than the spread when |Δ| > std_a + std_b (rows of
+one seed have no spread and are not judged).
 
 Writes ``exploration.md`` (the table and the comparisons), ``exploration.csv`` (one row per policy,
 seed and threshold) and ``uncertain_frames.png`` (frames per episode against the threshold).
@@ -55,11 +56,15 @@ def _stat(stats: pd.DataFrame, policy: str, measure: str) -> tuple[float, float]
     return float(row["mean"]), float(row["std"])
 
 
+def _seeds(stats: pd.DataFrame, policy: str) -> int:
+    return int(stats[stats.policy == policy]["n"].max())
+
+
 def markdown(stats: pd.DataFrame, policies: list[str], measures: list[str]) -> str:
     header = "| policy | seeds | " + " | ".join(f"frames/episode with {m}" if m.startswith("u>") else "m² explored/episode" for m in measures) + " |"
     lines = [header, "|" + "---|" * (len(measures) + 2)]
     for p in policies:
-        n = int(stats[(stats.policy == p)]["n"].max())
+        n = _seeds(stats, p)
         cells = [f"{m:.1f} ± {s:.1f}" for m, s in (_stat(stats, p, x) for x in measures)]
         lines.append(f"| {p} | {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -72,7 +77,8 @@ def comparisons(stats: pd.DataFrame, reference: str, policies: list[str], measur
             continue
         for m in measures:
             (ma, sa), (mb, sb) = _stat(stats, p, m), _stat(stats, reference, m)
-            out.append(f"- {p} vs {reference}, {m}: {ma - mb:+.1f} (spreads ±{sa:.1f} / ±{sb:.1f}) — {spread_verdict(ma, sa, mb, sb)}")
+            verdict = spread_verdict(ma, sa, mb, sb, _seeds(stats, p), _seeds(stats, reference))
+            out.append(f"- {p} vs {reference}, {m}: {ma - mb:+.1f} (spreads ±{sa:.1f} / ±{sb:.1f}) — {verdict}")
     return out
 
 

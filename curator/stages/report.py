@@ -2,8 +2,8 @@
 
 Each input ``evaluate`` stage is one seed; rows are grouped by model display name across them and
 reported as mean +- standard deviation (sample std, ddof=1) of AP50. A difference to the reference
-row counts as larger than the spread when |mean_a - mean_b| > std_a + std_b. Input ``select``
-stages give the number of labeled frames per method (``images``).
+row counts as larger than the spread when |mean_a - mean_b| > std_a + std_b (a row of one seed has
+no spread, and is not judged). Input ``select`` stages give the number of labeled frames per method (``images``).
 """
 
 from __future__ import annotations
@@ -66,6 +66,11 @@ def _mean_std(stats: pd.DataFrame, model: str, task: str = "bbox") -> tuple[floa
     return (float(row["mean"].iloc[0]), float(row["std"].iloc[0])) if not row.empty else (float("nan"), float("nan"))
 
 
+def _seeds(stats: pd.DataFrame, model: str) -> int:
+    row = stats[(stats.model == model) & (stats.task == "bbox") & (stats.category == "average")]
+    return int(row["n"].iloc[0]) if not row.empty else 0
+
+
 def markdown_table(stats: pd.DataFrame, table: ReportTable, counts: dict[str, list[int]]) -> str:
     head = "| Task | Method | Images | " + " | ".join(COLUMNS) + " |\n|" + "---|" * (len(COLUMNS) + 3) + "\n"
     lines = []
@@ -77,8 +82,13 @@ def markdown_table(stats: pd.DataFrame, table: ReportTable, counts: dict[str, li
     return f"### {table.title}\n\n{head}" + "\n".join(lines) + "\n"
 
 
-def spread_verdict(mean_a: float, std_a: float, mean_b: float, std_b: float) -> str:
-    """The comparison rule of every curator report: a difference counts when |Δ| > std_a + std_b."""
+def spread_verdict(mean_a: float, std_a: float, mean_b: float, std_b: float, seeds_a: int = 2, seeds_b: int = 2) -> str:
+    """The comparison rule of every curator report: a difference counts when |Δ| > std_a + std_b.
+
+    A row measured on one seed has no spread (its std is 0), so no difference to it can be judged.
+    """
+    if min(seeds_a, seeds_b) < 2:
+        return "one seed: no spread to judge it by"
     return "larger than the spread" if abs(mean_a - mean_b) > std_a + std_b else "within the spread"
 
 
@@ -100,7 +110,7 @@ def comparisons(stats: pd.DataFrame, reference: str, methods: list[str]) -> list
         if np.isnan(mm) or np.isnan(ref_m):
             continue
         out.append(f"- {reference} vs {m}: {ref_m - mm:+.2f} AP50 (bbox average; spreads ±{ref_s:.2f} / ±{ms:.2f}) — "
-                   + spread_verdict(ref_m, ref_s, mm, ms))
+                   + spread_verdict(ref_m, ref_s, mm, ms, _seeds(stats, reference), _seeds(stats, m)))
     return out
 
 
