@@ -161,3 +161,28 @@ def test_a_stage_seed_overrides_the_pipeline_seed(tmp_path):
     p = load_dict(spec, tmp_path)
     keys = {i.stage.name: i.key for i in plan(p)}
     assert keys["a"] == keys["b"] != keys["c"]
+
+
+def test_resume_message_counts_only_the_units_of_that_loop(tmp_path, caplog):
+    """A stage with two unit loops (pretrain: images, then epochs) is not 'resuming' its second
+    loop because the first finished moments ago; an attempt that finds units done says so."""
+    import logging
+
+    from curator.pipeline.config import Settings
+    from curator.pipeline.context import StageContext
+
+    def ctx(done):
+        return StageContext(stage_name="s", stage_type="t", stage_dir=tmp_path, workdir=tmp_path, seed=0,
+                            settings=Settings(), outputs=(), cache_key="k", inputs={}, done_units=done)
+
+    caplog.set_level(logging.INFO, logger="curator")
+    first = ctx({})
+    for unit in first.pending_units(["images"], label="images"):
+        with first.unit(unit):
+            pass
+    assert list(first.pending_units(["epoch-0", "epoch-1"], label="epochs")) == ["epoch-0", "epoch-1"]
+    assert "resuming" not in caplog.text
+
+    later = ctx({"images": {}, "epoch-0": {}})
+    assert list(later.pending_units(["epoch-0", "epoch-1"], label="epochs")) == ["epoch-1"]
+    assert "s: resuming, 1 of 2 epochs already done" in caplog.text

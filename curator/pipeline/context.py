@@ -173,7 +173,7 @@ class StageContext:
             raise ValueError("unit names must be unique")
         self.unit_order = units
         todo = [u for u in units if u not in self.done_units]
-        if self.done_units:
+        if len(todo) < len(units):  # units of *this* list done by an earlier attempt (not this run's other loops)
             log.info("%s: resuming, %d of %d %s already done", self.stage_name, len(units) - len(todo), len(units), label)
         yield from self.progress(todo, total=len(todo), description=label)
 
