@@ -38,6 +38,19 @@ def _frame_ids(frames: pd.DataFrame, stage_name: str) -> dict[tuple, np.ndarray]
             for r in frames.itertuples(index=False)}
 
 
+def _second_max(probs: pd.Series) -> np.ndarray:
+    """u of every detection: the second-largest category probability, the measure ``score`` uses."""
+    import torch
+
+    from curator.categories import NUM_CLASSES_WITH_BG
+    from curator.scoring.measures import category_probs, second_max
+
+    if probs.empty:
+        return np.zeros(0)
+    p = torch.as_tensor(np.stack(probs.to_numpy()).reshape(-1, NUM_CLASSES_WITH_BG), dtype=torch.float32)
+    return second_max(category_probs(p)).numpy()
+
+
 @stage("audit_uncertainty", params=AuditUncertaintyParams, outputs=(), version="1", needs=("frames", "instances", "detections"))
 def audit_uncertainty(ctx: StageContext, params: AuditUncertaintyParams) -> dict:
     """Share of (uncertain) detections on targets, other furniture and structure."""
@@ -53,18 +66,17 @@ def audit_uncertainty(ctx: StageContext, params: AuditUncertaintyParams) -> dict
     for r in instances.itertuples(index=False):
         categories.setdefault(r.scene_id, {})[int(r.instance_id)] = int(r.category_id)
 
+    us = _second_max(detections["probs"])
     rows = []
-    for r in ctx.progress(detections.itertuples(index=False), total=len(detections), description="detections"):
+    for r, u in ctx.progress(zip(detections.itertuples(index=False), us), total=len(detections), description="detections"):
         key = (r.scene_id, r.episode_index, r.frame_index)
         if key not in ids:
             raise StageInputError(f"stage {ctx.stage_name!r}: a detection refers to frame {key}, which the frames table lacks; "
                                   "give it the collect stage the detect stage ran on")
         frame_ids = ids[key]
         mask = rle_to_mask(r.mask_rle, *frame_ids.shape)
-        probs = np.asarray(r.probs, np.float64)
-        u = float(np.sort(probs[1:])[-2])  # second-largest category probability, as in `score`
         rows.append({"scene_id": r.scene_id, "episode_index": r.episode_index, "frame_index": r.frame_index,
-                     "u": u, "score": float(r.score), "label": int(r.label),
+                     "u": float(u), "score": float(r.score), "label": int(r.label),
                      "place": attribute(mask, frame_ids, categories.get(r.scene_id, {}), int(r.label))})
     per_detection = pd.DataFrame(rows, columns=["scene_id", "episode_index", "frame_index", "u", "score", "label", "place"])
     table = audit_table(per_detection, params.thresholds)

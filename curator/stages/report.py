@@ -61,13 +61,17 @@ def _cell(stats: pd.DataFrame, model: str, task: str, cat: str) -> str:
     return f"{row['mean'].iloc[0]:.2f} ± {row['std'].iloc[0]:.2f}"
 
 
+def _average_row(stats: pd.DataFrame, model: str, task: str = "bbox") -> pd.DataFrame:
+    return stats[(stats.model == model) & (stats.task == task) & (stats.category == "average")]
+
+
 def _mean_std(stats: pd.DataFrame, model: str, task: str = "bbox") -> tuple[float, float]:
-    row = stats[(stats.model == model) & (stats.task == task) & (stats.category == "average")]
+    row = _average_row(stats, model, task)
     return (float(row["mean"].iloc[0]), float(row["std"].iloc[0])) if not row.empty else (float("nan"), float("nan"))
 
 
 def _seeds(stats: pd.DataFrame, model: str) -> int:
-    row = stats[(stats.model == model) & (stats.task == "bbox") & (stats.category == "average")]
+    row = _average_row(stats, model)
     return int(row["n"].iloc[0]) if not row.empty else 0
 
 
@@ -82,7 +86,7 @@ def markdown_table(stats: pd.DataFrame, table: ReportTable, counts: dict[str, li
     return f"### {table.title}\n\n{head}" + "\n".join(lines) + "\n"
 
 
-def spread_verdict(mean_a: float, std_a: float, mean_b: float, std_b: float, seeds_a: int = 2, seeds_b: int = 2) -> str:
+def spread_verdict(mean_a: float, std_a: float, mean_b: float, std_b: float, seeds_a: int, seeds_b: int) -> str:
     """The comparison rule of every curator report: a difference counts when |Δ| > std_a + std_b.
 
     A row measured on one seed has no spread (its std is 0), so no difference to it can be judged.
