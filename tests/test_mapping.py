@@ -335,6 +335,22 @@ def test_semantic_2d_is_height_max_pool_and_refreshes():
     assert sem[COUCH - 1].max().item() == pytest.approx(0.7)
 
 
+def test_uncertainty_2d_is_the_largest_voxel_u_of_each_column():
+    K = intrinsics_from_hfov(20, 10, 90.0)
+    vmap = SemanticVoxelMap(1)
+    depth = torch.full((1, 10, 20), 2.05)
+    vmap.update(depth, one_hot(CHAIR, 10, 20), pose(), K)
+    assert float(vmap.uncertainty_2d().max()) == 0.0  # one class seen: nothing to confuse
+    vmap.update(depth, one_hot(COUCH, 10, 20), pose(), K)  # chair 0.3, couch 0.7 in the seen voxels
+    u = vmap.uncertainty_2d()[0]
+    expected = torch.topk(vmap.classes(0).float(), 2, dim=-1).values[..., 1].amax(dim=2)
+    assert torch.equal(u, expected)
+    assert u.max().item() == pytest.approx(0.3)
+    assert int((u > 0).sum()) == int(vmap.explored_2d()[0].logical_and(vmap.semantic_2d()[0].amax(0) > 0).sum())
+    vmap.reset()
+    assert float(vmap.uncertainty_2d().max()) == 0.0
+
+
 def test_float16_storage_matches_float32():
     K = intrinsics_from_hfov(8, 6, 60.0)
     depth = torch.full((1, 6, 8), 2.05)

@@ -91,9 +91,10 @@ def test_network_shapes_and_uniform_start():
     b, L = 3, 240
     obs = policy_observation(
         torch.zeros(b, L, L, dtype=torch.bool), torch.zeros(b, L, L, dtype=torch.bool), torch.zeros(b, L, L, dtype=torch.bool),
-        torch.full((b, 2), 120.0), torch.zeros(b, 6, L, L), torch.zeros(b), cfg.map_size,
+        torch.full((b, 2), 120.0), torch.zeros(b, 6, L, L), torch.zeros(b), cfg.map_size, uncertainty=torch.zeros(b, L, L),
     )
     assert {k: tuple(v.shape[1:]) for k, v in obs.items()} == observation_shapes(cfg)
+    assert cfg.in_channels == 12  # 5 base + 6 semantic + uncertainty
     with torch.no_grad():
         logits, value = net(obs["maps"], obs["state"])
     assert logits.shape == (b, cfg.num_actions) and value.shape == (b,)
@@ -107,7 +108,7 @@ def test_ppo_learns_a_spatial_bandit():
     """Reward 1 when the chosen goal block holds the agent: the whole update must learn it."""
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
-    cfg = NetworkConfig(map_size=16, goal_grid=4, channels=(8, 16, 16), hidden=32)
+    cfg = NetworkConfig(map_size=16, goal_grid=4, channels=(8, 16, 16), hidden=32, uncertainty_channel=False)
     net = GlobalPolicyNet(cfg)
     ppo = PPOConfig(num_steps=8, num_minibatches=4, update_epochs=4, learning_rate=3e-3, ent_coef=0.0)
     opt = torch.optim.Adam(net.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps)
@@ -136,6 +137,22 @@ def test_ppo_learns_a_spatial_bandit():
     before = mean_reward(1)
     after = mean_reward(12)
     assert before < 0.2 and after > 0.5, (before, after)
+
+
+def test_uncertainty_channel_is_the_last_map_plane_and_old_configs_load_without_it():
+    L = 240
+    zeros = torch.zeros(1, L, L, dtype=torch.bool)
+    u = torch.zeros(1, L, L)
+    u[0, 100:104, 60:64] = 0.4  # one confused 0.4 m block
+    obs = policy_observation(zeros, zeros, zeros, torch.tensor([[120.5, 120.5]]), torch.zeros(1, 6, L, L), torch.zeros(1), 60, uncertainty=u)
+    assert obs["maps"].shape[1] == NetworkConfig().in_channels
+    assert obs["maps"][0, -1].nonzero().tolist() == [[25, 15]] and float(obs["maps"][0, -1].max()) == pytest.approx(0.4)
+    assert policy_observation(zeros, zeros, zeros, torch.tensor([[120.5, 120.5]]), torch.zeros(1, 6, L, L), torch.zeros(1), 60)["maps"].shape[1] == 11
+    old = {"map_size": 60, "goal_grid": 15, "channels": [32, 64, 64], "hidden": 128, "egocentric": True, "in_channels": 11}
+    assert NetworkConfig.from_dict(old).in_channels == 11
+    new = NetworkConfig()
+    assert NetworkConfig.from_dict(new.to_dict()) == new
+    assert GlobalPolicyNet(NetworkConfig.from_dict(old)).encoder[0].in_channels == 11 + 3
 
 
 def test_egocentric_inputs_and_goals_are_centred_on_the_agent():

@@ -20,8 +20,8 @@ Storage layout here (same information, less memory, O(points) work per step):
 
 Memory, 24 m x 24 m x 3 m at 0.10 m voxels: 240 x 240 x 30 = 1,728,000 voxels. The paper's dense
 float32 K=8 layout is 55.3 MB per environment (442 MB for 8 envs). This layout: float32 classes
-41.5 MB + explored 1.7 MB + 2D maps 1.9 MB = 45.1 MB per env (361 MB for 8); with
-``storage_dtype=torch.float16`` 24.4 MB per env (see :func:`map_memory_bytes`). Coarser voxels
+41.5 MB + explored 1.7 MB + 2D maps 2.1 MB = 45.3 MB per env (363 MB for 8); with
+``storage_dtype=torch.float16`` 24.6 MB per env (see :func:`map_memory_bytes`). Coarser voxels
 shrink it cubically (0.2 m: 1/8). A sparse hash of observed voxels would be smaller still (only
 surfaces are ever observed) but costs a hash lookup per step; not needed at these sizes.
 
@@ -49,7 +49,7 @@ import torch
 
 from curator.categories import NUM_CLASSES
 from curator.mapping.pointcloud import IntrinsicsLike, intrinsics_tensor, pixel_rays, valid_depth
-from curator.scoring.measures import KL_EPS, map_disagreement
+from curator.scoring.measures import KL_EPS, map_disagreement, second_max
 
 DEFAULT_LAMBDA = 0.3
 """The paper's EMA weight on the old map (Sec. Implementation details)."""
@@ -104,8 +104,9 @@ def map_memory_bytes(
     """Bytes per environment: the paper's dense float32 K-channel tensor vs this layout."""
     v, cells = grid.num_voxels, grid.num_cells
     item = torch.empty((), dtype=storage_dtype).element_size()
-    # 2D: explored + obstacle + dirty flags (bool), label map (C bool), semantic projection (C f32)
-    two_d = cells * (3 + num_classes + 4 * num_classes)
+    # 2D: explored + obstacle + dirty flags (bool), label map (C bool), semantic projection (C f32),
+    # uncertainty projection (f32)
+    two_d = cells * (3 + num_classes + 4 * num_classes + 4)
     return {
         "paper_dense_float32": (num_classes + 2) * v * 4,
         "classes": num_classes * v * item,
@@ -208,6 +209,7 @@ class SemanticVoxelMap:
         self._obstacle2d = torch.zeros(cells, dtype=torch.bool, device=dev)
         self._labels2d = torch.zeros(cells, num_classes, dtype=torch.bool, device=dev)
         self._semantic2d = torch.zeros(cells, num_classes, dtype=torch.float32, device=dev)
+        self._uncertainty2d = torch.zeros(cells, dtype=torch.float32, device=dev)
         self._dirty2d = torch.zeros(cells, dtype=torch.bool, device=dev)
         self._explored_cells = torch.zeros(num_envs, dtype=torch.int64, device=dev)
         self._inconsistent = torch.zeros(num_envs, dtype=torch.int64, device=dev)
@@ -232,6 +234,7 @@ class SemanticVoxelMap:
             t.view(b, -1)[ids] = False
         self._labels2d.view(b, self.grid.num_cells, -1)[ids] = False
         self._semantic2d.view(b, self.grid.num_cells, -1)[ids] = 0
+        self._uncertainty2d.view(b, -1)[ids] = 0
         self._explored_cells[ids] = 0
         self._inconsistent[ids] = 0
         centre = torch.zeros(len(ids), 2, device=self.device)
@@ -424,12 +427,28 @@ class SemanticVoxelMap:
         Columns touched since the last call are recomputed from their H voxels (exact, and
         only for those columns). Returns a view of internal state: clone it to keep it.
         """
+        self._refresh_columns()
+        return self._semantic2d.view(self.num_envs, self._L, self._W, -1).permute(0, 3, 1, 2)
+
+    def uncertainty_2d(self) -> torch.Tensor:
+        """``(B, L, W)`` float32: the largest per-voxel u (second-largest category probability,
+        the paper's Eq. 4) in each column.
+
+        Not derivable from :meth:`semantic_2d`, whose per-category maxima may come from different
+        voxels: this is where the map itself holds a confused voxel, which is what the EITS reward
+        pays for. Same lazy per-column update and view semantics as :meth:`semantic_2d`.
+        """
+        self._refresh_columns()
+        return self._uncertainty2d.view(self.num_envs, self._L, self._W)
+
+    def _refresh_columns(self) -> None:
+        """Recompute the top-down channels of the columns touched since the last refresh."""
         dirty = self._dirty2d.nonzero().squeeze(1)
         if dirty.numel():
-            columns = self._classes[: self._trash].view(-1, self._H, self.num_classes)[dirty]
-            self._semantic2d[dirty] = columns.to(torch.float32).amax(dim=1)
+            columns = self._classes[: self._trash].view(-1, self._H, self.num_classes)[dirty].to(torch.float32)
+            self._semantic2d[dirty] = columns.amax(dim=1)
+            self._uncertainty2d[dirty] = second_max(columns).amax(dim=1)
             self._dirty2d[dirty] = False
-        return self._semantic2d.view(self.num_envs, self._L, self._W, -1).permute(0, 3, 1, 2)
 
     def coverage_m2(self) -> torch.Tensor:
         """``(B,)`` explored top-down area in m^2."""

@@ -11,7 +11,13 @@ channel   content (each max-pooled from the 0.1 m map to ``map_size`` cells)
 3         past positions (cells visited this episode)
 4         distance from the agent (metres / map side; not pooled, exact per cell)
 5 .. 5+C  semantic: each category's probability, max over height of the 3D map
+5+C       uncertainty: the largest per-voxel u (second-largest category probability) in the
+          column (``NetworkConfig.uncertainty_channel``, on by default)
 ========  =====================================================================
+
+The uncertainty channel is what the EITS reward pays for, given to the network directly: u is
+the second-largest of one voxel's category probabilities, which no per-cell function of the
+semantic channels recovers (their per-category maxima may come from different voxels).
 
 plus a state vector — the agent's heading as (sin, cos) and the fraction of the episode elapsed —
 broadcast as three more input planes and fed to the global features. (The episode has a fixed
@@ -40,6 +46,7 @@ from curator.categories import NUM_CLASSES
 NUM_BASE_CHANNELS = 5
 """obstacle, explored, agent position, past positions, distance from the agent."""
 NUM_MAP_CHANNELS = NUM_BASE_CHANNELS + NUM_CLASSES
+"""Map channels without the uncertainty channel."""
 STATE_SIZE = 3
 """sin(yaw), cos(yaw), fraction of the episode elapsed."""
 
@@ -58,19 +65,29 @@ class NetworkConfig:
     """Width of the global feature vector."""
     egocentric: bool = True
     """Centre the input maps (and the goal grid) on the agent instead of the episode's start."""
-    in_channels: int = NUM_MAP_CHANNELS
+    uncertainty_channel: bool = True
+    """Add the map's per-column uncertainty u as an input channel (see the module docstring)."""
+
+    @property
+    def in_channels(self) -> int:
+        return NUM_MAP_CHANNELS + int(self.uncertainty_channel)
 
     @property
     def num_actions(self) -> int:
         return self.goal_grid * self.goal_grid
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return {**asdict(self), "in_channels": self.in_channels}
 
     @classmethod
     def from_dict(cls, d: dict) -> NetworkConfig:
+        """Rebuild from :meth:`to_dict`; a checkpoint written before the uncertainty channel
+        existed (``in_channels`` without it) loads as a network without it."""
         d = dict(d)
         d["channels"] = tuple(d.get("channels", cls.channels))
+        in_channels = d.pop("in_channels", None)
+        if "uncertainty_channel" not in d and in_channels is not None:
+            d["uncertainty_channel"] = int(in_channels) > NUM_MAP_CHANNELS
         return cls(**d)
 
 
@@ -141,6 +158,7 @@ def policy_observation(
     map_size: int,
     progress: torch.Tensor | float = 0.0,
     egocentric: bool = False,
+    uncertainty: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """The network's input from full-resolution 2D maps.
 
@@ -155,7 +173,9 @@ def policy_observation(
         semantic: ``(B, C, L, W)`` float (max over height of the 3D map).
         yaw: ``(B,)`` heading in radians.
         progress: fraction of the episode elapsed, ``(B,)`` or one number.
-    Returns ``{"maps": (B, 5 + C, S, S), "state": (B, 3)}`` float32.
+        uncertainty: ``(B, L, W)`` float, the map's per-column u, appended as the last channel
+            (for networks with ``uncertainty_channel``); None: no such channel.
+    Returns ``{"maps": (B, 5 + C [+ 1], S, S), "state": (B, 3)}`` float32.
     """
     b, L, W = obstacle.shape
     dev = obstacle.device
@@ -163,9 +183,10 @@ def policy_observation(
     ix = agent_cells[:, 0].floor().long().clamp(0, L - 1)
     iy = agent_cells[:, 1].floor().long().clamp(0, W - 1)
     agent[torch.arange(b, device=dev), ix, iy] = True
-    full = torch.cat(
-        [torch.stack([obstacle, explored, agent, visited], dim=1).to(torch.float32), semantic.to(torch.float32)], dim=1
-    )
+    planes = [torch.stack([obstacle, explored, agent, visited], dim=1).to(torch.float32), semantic.to(torch.float32)]
+    if uncertainty is not None:
+        planes.append(uncertainty.to(torch.float32)[:, None])
+    full = torch.cat(planes, dim=1)
     maps = F.adaptive_max_pool2d(full, map_size) if L != map_size or W != map_size else full
     if egocentric:
         pa = _pooled_agent(agent_cells, L, map_size)

@@ -190,6 +190,7 @@ class ExplorationAgent:
             self.vmap.obstacle_2d().cpu(), self.vmap.explored_2d().cpu(), self.visited, cells,
             self.vmap.semantic_2d().cpu(), yaw, self.network.map_size, self.steps / self.loop.episode_steps,
             egocentric=self.network.egocentric,
+            uncertainty=self.vmap.uncertainty_2d().cpu() if self.network.uncertainty_channel else None,
         )
         self.timings["policy"] += time.perf_counter() - t0
         return obs

@@ -67,6 +67,10 @@ class TrainPolicyParams(StageParams):
     map_height_m: float = Field(1.8, gt=0, description="Vertical extent of the 3D map (below door lintels and ceilings).")
     voxel_m: float = Field(0.1, gt=0, description="Voxel size.")
     goal_grid: int = Field(15, ge=2, description="Long-term goals form a goal_grid x goal_grid grid over the map.")
+    uncertainty_channel: bool = Field(
+        True, description="Give the policy the map's per-column uncertainty u (max over height of each voxel's second-largest "
+                          "class probability) as an input channel; false: the paper's map channels only.",
+    )
     use_detector: Literal["auto", "always", "never"] = Field(
         "auto", description="auto: run the detector when the reward needs it (eits*, semantic_curiosity)."
     )
@@ -111,7 +115,7 @@ def _train_config(ctx: StageContext, params: TrainPolicyParams):
             learning_rate=params.learning_rate, clip_coef=params.clip_coef, ent_coef=params.ent_coef, vf_coef=params.vf_coef,
             reward_coef=params.reward_coef, gamma=params.gamma, gae_lambda=params.gae_lambda,
         ),
-        network=NetworkConfig(map_size=4 * params.goal_grid, goal_grid=params.goal_grid),  # two 2x pools
+        network=NetworkConfig(map_size=4 * params.goal_grid, goal_grid=params.goal_grid, uncertainty_channel=params.uncertainty_channel),  # two 2x pools
         loop=LoopConfig(
             local_steps=params.local_steps, episode_steps=params.episode_steps, map_size_m=params.map_size_m,
             map_height_m=params.map_height_m, voxel_m=params.voxel_m,
@@ -122,7 +126,7 @@ def _train_config(ctx: StageContext, params: TrainPolicyParams):
     )
 
 
-@stage("train_policy", params=TrainPolicyParams, outputs=("policy_curves",), version="2")
+@stage("train_policy", params=TrainPolicyParams, outputs=("policy_curves",), version="3")
 def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     """Train the exploration policy with PPO (eits, ablations, coverage, semantic_curiosity) or write 'random'."""
     import torch
