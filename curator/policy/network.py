@@ -77,12 +77,12 @@ class NetworkConfig:
         return self.goal_grid * self.goal_grid
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "in_channels": self.in_channels}
+        return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> NetworkConfig:
-        """Rebuild from :meth:`to_dict`; a checkpoint written before the uncertainty channel
-        existed (``in_channels`` without it) loads as a network without it."""
+        """Rebuild from :meth:`to_dict`; a file written before the uncertainty channel existed
+        (it stored ``in_channels`` = 11 instead) loads as a network without the channel."""
         d = dict(d)
         d["channels"] = tuple(d.get("channels", cls.channels))
         in_channels = d.pop("in_channels", None)
