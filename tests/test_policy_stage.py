@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 
@@ -95,6 +97,38 @@ def test_eits_stage_trains_with_the_frozen_detector_and_collect_follows_it(tmp_p
     frames = read_table(work, "collect", "frames").to_pylist()
     assert len(frames) == 31 and {f["action"] for f in frames[:-1]} <= {"move_forward", "turn_left", "turn_right"}
     assert len({(round(f["pose_x"], 2), round(f["pose_y"], 2)) for f in frames}) > 3  # it went somewhere
+
+
+def test_killed_stage_resumes_from_its_checkpoint_through_the_runner(tmp_path, monkeypatch):
+    """A kill mid-training must not empty the stage folder: the next `curator run` goes on."""
+    from curator.policy import train as train_module
+
+    spec = _spec("coverage", env_steps=300)  # 3 updates
+    spec["stages"] = [spec["stages"][1] | {"inputs": []}]
+    for d in ("whole", "killed"):
+        (tmp_path / d).mkdir()
+    run_pipeline(copy.deepcopy(spec), tmp_path / "whole")
+
+    original, calls = train_module.ppo_update, []
+
+    def killed_in_update_3(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("killed")
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "ppo_update", killed_in_update_3)
+    with pytest.raises(RuntimeError, match="killed"):
+        run_pipeline(copy.deepcopy(spec), tmp_path / "killed")
+    monkeypatch.setattr(train_module, "ppo_update", original)
+    [result] = run_pipeline(copy.deepcopy(spec), tmp_path / "killed")
+    assert result.status == "resumed"
+    whole, killed = (read_table(tmp_path / d / "work", "policy", "policy_curves").to_pylist() for d in ("whole", "killed"))
+    assert [r["update"] for r in killed] == [1, 2, 3]
+    assert [r["explored_m2"] for r in killed] == [r["explored_m2"] for r in whole]
+    a = load_policy(tmp_path / "whole" / "work" / "policy").net.state_dict()
+    b = load_policy(tmp_path / "killed" / "work" / "policy").net.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_collect_learned_needs_a_train_policy_input(tmp_path):

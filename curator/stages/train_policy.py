@@ -163,7 +163,16 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         torch.set_num_threads(params.torch_threads)
     try:
         with ctx.progress_task("PPO updates", total=cfg.num_updates) as update:
-            rows = train(cfg, make_env, detector, ctx.stage_dir, progress=lambda r: update(1, explored=r["explored_m2"], ret=r["episode_return"]))
+            update(sum(u.startswith("update-") for u in ctx.done_units))  # resumed: those are done
+
+            def after_update(row: dict) -> None:
+                # checkpoint.pt is saved; record the update so that the runner resumes this
+                # folder after a kill instead of emptying it and starting over
+                with ctx.unit(f"update-{int(row['update']):05d}"):
+                    pass
+                update(1, explored=row["explored_m2"], ret=row["episode_return"])
+
+            rows = train(cfg, make_env, detector, ctx.stage_dir, progress=after_update)
     finally:
         torch.set_num_threads(threads)
     ctx.write("policy_curves", curve_table(rows))
