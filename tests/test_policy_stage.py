@@ -131,6 +131,42 @@ def test_killed_stage_resumes_from_its_checkpoint_through_the_runner(tmp_path, m
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_a_longer_run_continues_from_a_shorter_one_to_the_same_weights(tmp_path):
+    short = {"name": "short", "type": "train_policy", "params": {**TINY, "reward": "coverage", "env_steps": 200}}
+    longer = {"name": "longer", "type": "train_policy", "inputs": ["short"], "params": {**TINY, "reward": "coverage", "env_steps": 300}}
+    fresh = {"name": "fresh", "type": "train_policy", "params": {**TINY, "reward": "coverage", "env_steps": 300}}
+    results = run_pipeline({"seed": 3, "stages": [short, longer, fresh]}, tmp_path)
+    assert results[1].summary["continued_from"] == "short"
+    work = tmp_path / "work"
+    longer_rows, fresh_rows = (read_table(work, s, "policy_curves").to_pylist() for s in ("longer", "fresh"))
+    assert [r["update"] for r in longer_rows] == [1, 2, 3]
+    assert [r["explored_m2"] for r in longer_rows] == [r["explored_m2"] for r in fresh_rows]
+    a, b = load_policy(work / "longer").net.state_dict(), load_policy(work / "fresh").net.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_continuing_with_other_settings_or_a_smaller_budget_is_refused(tmp_path):
+    short = {"name": "short", "type": "train_policy", "params": {**TINY, "reward": "coverage", "env_steps": 200}}
+    other_lr = {"name": "other", "type": "train_policy", "inputs": ["short"],
+                "params": {**TINY, "reward": "coverage", "env_steps": 300, "learning_rate": 1e-4}}
+    with pytest.raises(RuntimeError, match=r"cannot continue from 'short'.*ppo.learning_rate differ"):
+        run_pipeline({"seed": 3, "stages": [short, other_lr]}, tmp_path)
+    smaller = other_lr | {"name": "smaller", "params": {**TINY, "reward": "coverage", "env_steps": 100}}
+    (tmp_path / "b").mkdir()
+    with pytest.raises(RuntimeError, match="raise env_steps"):
+        run_pipeline({"seed": 3, "stages": [short, smaller]}, tmp_path / "b")
+
+
+def test_continuing_with_another_detector_is_refused(tmp_path):
+    other_pretrain = TINY_PRETRAIN | {"name": "pretrain_b", "seed": 4}
+    short = {"name": "short", "type": "train_policy", "inputs": ["pretrain"], "params": {**TINY, "reward": "eits", "env_steps": 100}}
+    longer = {"name": "longer", "type": "train_policy", "inputs": ["short", "pretrain_b"],
+              "params": {**TINY, "reward": "eits", "env_steps": 200}}
+    with pytest.raises(RuntimeError, match="cannot continue from 'short'.*trained with detector curator-fcn-"):
+        run_pipeline({"seed": 3, "settings": {"image_width": 48, "image_height": 48},
+                      "stages": [TINY_PRETRAIN, other_pretrain, short, longer]}, tmp_path)
+
+
 def test_collect_learned_needs_a_train_policy_input(tmp_path):
     spec = {"stages": [{"name": "collect", "type": "collect", "params": {"scenes": 1, "steps": 5, "policy": "learned"}}]}
     with pytest.raises(RuntimeError, match="train_policy"):

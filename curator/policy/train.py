@@ -198,6 +198,51 @@ def train(
     return list(state["curves"])
 
 
+def continue_from(previous_dir: Path, out_dir: Path, cfg: TrainConfig) -> int:
+    """Start ``out_dir``'s training at a shorter run's last checkpoint; -> the updates it had done.
+
+    Nothing in training depends on the budget (no learning-rate schedule, episodes seeded by their
+    index), so going on from a run whose config differs only in ``total_env_steps`` ends with the
+    weights that training this budget from the start would give: a longer run reuses a shorter one.
+    """
+    src = Path(previous_dir) / CHECKPOINT_FILE
+    if not src.exists():
+        raise ValueError(f"{src} does not exist: the stage to continue from has no training checkpoint (a 'random' policy?)")
+    saved = torch.load(src, weights_only=True)
+    theirs, ours = dict(saved["config"]), _config_dict(cfg)
+    theirs.pop("total_env_steps", None)
+    ours.pop("total_env_steps")
+    differ = _differing_keys(theirs, ours)
+    if differ:
+        raise ValueError(f"{src} was trained with other settings ({', '.join(differ)} differ); only env_steps may change")
+    if saved["update"] > cfg.num_updates:
+        raise ValueError(f"{src} has {saved['update']} updates, more than this budget's {cfg.num_updates}: raise env_steps")
+    saved["config"] = _config_dict(cfg)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir / (CHECKPOINT_FILE + ".tmp")
+    torch.save(saved, tmp)
+    tmp.replace(out_dir / CHECKPOINT_FILE)
+    return int(saved["update"])
+
+
+def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted names of the entries where two nested config dicts differ."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if isinstance(a.get(k), dict) and isinstance(b.get(k), dict):
+            out += _differing_keys(a[k], b[k], f"{prefix}{k}.")
+        elif a.get(k) != b.get(k):
+            out.append(f"{prefix}{k}")
+    return out
+
+
+def updates_done(out_dir: Path) -> int:
+    """PPO updates in ``out_dir``'s checkpoint (0 without one)."""
+    ckpt = Path(out_dir) / CHECKPOINT_FILE
+    return int(torch.load(ckpt, weights_only=True)["update"]) if ckpt.exists() else 0
+
+
 def _config_dict(cfg: TrainConfig) -> dict:
     d = asdict(cfg)
     d["reward"] = cfg.reward.model_dump()

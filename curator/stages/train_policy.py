@@ -10,6 +10,10 @@ by ``eits*`` and ``semantic_curiosity``; ``coverage`` trains without one unless
 ``use_detector: always``). Progressive training (the paper's n = 2, 3) is this stage again with
 the latest ``finetune`` stage as its input.
 
+Training longer without starting over: give the stage a shorter ``train_policy`` run of the same
+settings (only ``env_steps`` larger) as an input; it starts from that run's last checkpoint and
+ends with the weights a run of the whole budget would have (nothing depends on the budget).
+
 Stage folder (``collect`` loads a policy from it: give collect this stage as an input)::
 
     train_policy/
@@ -133,7 +137,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
 
     from curator.policy.curves import curve_table, plot_curves
     from curator.policy.network import GlobalPolicyNet
-    from curator.policy.train import PLOT_FILE, POLICY_FILE, save_policy, train
+    from curator.policy.train import CHECKPOINT_FILE, PLOT_FILE, POLICY_FILE, continue_from, save_policy, train, updates_done
     from curator.sim.env import VectorEnv
 
     cfg = _train_config(ctx, params)
@@ -155,6 +159,15 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         detector = load_detector(source.dir, device=ctx.device)
         _copy_detector(source.dir, ctx.stage_dir / "detector")
 
+    previous = ctx.input_of_types("train_policy")
+    if previous is not None:
+        _check_same_detector(previous, detector, ctx.stage_name)
+        if not (ctx.stage_dir / CHECKPOINT_FILE).exists():  # not a resume of this stage
+            try:
+                continue_from(previous.dir, ctx.stage_dir, cfg)
+            except ValueError as e:
+                raise StageInputError(f"stage {ctx.stage_name!r} cannot continue from {previous.name!r}: {e}") from e
+
     def make_env(ids, seed):
         return VectorEnv(ids, cfg.width, cfg.height, seed, max_steps=cfg.loop.episode_steps)
 
@@ -163,7 +176,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         torch.set_num_threads(params.torch_threads)
     try:
         with ctx.progress_task("PPO updates", total=cfg.num_updates) as update:
-            update(sum(u.startswith("update-") for u in ctx.done_units))  # resumed: those are done
+            update(updates_done(ctx.stage_dir))  # resumed or continued: those are done
 
             def after_update(row: dict) -> None:
                 # checkpoint.pt is saved; record the update so that the runner resumes this
@@ -187,7 +200,24 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         "final_r_u_per_episode": round(last["r_u_per_episode"], 2),
         "steps_per_s": round(last["env_steps"] / max(last["wall_s"], 1e-9), 1),
         "detector": None if detector is None else getattr(detector, "model_id", None),
+        **({"continued_from": previous.name} if previous is not None else {}),
     }
+
+
+def _check_same_detector(previous, detector, stage_name: str) -> None:
+    """A continued run must see the detector its first part was trained with."""
+    import json
+
+    from curator.perception.builtin import CARD_FILE
+
+    card = previous.dir / "detector" / CARD_FILE
+    theirs = json.loads(card.read_text()).get("model_id") if card.exists() else None
+    ours = None if detector is None else getattr(detector, "model_id", None)
+    if theirs != ours:
+        raise StageInputError(
+            f"stage {stage_name!r} cannot continue from {previous.name!r}: that policy was trained with detector {theirs}, "
+            f"this stage's is {ours}; give both the same pretrain/finetune input"
+        )
 
 
 def _copy_detector(src, dst) -> None:
