@@ -167,6 +167,33 @@ def test_continuing_with_another_detector_is_refused(tmp_path):
                       "stages": [TINY_PRETRAIN, other_pretrain, short, longer]}, tmp_path)
 
 
+def test_collect_can_take_the_learned_policys_most_likely_goals(tmp_path, monkeypatch):
+    from curator.policy import collect as collect_module
+
+    made = []
+    original = collect_module.LearnedExplorationPolicy.__init__
+
+    def spy(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        made.append(self)
+
+    monkeypatch.setattr(collect_module.LearnedExplorationPolicy, "__init__", spy)
+    spec = _spec("coverage")
+    spec["stages"] = [spec["stages"][1] | {"inputs": []}] + [
+        {"name": f"collect_{g}", "type": "collect", "inputs": ["policy"],
+         "params": {"scenes": 1, "steps": 30, "policy": "learned", "width": 48, "height": 48, "goals": g}} for g in ("sample", "argmax")
+    ]
+    run_pipeline(spec, tmp_path)
+    assert [p.deterministic for p in made] == [False, True]
+    obs = made[1].agent.policy_obs()
+    with torch.no_grad():
+        logits, _ = made[1].loaded.net(obs["maps"], obs["state"])
+    best = logits.argmax(dim=1)
+    assert all(torch.equal(made[1].agent.goal_policy(obs), best) for _ in range(3))
+    sampled = made[0].loaded.goal_policy(torch.Generator().manual_seed(0))
+    assert any(not torch.equal(sampled(obs), best) for _ in range(5))  # near-uniform after 1 update
+
+
 def test_collect_learned_needs_a_train_policy_input(tmp_path):
     spec = {"stages": [{"name": "collect", "type": "collect", "params": {"scenes": 1, "steps": 5, "policy": "learned"}}]}
     with pytest.raises(RuntimeError, match="train_policy"):

@@ -186,3 +186,18 @@ def test_resume_message_counts_only_the_units_of_that_loop(tmp_path, caplog):
     later = ctx({"images": {}, "epoch-0": {}})
     assert list(later.pending_units(["epoch-0", "epoch-1"], label="epochs")) == ["epoch-1"]
     assert "s: resuming, 1 of 2 epochs already done" in caplog.text
+
+
+def test_an_option_keyed_only_when_set_keeps_old_caches(tmp_path):
+    """collect's `goals` came later: at its default it must not change existing cache keys."""
+    from curator.pipeline.manifest import keyed_params_json
+
+    def collect(**extra):
+        return {"stages": [{"name": "c", "type": "collect", "params": {"scenes": 1, "steps": 5, **extra}}]}
+
+    keys, params = {}, {}
+    for name, extra in {"absent": {}, "default": {"goals": "sample"}, "set": {"goals": "argmax"}}.items():
+        p = load_dict(collect(**extra), tmp_path)
+        keys[name], params[name] = plan(p)[0].key, keyed_params_json(p.stage("c"))
+    assert keys["absent"] == keys["default"] != keys["set"]
+    assert "goals" not in params["default"] and params["set"]["goals"] == "argmax"

@@ -52,11 +52,17 @@ def stage_params_json(stage: Stage) -> dict[str, Any]:
 
 def keyed_params_json(stage: Stage) -> dict[str, Any]:
     """Params that shape outputs: fields declared with ``json_schema_extra={"cache": False}``
-    (e.g. ``rerun_live``, which only adds a side recording) are left out of the cache key."""
+    (e.g. ``rerun_live``, which only adds a side recording) are left out of the cache key.
+
+    Fields declared with ``{"cache": "when_set"}`` enter it only away from their default: an
+    option added later, whose default is the old behaviour, keeps existing caches valid.
+    """
     params = stage_params_json(stage)
     for name, f in type(stage.params).model_fields.items():
         extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
         if extra.get("cache") is False:
+            params.pop(name, None)
+        elif extra.get("cache") == "when_set" and getattr(stage.params, name) == f.default:
             params.pop(name, None)
     return params
 

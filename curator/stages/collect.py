@@ -32,6 +32,11 @@ class CollectParams(StageParams):
         description="Policy: 'random' (random actions), 'random_goal' (walk to random navigable goals) or 'learned' "
         "(the exploration policy of the train_policy stage among the inputs: eits, coverage, semantic_curiosity, random goals).",
     )
+    goals: Literal["sample", "argmax"] = Field(
+        "sample", description="policy 'learned': draw each long-term goal from the policy's distribution (as in training) "
+        "or take its most likely goal.",
+        json_schema_extra={"cache": "when_set"},
+    )
     depth_noise: bool = Field(False, description="Add Kinect-like depth noise and dropouts.")
     odometry_noise: bool = Field(False, description="Let the pose sensor drift (the true motion stays exact).")
     rgb_format: Literal["png", "jpeg"] = Field("png", description="Encoding of the rgb column.")
@@ -60,7 +65,7 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
         source = ctx.input_of_types("train_policy")
         if source is None:
             raise ValueError(f"stage {ctx.stage_name!r}: policy 'learned' needs a train_policy stage among its inputs")
-        policy_kwargs = (("policy_dir", str(source.dir)), ("device", str(ctx.device)))
+        policy_kwargs = (("policy_dir", str(source.dir)), ("device", str(ctx.device)), ("deterministic", params.goals == "argmax"))
     width = params.width or ctx.settings.image_width
     height = params.height or ctx.settings.image_height
     scenes = scene_ids(params.scene_set, params.scenes, params.first_scene)
