@@ -218,11 +218,8 @@ def continue_from(previous_dir: Path, out_dir: Path, cfg: TrainConfig) -> int:
     if saved["update"] > cfg.num_updates:
         raise ValueError(f"{src} has {saved['update']} updates, more than this budget's {cfg.num_updates}: raise env_steps")
     saved["config"] = _config_dict(cfg)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / (CHECKPOINT_FILE + ".tmp")
-    torch.save(saved, tmp)
-    tmp.replace(out_dir / CHECKPOINT_FILE)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    _atomic_save(saved, Path(out_dir) / CHECKPOINT_FILE)
     return int(saved["update"])
 
 
@@ -252,14 +249,19 @@ def _config_dict(cfg: TrainConfig) -> dict:
 
 
 def _save_checkpoint(path: Path, cfg: TrainConfig, net, optimizer, generator, balance: TermBalance, state: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(
+    _atomic_save(
         {
             "config": _config_dict(cfg), "net": net.state_dict(), "optimizer": optimizer.state_dict(),
             "generator": generator.get_state(), "balance": balance.state_dict(), **state,
         },
-        tmp,
+        path,
     )
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    """torch.save to a temporary name, fsync, rename: a kill never leaves half a checkpoint."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
     with open(tmp, "rb") as f:
         os.fsync(f.fileno())
     tmp.replace(path)
