@@ -198,8 +198,8 @@ def train(
     return list(state["curves"])
 
 
-def continue_from(previous_dir: Path, out_dir: Path, cfg: TrainConfig) -> int:
-    """Start ``out_dir``'s training at a shorter run's last checkpoint; -> the updates it had done.
+def continue_from(previous_dir: Path, out_dir: Path, cfg: TrainConfig) -> None:
+    """Start ``out_dir``'s training at a shorter run's last checkpoint.
 
     Nothing in training depends on the budget (no learning-rate schedule, episodes seeded by their
     index), so going on from a run whose config differs only in ``total_env_steps`` ends with the
@@ -220,7 +220,6 @@ def continue_from(previous_dir: Path, out_dir: Path, cfg: TrainConfig) -> int:
     saved["config"] = _config_dict(cfg)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     _atomic_save(saved, Path(out_dir) / CHECKPOINT_FILE)
-    return int(saved["update"])
 
 
 def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
