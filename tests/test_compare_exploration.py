@@ -83,3 +83,34 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
     assert by_name["policy_eits_s0"].params.delta == benchmark.EXPLORATION.delta
     assert len(by_name["compare"].params.policies["EITS"]) == len(benchmark.EXPLORATION.seeds)
     assert by_name["audit"].inputs == ["collect_random_s0", "detect_random_s0"]
+
+
+def test_paired_comparison_differences_each_episode_with_the_same_seeds_reference(tmp_path):
+    work = tmp_path / "work"
+    # seed 0: EITS gathers +2 and +1 frames above 0.25 in the two episodes Random walked; seed 1: -1 and 0
+    _score_stage(work, "r0", [[0.3, 0.0, 0.0, 0.0], [0.3, 0.3, 0.0, 0.0]])
+    _score_stage(work, "r1", [[0.3, 0.3, 0.3, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    _score_stage(work, "e0", [[0.3, 0.3, 0.3, 0.0], [0.3, 0.3, 0.3, 0.0]])
+    _score_stage(work, "e1", [[0.3, 0.3, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    params = cmp.CompareExplorationParams(policies={"Random": ["r0", "r1"], "EITS": ["e0", "e1"]}, thresholds=[0.25],
+                                          reference="Random")
+    text = cmp.compare_exploration(_ctx(work, ["r0", "r1", "e0", "e1"]), params)["report"]
+    # differences +2, +1, -1, 0: mean 0.5, std 1.29, standard error 0.65
+    assert "EITS vs Random, u>0.25: +0.50 ± 0.65 per episode (4 paired episodes; per seed +1.5, -0.5) — within 2 standard errors" in text
+    assert "EITS vs Random, explored_m2: +0.00 ± 0.00 per episode" in text
+
+
+def test_paired_comparison_counts_a_consistent_gain_and_skips_unmatched_episodes():
+    ref = [cmp.episode_measures(_frames_table({("a", 0): [0.0, 0.0], ("a", 1): [0.3, 0.0], ("b", 0): [0.0, 0.0]}), [0.25])]
+    mine = [cmp.episode_measures(_frames_table({("a", 0): [0.3, 0.3], ("a", 1): [0.3, 0.3], ("c", 0): [0.3, 0.3]}), [0.25])]
+    r = cmp.paired_differences(mine, ref, "u>0.25")
+    assert r["episodes"] == 2 and r["mean"] == pytest.approx(1.5) and r["sem"] == pytest.approx(0.5)
+    nothing_shared = [cmp.episode_measures(_frames_table({("z", 0): [0.3]}), [0.25])]
+    assert cmp.paired_differences(nothing_shared, ref, "u>0.25") is None
+
+
+def _frames_table(us: dict[tuple[str, int], list[float]]):
+    import pandas as pd
+
+    return pd.DataFrame([{"scene_id": s, "episode_index": e, "u_max": u, "coverage_gain_m2": 0.1}
+                         for (s, e), values in us.items() for u in values])

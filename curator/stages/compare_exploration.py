@@ -8,6 +8,15 @@ threshold, and the area explored per episode. Rows are reported as mean ± sampl
 difference to the reference row counts as larger than the spread when |Δ| > std_a + std_b (rows of
 one seed have no spread and are not judged).
 
+Paired comparison. Seed k of every policy walks the same episodes (a collect stage's start poses
+depend on its seed, scene and episode index, not on the policy), so the k-th score stage of a policy
+is paired with the k-th of the reference, episode by episode: the mean difference over all paired
+episodes, its standard error, and the mean difference per seed. Pairing removes what the start pose
+and the house contribute to both walks, which is most of an episode's count; the per-seed means
+show whether a gain holds across trainings (one lucky seed looks significant on its own episodes).
+Episodes present in only one of the two stages are not paired; stages with no common episode are
+reported as unpaired.
+
 Writes ``exploration.md`` (the table and the comparisons), ``exploration.csv`` (one row per policy,
 seed and threshold) and ``uncertain_frames.png`` (frames per episode against the threshold).
 """
@@ -34,13 +43,51 @@ class CompareExplorationParams(StageParams):
     publish_dir: str | None = Field(None, description="Also copy the report, CSV and plot here (e.g. benchmarks/results).")
 
 
-def per_episode(scores: pd.DataFrame, thresholds: list[float]) -> dict[str, float]:
-    """Means over episodes of one ``scores`` table: frames with u_max > each threshold, m² explored, frames."""
+def episode_measures(scores: pd.DataFrame, thresholds: list[float]) -> pd.DataFrame:
+    """One row per (scene_id, episode_index) of a ``scores`` table: frames with u_max > each threshold,
+    m² explored, frames."""
     episodes = scores.groupby(["scene_id", "episode_index"])
-    out = {f"u>{t:g}": float(episodes["u_max"].apply(lambda u, t=t: int((u > t).sum())).mean()) for t in thresholds}
-    out["explored_m2"] = float(episodes["coverage_gain_m2"].sum().mean())
-    out["frames"] = float(episodes.size().mean())
-    out["episodes"] = float(episodes.ngroups)
+    out = pd.DataFrame({f"u>{t:g}": episodes["u_max"].apply(lambda u, t=t: int((u > t).sum())) for t in thresholds})
+    out["explored_m2"] = episodes["coverage_gain_m2"].sum()
+    out["frames"] = episodes.size()
+    return out
+
+
+def paired_differences(policy: list[pd.DataFrame], reference: list[pd.DataFrame], measure: str) -> dict | None:
+    """Episode-by-episode differences policy - reference, seed k paired with seed k (see the module doc).
+
+    Returns mean, standard error (ddof=1 over all paired episodes; 0 for one), the number of paired
+    episodes, and the mean difference per seed; None when no episode pairs.
+    """
+    diffs, per_seed = [], []
+    for mine, theirs in zip(policy, reference):
+        d = (mine[measure] - theirs[measure]).dropna()  # index: (scene_id, episode_index)
+        if len(d):
+            diffs.append(d.to_numpy(float))
+            per_seed.append(float(d.mean()))
+    if not diffs:
+        return None
+    all_d = np.concatenate(diffs)
+    sem = float(all_d.std(ddof=1) / np.sqrt(len(all_d))) if len(all_d) > 1 else 0.0
+    return {"mean": float(all_d.mean()), "sem": sem, "episodes": len(all_d), "per_seed": per_seed}
+
+
+def paired_lines(walks: dict[str, list[pd.DataFrame]], reference: str, measures: list[str]) -> list[str]:
+    """Report lines of the paired comparison of every policy with ``reference`` (walks: per policy,
+    per seed, the episode measures)."""
+    out = []
+    for p, tables in walks.items():
+        if p == reference:
+            continue
+        for m in measures:
+            r = paired_differences(tables, walks[reference], m)
+            if r is None:
+                out.append(f"- {p} vs {reference}, {m}: no common episodes to pair")
+                continue
+            verdict = "more than 2 standard errors" if abs(r["mean"]) > 2 * r["sem"] > 0 else "within 2 standard errors"
+            seeds = ", ".join(f"{d:+.1f}" for d in r["per_seed"])
+            out.append(f"- {p} vs {reference}, {m}: {r['mean']:+.2f} ± {r['sem']:.2f} per episode "
+                       f"({r['episodes']} paired episodes; per seed {seeds}) — {verdict}")
     return out
 
 
@@ -104,15 +151,19 @@ def plot(stats: pd.DataFrame, policies: list[str], thresholds: list[float], path
 @stage("compare_exploration", params=CompareExplorationParams, outputs=(), version="1", needs=("scores",))
 def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> dict:
     """Frames per episode with u > delta and area explored, per policy, mean ± std over seeds."""
-    rows = []
+    rows, walks = [], {}
     for policy, stage_names in params.policies.items():
+        walks[policy] = []
         for name in stage_names:
             if name not in ctx.inputs:
                 raise StageInputError(f"stage {ctx.stage_name!r}: policy {policy!r} names {name!r}, which is not among its inputs")
             scores = ctx.inputs[name].table("scores").read(["scene_id", "episode_index", "u_max", "coverage_gain_m2"]).to_pandas()
             if scores.empty:
                 raise StageInputError(f"stage {ctx.stage_name!r}: score stage {name!r} has no frames")
-            rows.append({"policy": policy, "seed_stage": name, **per_episode(scores, params.thresholds)})
+            measures_of_episodes = episode_measures(scores, params.thresholds)
+            walks[policy].append(measures_of_episodes)
+            means = {k: float(v) for k, v in measures_of_episodes.mean().items()}
+            rows.append({"policy": policy, "seed_stage": name, **means, "episodes": float(len(measures_of_episodes))})
     table = pd.DataFrame(rows)
     policies = list(params.policies)
     measures = [f"u>{t:g}" for t in params.thresholds] + ["explored_m2"]
@@ -125,6 +176,9 @@ def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> 
         if params.reference not in params.policies:
             raise StageInputError(f"stage {ctx.stage_name!r}: reference {params.reference!r} is not one of the policies {policies}")
         text += f"\n### Differences to {params.reference}\n\n" + "\n".join(comparisons(stats, params.reference, policies, measures)) + "\n"
+        text += (f"\n### Paired with {params.reference}, episode by episode\n\nSeed k of each policy against seed k of "
+                 f"{params.reference} (the same start poses); mean difference ± standard error over the paired episodes.\n\n"
+                 + "\n".join(paired_lines(walks, params.reference, measures)) + "\n")
     text += "\n![frames per episode against delta](uncertain_frames.png)\n"
     (ctx.stage_dir / "exploration.md").write_text(text)
     table.to_csv(ctx.stage_dir / "exploration.csv", index=False)
