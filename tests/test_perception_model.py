@@ -23,6 +23,7 @@ from curator.perception import (
     load_detector,
     make_targets,
 )
+from curator.device import bf16_is_fast, resolve_precision
 from curator.perception.train import mosaic
 from curator.perception.builtin import CARD_FILE, WEIGHTS_FILE
 from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
@@ -185,3 +186,32 @@ def test_files_that_are_not_models_get_a_clear_error(tmp_path):
     save_file(state, str(tmp_path / "m" / WEIGHTS_FILE), metadata={"curator.model_card": json.dumps(card)})
     with pytest.raises(ModelLoadError, match="do not match"):
         load_detector(tmp_path / "m")
+
+
+def test_precision_auto_follows_the_hardware_and_unknown_names_are_refused():
+    assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
+    assert resolve_precision("auto", "cpu") == ("bf16" if bf16_is_fast("cpu") else "fp32")
+    with pytest.raises(ValueError, match="expected one of auto, fp32, bf16"):
+        resolve_precision("fp16", "cpu")
+
+
+def test_bf16_inference_keeps_fp32_distributions_close_to_fp32_ones(trained):
+    samples, _, net, _ = trained
+    frames = np.stack([s.rgb for s in samples[:16]])
+    full, half = BuiltinDetector(net, precision="fp32"), BuiltinDetector(net, precision="bf16")
+    a, b = full.forward(frames), half.forward(frames)
+    assert b.class_logits.dtype == torch.float32
+    pa, pb = a.class_logits.softmax(1), b.class_logits.softmax(1)
+    assert float((pa - pb).abs().max()) < 0.15
+    assert float((pa.argmax(1) == pb.argmax(1)).float().mean()) > 0.98
+    for det in half.predict(frames):
+        np.testing.assert_allclose(det.probs.sum(axis=1), 1.0, atol=1e-5)
+        np.testing.assert_allclose(det.dense_probs.sum(axis=0), 1.0, atol=1e-5)
+
+
+def test_bf16_training_lowers_the_loss():
+    data = TrainingSet.from_samples(shapes(24, 2))
+    torch.manual_seed(0)
+    config = TrainConfig(epochs=4, batch_size=8, lr=5e-3, warmup_steps=2, precision="bf16", augment=AugmentConfig(enabled=False))
+    result = fit(DenseDetectorNet(), data, config)
+    assert result.epoch_losses[-1] < 0.7 * result.epoch_losses[0], result.epoch_losses

@@ -109,3 +109,8 @@ def test_overrides_and_workdir(tmp_path):
 def test_override_of_unknown_stage_or_param(tmp_path):
     assert "no stage named 'nope'" in _problems(tmp_path, GOOD, ["nope.x=1"])
     assert "stages[1].params.bogus" in _problems(tmp_path, GOOD, ["scale.bogus=1"])
+
+
+def test_unknown_precision_lists_the_choices(tmp_path):
+    msg = _problems(tmp_path, "settings:\n  precision: fp16\n" + GOOD)
+    assert "settings.precision (line 2)" in msg and "'auto', 'fp32' or 'bf16'" in msg

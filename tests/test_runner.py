@@ -201,3 +201,14 @@ def test_an_option_keyed_only_when_set_keeps_old_caches(tmp_path):
         keys[name], params[name] = plan(p)[0].key, keyed_params_json(p.stage("c"))
     assert keys["absent"] == keys["default"] != keys["set"]
     assert "goals" not in params["default"] and params["set"]["goals"] == "argmax"
+
+
+def test_hardware_settings_stay_out_of_cache_keys(tmp_path):
+    """device and precision change results only by rounding: switching them must not rerun a workdir."""
+
+    def spec(**settings):
+        return {"settings": settings, "stages": [{"name": "make", "type": "make_rows", "params": {"rows": 3}}]}
+
+    keys = [plan(load_dict(spec(**s), tmp_path))[0].key for s in ({}, {"precision": "fp32"}, {"precision": "bf16", "device": "cpu"})]
+    assert len(set(keys)) == 1
+    assert plan(load_dict(spec(image_width=80), tmp_path))[0].key != keys[0]

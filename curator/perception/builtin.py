@@ -22,6 +22,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from curator.categories import CATEGORIES, NUM_CLASSES_WITH_BG
+from curator.device import autocast, resolve_precision
 from curator.perception.interface import FrameDetections, check_frames
 from curator.perception.model import ARCHITECTURE, DenseDetectorNet, DenseOutput, ModelConfig, images_to_tensor
 from curator.perception.postprocess import PostprocessConfig, postprocess_batch
@@ -57,9 +58,12 @@ class BuiltinDetector:
         card: dict | None = None,
         device: torch.device | str = "cpu",
         batch_size: int = 32,
+        precision: str = "auto",
     ) -> None:
         self.device = torch.device(device)
-        self.net = (net or DenseDetectorNet()).to(self.device).eval()
+        self.precision = resolve_precision(precision, self.device)
+        """'bf16' or 'fp32': the network's arithmetic ('auto' resolved; see curator.device)."""
+        self.net = (net or DenseDetectorNet()).to(self.device, memory_format=torch.channels_last).eval()
         self.postprocess = postprocess or PostprocessConfig()
         self.card = dict(card or {})
         self.batch_size = batch_size
@@ -72,9 +76,12 @@ class BuiltinDetector:
 
     @torch.inference_mode()
     def forward(self, frames: np.ndarray) -> DenseOutput:
-        """(N, H, W, 3) uint8 -> raw network output (eval mode)."""
+        """(N, H, W, 3) uint8 -> raw network output (eval mode), fp32 whatever the arithmetic."""
         self.net.eval()
-        return self.net(images_to_tensor(check_frames(frames), self.device))
+        images = images_to_tensor(check_frames(frames), self.device).contiguous(memory_format=torch.channels_last)
+        with autocast(self.device, self.precision):
+            output = self.net(images)
+        return DenseOutput(class_logits=output.class_logits.float(), boundary_logits=output.boundary_logits.float())
 
     def predict(self, frames: np.ndarray) -> list[FrameDetections]:
         """(N, H, W, 3) uint8 RGB -> one FrameDetections per frame (batched by ``batch_size``)."""
@@ -116,7 +123,9 @@ class BuiltinDetector:
         return weights
 
     @classmethod
-    def load(cls, path: str | Path, device: torch.device | str = "cpu", batch_size: int = 32) -> BuiltinDetector:
+    def load(
+        cls, path: str | Path, device: torch.device | str = "cpu", batch_size: int = 32, precision: str = "auto"
+    ) -> BuiltinDetector:
         """Load from a folder holding model.safetensors or from the .safetensors file itself."""
         path = Path(path)
         weights = path / WEIGHTS_FILE if path.is_dir() else path
@@ -142,7 +151,7 @@ class BuiltinDetector:
             raise ModelLoadError(f"{weights}: weights do not match the card's architecture config: {exc}") from None
         known = {f.name for f in fields(PostprocessConfig)}
         post = PostprocessConfig(**{k: v for k, v in card.get("postprocess", {}).items() if k in known})
-        return cls(net, post, card, device=device, batch_size=batch_size)
+        return cls(net, post, card, device=device, batch_size=batch_size, precision=precision)
 
 
 def _read_card(weights: Path) -> dict:

@@ -17,18 +17,21 @@ from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector, ModelLoadE
 from curator.perception.interface import Detector
 
 
-def load_detector(path: str | Path, device: torch.device | str = "cpu", **options) -> Detector:
-    """Load the detector stored at ``path``; ``options`` go to the adapter (min_size, class_map, ...)."""
+def load_detector(path: str | Path, device: torch.device | str = "cpu", precision: str = "auto", **options) -> Detector:
+    """Load the detector stored at ``path``; ``options`` go to the adapter (min_size, class_map, ...).
+
+    ``precision`` (curator.device) applies to the built-in model; torchvision models run in fp32.
+    """
     path = Path(path)
     if not path.exists():
         raise ModelLoadError(f"{path}: no such file or folder")
     if path.is_dir():
         if (path / WEIGHTS_FILE).is_file():
-            return BuiltinDetector.load(path, device=device, **_builtin_options(options))
+            return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
         found = sorted(p.name for p in path.iterdir())[:10]
         raise ModelLoadError(f"{path}: folder without {WEIGHTS_FILE} (found: {', '.join(found) or 'nothing'})")
     if path.suffix == ".safetensors":
-        return BuiltinDetector.load(path, device=device, **_builtin_options(options))
+        return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
     from curator.perception.torchvision_adapter import load_torchvision_detector
 
     return load_torchvision_detector(path, device=device, **options)

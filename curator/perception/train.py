@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from scipy import ndimage
 
+from curator.device import autocast, resolve_precision
 from curator.perception.model import DenseDetectorNet, DenseOutput, images_to_tensor
 
 # -- targets -----------------------------------------------------------------------------------
@@ -294,11 +295,12 @@ class LossConfig:
 
 def dense_loss(output: DenseOutput, batch: TrainingBatch, config: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
     """Per-pixel cross-entropy over C + 1 classes + boundary BCE; returns the terms and 'loss'."""
-    weight = torch.ones(output.class_logits.shape[1], device=output.class_logits.device)
+    class_logits, boundary_logits = output.class_logits.float(), output.boundary_logits.float()  # fp32 under autocast
+    weight = torch.ones(class_logits.shape[1], device=class_logits.device)
     weight[0] = config.background_weight
-    cls = F.cross_entropy(output.class_logits, batch.semantic, weight=weight)
-    pos_weight = torch.tensor(config.boundary_pos_weight, device=output.boundary_logits.device)
-    bnd = F.binary_cross_entropy_with_logits(output.boundary_logits[:, 0], batch.boundary, pos_weight=pos_weight)
+    cls = F.cross_entropy(class_logits, batch.semantic, weight=weight)
+    pos_weight = torch.tensor(config.boundary_pos_weight, device=boundary_logits.device)
+    bnd = F.binary_cross_entropy_with_logits(boundary_logits[:, 0], batch.boundary, pos_weight=pos_weight)
     return {"loss": cls + config.boundary_weight * bnd, "loss_class": cls, "loss_boundary": bnd}
 
 
@@ -307,10 +309,18 @@ def train_step(
     optimizer: torch.optim.Optimizer,
     batch: TrainingBatch,
     loss_config: LossConfig = LossConfig(),
+    precision: str = "fp32",
 ) -> dict[str, float]:
-    """One optimisation step on an (already augmented) batch; returns the loss terms as floats."""
+    """One optimisation step on an (already augmented) batch; returns the loss terms as floats.
+
+    ``precision`` 'bf16' runs the forward pass under bf16 autocast (weights, gradients and the
+    optimizer stay fp32); the loss is always computed in fp32.
+    """
     net.train()
-    losses = dense_loss(net(batch.images), batch, loss_config)
+    images = batch.images.contiguous(memory_format=torch.channels_last)
+    with autocast(images.device, precision):
+        output = net(images)
+    losses = dense_loss(output, batch, loss_config)
     optimizer.zero_grad(set_to_none=True)
     losses["loss"].backward()
     optimizer.step()
@@ -348,6 +358,9 @@ class TrainConfig:
     schedule: str = "cosine"
     """'cosine' (warm-up then cosine decay) or 'constant' (fine-tuning with a fixed rate)."""
     seed: int = 0
+    precision: str = "auto"
+    """'auto' (bf16 autocast where the hardware runs it fast: CUDA, CPUs with AMX), 'fp32' or 'bf16'.
+    bf16 trains the default network 2.3x faster on an AMX CPU (6.9 vs 15.8 ms per image)."""
     checkpoint_every: int = 100
     """Steps between checkpoints (and at the end of every epoch)."""
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -397,7 +410,8 @@ class Trainer:
     ) -> None:
         self.net, self.data, self.config = net, data, config
         self.device = torch.device(device)
-        net.to(self.device)
+        self.precision = resolve_precision(config.precision, self.device)
+        net.to(self.device, memory_format=torch.channels_last)  # NHWC: faster convolutions on CPU and GPU
         self.batch_size = min(config.batch_size, len(data))
         self.steps_per_epoch = len(data) // self.batch_size
         self.total_steps = self.steps_per_epoch * config.epochs
@@ -423,7 +437,7 @@ class Trainer:
             batch_idx = np.sort(order[index * self.batch_size : (index + 1) * self.batch_size])
             generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + self.step)
             batch = augment(self.data.batch(batch_idx, self.device), cfg.augment, generator)
-            losses = train_step(self.net, self.optimizer, batch, cfg.loss)
+            losses = train_step(self.net, self.optimizer, batch, cfg.loss, self.precision)
             self.scheduler.step()
             self.step += 1
             self.step_losses.append(losses["loss"])

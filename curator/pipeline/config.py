@@ -31,6 +31,11 @@ class Settings(BaseModel):
         description="Target categories; curator's models and tables use the six built-in ones.",
     )
     device: str = Field("auto", description="Torch device: 'auto' (cuda when present, else cpu), 'cpu', 'cuda'.")
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        "auto",
+        description="Arithmetic of the built-in detector (training and inference): 'auto' = bf16 autocast where the "
+                    "hardware runs it fast (CUDA, CPUs with AMX), else fp32. Like device, not part of cache keys.",
+    )
     image_width: int = Field(160, ge=16, le=640, description="Default camera image width in pixels.")
     image_height: int = Field(120, ge=16, le=480, description="Default camera image height in pixels.")
 

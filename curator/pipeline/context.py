@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 import pyarrow as pa
 import torch
 
-from curator.device import resolve_device
+from curator.device import resolve_device, resolve_precision
 from curator.pipeline.config import Settings
 from curator.pipeline.manifest import PROGRESS, Manifest
 from curator.store.schemas import get_table
@@ -86,6 +86,11 @@ class StageContext:
         if self._device is None:
             self._device = resolve_device(self.settings.device)
         return self._device
+
+    @property
+    def precision(self) -> str:
+        """'bf16' or 'fp32': the settings' precision resolved for this stage's device (curator.device)."""
+        return resolve_precision(self.settings.precision, self.device)
 
     def unit_seed(self, unit: str) -> int:
         """A seed for one unit, derived from the pipeline seed, the stage name and the unit."""

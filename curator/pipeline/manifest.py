@@ -74,7 +74,8 @@ def cache_key(stage: Stage, input_keys: dict[str, str], pipeline: Pipeline) -> s
     The device is left out on purpose: moving a run from CPU to GPU keeps its cache.
     """
     settings = pipeline.settings.model_dump(mode="json")
-    settings.pop("device", None)
+    settings.pop("device", None)  # hardware choices: same results up to rounding
+    settings.pop("precision", None)
     payload = {
         "type": stage.type.name,
         "code_version": stage.type.version,

@@ -26,12 +26,13 @@ SEMANTIC_REWARDS = ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity")
 class LearnedExplorationPolicy:
     """One agent following a ``train_policy`` stage's policy (``policy.pt`` in ``policy_dir``)."""
 
-    def __init__(self, policy_dir: str | Path, device: str = "cpu", deterministic: bool = False):
+    def __init__(self, policy_dir: str | Path, device: str = "cpu", deterministic: bool = False, precision: str = "auto"):
         from curator.policy.train import load_policy
 
         self.policy_dir = Path(policy_dir)
         self.loaded = load_policy(self.policy_dir)
         self.device = device
+        self.precision = precision
         self.deterministic = deterministic
         self.detector = self._detector()
         self.agent: ExplorationAgent | None = None
@@ -43,7 +44,7 @@ class LearnedExplorationPolicy:
             return None
         from curator.perception.loading import load_detector
 
-        return load_detector(folder, device=self.device)
+        return load_detector(folder, device=self.device, precision=self.precision)
 
     def reset(self, topdown: Any, rng: np.random.Generator) -> None:
         """New episode; the ground-truth map is not used. Goal sampling is seeded from ``rng``."""

@@ -65,7 +65,7 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
         source = ctx.input_of_types("train_policy")
         if source is None:
             raise ValueError(f"stage {ctx.stage_name!r}: policy 'learned' needs a train_policy stage among its inputs")
-        policy_kwargs = (("policy_dir", str(source.dir)), ("device", str(ctx.device)), ("deterministic", params.goals == "argmax"))
+        policy_kwargs = (("policy_dir", str(source.dir)), ("device", str(ctx.device)), ("precision", ctx.precision), ("deterministic", params.goals == "argmax"))
     width = params.width or ctx.settings.image_width
     height = params.height or ctx.settings.image_height
     scenes = scene_ids(params.scene_set, params.scenes, params.first_scene)

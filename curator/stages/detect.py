@@ -59,7 +59,7 @@ def detect(ctx: StageContext, params: DetectParams) -> dict:
     options = {"batch_size": params.batch_size}
     if params.min_size is not None:
         options["min_size"] = params.min_size
-    detector = load_detector(_model_path(ctx, params), device=ctx.device, **options)
+    detector = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision, **options)
     if params.score_threshold is not None:
         _set_score_threshold(detector, params.score_threshold)
     frames = ctx.input_table("frames")

@@ -123,7 +123,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
 
     results = {}
     for name, (_, path) in models.items():
-        detector = load_detector(path, device=ctx.device)
+        detector = load_detector(path, device=ctx.device, precision=ctx.precision)
         predictions = predict_frames(detector, rgbs, params.batch_size)
         images = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
         results[name] = evaluate_ap50(images, min_area=params.min_area)

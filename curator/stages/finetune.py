@@ -67,7 +67,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     from curator.perception.loading import load_detector
     from curator.training.finetune import FinetuneConfig, FinetuneRun, holdout_split, labeled_set, plot_loss_curve, subset
 
-    start = load_detector(_model_path(ctx, params), device=ctx.device)
+    start = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision)
     if not isinstance(start, BuiltinDetector):
         raise ValueError(
             f"stage {ctx.stage_name!r}: fine-tuning supports the built-in model; {type(start).__name__} "
@@ -85,6 +85,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     config = FinetuneConfig(
         max_epochs=params.epochs, batch_size=params.batch_size, lr=params.lr, weight_decay=params.weight_decay,
         warmup_steps=params.warmup_steps, patience=params.patience, augment=params.augment, seed=ctx.seed,
+        precision=ctx.precision,
     )
     units = [f"epoch-{e:03d}" for e in range(params.epochs)]
     done = sum(u in ctx.done_units for u in units)
@@ -107,7 +108,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     plot_loss_curve(rows, ctx.stage_dir / "loss_curve.png", f"{ctx.stage_name}: {len(train)} labeled frames",
                     best.epoch if best else None)
     epochs_run = len(run.history.epochs)
-    detector = BuiltinDetector(net, start.postprocess, device=ctx.device)
+    detector = BuiltinDetector(net, start.postprocess, device=ctx.device, precision=ctx.precision)
     metrics = {
         "train_frames": len(train),
         "holdout_frames": 0 if holdout is None else len(holdout),
@@ -124,7 +125,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
         input_size={"width": int(train.images.shape[2]), "height": int(train.images.shape[1])},
         training_data={"labels_sources": sources, "frames": len(labeled.keys), "objects": labeled.objects,
                        "inputs": sorted(ctx.inputs)},
-        training={**params.model_dump(), "schedule": "constant", "optimizer": "AdamW"},
+        training={**params.model_dump(), "schedule": "constant", "optimizer": "AdamW", "precision": ctx.precision},
         parent_model_id=parent_id,
         seed=ctx.seed,
         metrics=metrics,

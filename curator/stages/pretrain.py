@@ -128,6 +128,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
         lr=params.lr,
         weight_decay=params.weight_decay,
         seed=seed,
+        precision=ctx.precision,
         augment=AugmentConfig(enabled=params.augment),
     )
     trainer = Trainer(net, data, config, device=ctx.device, checkpoint_path=ctx.stage_dir / CHECKPOINT)
@@ -142,7 +143,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     result = trainer.result()
 
     # 3. held-out catalog AP50 for the model card
-    detector = BuiltinDetector(net, device=ctx.device)
+    detector = BuiltinDetector(net, device=ctx.device, precision=ctx.precision)
     metrics = {"train_loss_first_epoch": result.epoch_losses[0], "train_loss_last_epoch": result.epoch_losses[-1]}
     if params.val_images:
         from curator.sim.catalog import catalog_samples
@@ -158,7 +159,8 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
         input_size={"width": width, "height": height},
         training_data={"source": "curator.sim.catalog", "split": "train", "images": params.images, "seed": seed,
                        "lifestyle_share": params.context, "home_photo_share": params.homes},
-        training={**params.model_dump(), "steps": result.steps, "seconds_this_run": round(result.seconds, 1)},
+        training={**params.model_dump(), "steps": result.steps, "seconds_this_run": round(result.seconds, 1),
+                  "precision": ctx.precision},
         seed=seed,
         metrics=metrics,
     )

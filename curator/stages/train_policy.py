@@ -156,7 +156,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
             )
         from curator.perception.loading import load_detector
 
-        detector = load_detector(source.dir, device=ctx.device)
+        detector = load_detector(source.dir, device=ctx.device, precision=ctx.precision)
         _copy_detector(source.dir, ctx.stage_dir / "detector")
 
     previous = ctx.input_of_types("train_policy")

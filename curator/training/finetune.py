@@ -151,11 +151,13 @@ class FinetuneConfig:
     """A held-out loss must beat the best by this much (relative) to count as better."""
     augment: bool = True
     seed: int = 0
+    precision: str = "auto"
+    """Arithmetic of the training forward pass (curator.device: 'auto', 'fp32', 'bf16')."""
 
     def train_config(self) -> TrainConfig:
         return TrainConfig(
             epochs=self.max_epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
-            warmup_steps=self.warmup_steps, schedule="constant", seed=self.seed, checkpoint_every=50,
+            warmup_steps=self.warmup_steps, schedule="constant", seed=self.seed, checkpoint_every=50, precision=self.precision,
             augment=finetune_augmentation(self.augment),
         )
 
