@@ -6,6 +6,10 @@ and the pre-trained model's AP50 on held-out catalog images vs frames of `test` 
 Full mode runs the pretrain stage with its default params (the <= 15 minute target on two CPU
 cores); quick mode a short one (200 images, 1 epoch). Frames/s are measured with the model that
 run produced, on rendered house frames, so post-processing sees realistic instance maps.
+
+``precision`` is what settings' ``auto`` chose on this machine (curator.device: bf16 autocast on
+CUDA and AMX CPUs, else fp32). Frames/s and training ms per image are also measured in fp32 in the
+same run (``*_fp32`` keys), so the speed-up is a ratio of two figures from one machine state.
 """
 
 from __future__ import annotations
@@ -76,6 +80,23 @@ def _fps(detector, frames: np.ndarray, batch: int, seconds: float = 3.0) -> tupl
     return best, 1000.0 * (time.process_time() - cpu0) / frames_done
 
 
+def _train_ms_per_image(net, data, precision: str, steps: int = 6) -> float:
+    """Wall ms per training image of pre-training's step (augmentation + forward + backward + AdamW)."""
+    import copy
+
+    from curator.perception.train import AugmentConfig, augment, train_step
+
+    net = copy.deepcopy(net).to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
+    idx = np.arange(min(32, len(data)))
+    gen = torch.Generator().manual_seed(0)
+    train_step(net, opt, augment(data.batch(idx), AugmentConfig(), gen), precision=precision)  # warm-up
+    t = time.perf_counter()
+    for _ in range(steps):
+        train_step(net, opt, augment(data.batch(idx), AugmentConfig(), gen), precision=precision)
+    return 1000.0 * (time.perf_counter() - t) / (steps * len(idx))
+
+
 def run(quick: bool = False, keep_model: str | None = None) -> dict:
     from curator.perception import BuiltinDetector
     from curator.pipeline.testing import run_pipeline
@@ -90,11 +111,22 @@ def run(quick: bool = False, keep_model: str | None = None) -> dict:
         detector = BuiltinDetector.load(Path(tmp) / "work" / "pretrain", device="cpu")
         if keep_model is not None:  # keep the trained model (to look at, or reuse)
             shutil.copytree(Path(tmp) / "work" / "pretrain", keep_model, dirs_exist_ok=True)
+    from curator.device import resolve_precision
+    from curator.perception.train import TrainingSet
+
+    precision = resolve_precision("auto", "cpu")
     houses = _house_frames(3 if quick else 6, 20 if quick else 40)
     frames = np.stack([f.rgb for f in houses[:64]])
     fps1, cpu1 = _fps(detector, frames, 1)
     fps32, cpu32 = _fps(detector, frames, 32)
+    fp32 = BuiltinDetector(detector.net, detector.postprocess, device="cpu", precision="fp32")
+    fps1_fp32, _ = _fps(fp32, frames, 1)
+    fps32_fp32, _ = _fps(fp32, frames, 32)
+    data = TrainingSet.from_samples(houses[:32])
+    train_ms = _train_ms_per_image(detector.net, data, precision)
+    train_ms_fp32 = _train_ms_per_image(detector.net, data, "fp32")
     return {
+        "precision": precision,
         "pretrain_s": round(pretrain_s, 1),
         "pretrain_cpu_s": round(pretrain_cpu_s, 1),
         "pretrain_images": params.get("images", PretrainParams().images),
@@ -104,6 +136,10 @@ def run(quick: bool = False, keep_model: str | None = None) -> dict:
         **_house_ap50(detector, houses),
         "fps_160x120_batch1": round(fps1, 1),
         "fps_160x120_batched": round(fps32, 1),
+        "fps_160x120_batch1_fp32": round(fps1_fp32, 1),
+        "fps_160x120_batched_fp32": round(fps32_fp32, 1),
+        "train_ms_per_image_160x120": round(train_ms, 2),
+        "train_ms_per_image_160x120_fp32": round(train_ms_fp32, 2),
         "cpu_ms_per_frame_160x120_batch1": round(cpu1, 2),
         "cpu_ms_per_frame_160x120_batched": round(cpu32, 2),
         "batch_size_batched": 32,

@@ -7,6 +7,9 @@ detections) + Fast Marching planner (per env) + global policy (every 25 steps). 
 untrained weights (no network access, and pre-training takes minutes): its network costs the same
 as a trained one; post-processing cost depends on how many instances it finds.
 
+The detector runs in the precision settings' ``auto`` picks on this machine (``precision``: bf16 on
+AMX CPUs, else fp32); ``*_fp32`` keys repeat the full loop in fp32 in the same run.
+
 ``ppo_update_s``: one update on a full rollout (20 global steps x N envs, 4 epochs x 8
 minibatches, the paper's settings) of the 15 x 15-goal network on 60 x 60 map inputs.
 
@@ -25,7 +28,7 @@ import torch
 WIDTH = HEIGHT = 128
 
 
-def _loop(num_envs: int, steps: int, detector: bool, seed: int = 0) -> dict[str, float]:
+def _loop(num_envs: int, steps: int, detector: bool, seed: int = 0, precision: str = "auto") -> dict[str, float]:
     from curator.perception.builtin import BuiltinDetector
     from curator.policy.rewards import RewardConfig
     from curator.policy.rollout import ExplorationAgent, LoopConfig, RandomGoals, run_episode
@@ -42,7 +45,7 @@ def _loop(num_envs: int, steps: int, detector: bool, seed: int = 0) -> dict[str,
         return out
 
     env.step = timed_step  # type: ignore[method-assign]
-    det = BuiltinDetector() if detector else None
+    det = BuiltinDetector(precision=precision) if detector else None
     loop = LoopConfig(episode_steps=steps)
     agent = ExplorationAgent(num_envs, RandomGoals(225, torch.Generator().manual_seed(seed)), det, loop=loop, reward=RewardConfig(name="eits"))
     run_episode(env, agent, seed=seed)  # warm-up: house meshes, shaders, caches
@@ -87,10 +90,16 @@ def run(quick: bool = False) -> dict:
             full = _loop(n, steps, detector=True)
             for k, v in full.items():
                 out[f"{k}_{WIDTH}x{HEIGHT}_{n}env_full_loop" if k == "steps_per_s" else f"{k}_per_step_{n}env"] = round(v, 2)
+            fp32 = _loop(n, steps, detector=True, precision="fp32")
+            out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_full_loop_fp32"] = round(fp32["steps_per_s"], 2)
+            out[f"ms_detect_per_step_{n}env_fp32"] = round(fp32["ms_detect"], 2)
             nodet = _loop(n, steps, detector=False)
             out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_no_detector"] = round(nodet["steps_per_s"], 2)
         for n in (4,) if quick else (4, 8):
             out[f"ppo_update_s_20x{n}_4epochs_8minibatches"] = round(_ppo_update(n), 3)
+        from curator.device import resolve_precision
+
+        out["precision"] = resolve_precision("auto", "cpu")
         out["torch_threads"] = threads
         out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
         return out
