@@ -8,7 +8,8 @@ untrained weights (no network access, and pre-training takes minutes): its netwo
 as a trained one; post-processing cost depends on how many instances it finds.
 
 The detector runs in the precision settings' ``auto`` picks on this machine (``precision``: bf16 on
-AMX CPUs, else fp32); ``*_fp32`` keys repeat the full loop in fp32 in the same run.
+AMX CPUs, else fp32); ``*_fp32`` keys are the same loop in fp32, alternating with it episode by
+episode in the same run (each figure: the fastest of 3 episodes).
 
 ``ppo_update_s``: one update on a full rollout (20 global steps x N envs, 4 epochs x 8
 minibatches, the paper's settings) of the 15 x 15-goal network on 60 x 60 map inputs.
@@ -25,10 +26,18 @@ import time
 
 import torch
 
+from curator.device import resolve_precision
+
 WIDTH = HEIGHT = 128
 
 
-def _loop(num_envs: int, steps: int, detector: bool, seed: int = 0, precision: str = "auto") -> dict[str, float]:
+def _loop(num_envs: int, steps: int, detector: bool, seed: int = 0, precisions: tuple[str, ...] = ("auto",),
+          repeats: int = 1) -> dict[str, dict[str, float]]:
+    """Timed episodes on one set of envs; per detector precision, the fastest of ``repeats`` episodes.
+
+    The precisions alternate episode by episode on the same envs, agent and detector weights, so a
+    slow spell of a shared machine hits both; the best episode is the least disturbed one.
+    """
     from curator.perception.builtin import BuiltinDetector
     from curator.policy.rewards import RewardConfig
     from curator.policy.rollout import ExplorationAgent, LoopConfig, RandomGoals, run_episode
@@ -45,20 +54,30 @@ def _loop(num_envs: int, steps: int, detector: bool, seed: int = 0, precision: s
         return out
 
     env.step = timed_step  # type: ignore[method-assign]
-    det = BuiltinDetector(precision=precision) if detector else None
+    det = BuiltinDetector() if detector else None
     loop = LoopConfig(episode_steps=steps)
     agent = ExplorationAgent(num_envs, RandomGoals(225, torch.Generator().manual_seed(seed)), det, loop=loop, reward=RewardConfig(name="eits"))
-    run_episode(env, agent, seed=seed)  # warm-up: house meshes, shaders, caches
-    agent.timings = dict.fromkeys(agent.timings, 0.0)
-    render["s"] = 0.0
-    ep = run_episode(env, agent, seed=seed + 1)
-    n = ep.env_steps
-    per_step = {k: 1000 * v / (n / num_envs) for k, v in agent.timings.items()}
-    return {
-        "steps_per_s": n / ep.seconds,
-        "ms_render": 1000 * render["s"] / (n / num_envs),
-        **{f"ms_{k}": v for k, v in per_step.items()},
-    }
+    best: dict[str, dict[str, float]] = {}
+    for precision in precisions:  # warm-up: house meshes, shaders, caches, kernels of each precision
+        if det is not None:
+            det.precision = resolve_precision(precision, "cpu")
+        run_episode(env, agent, seed=seed)
+    for rep in range(repeats):
+        for precision in precisions:
+            if det is not None:
+                det.precision = resolve_precision(precision, "cpu")
+            agent.timings = dict.fromkeys(agent.timings, 0.0)
+            render["s"] = 0.0
+            ep = run_episode(env, agent, seed=seed + 1 + rep)
+            n = ep.env_steps
+            result = {
+                "steps_per_s": n / ep.seconds,
+                "ms_render": 1000 * render["s"] / (n / num_envs),
+                **{f"ms_{k}": 1000 * v / (n / num_envs) for k, v in agent.timings.items()},
+            }
+            if precision not in best or result["steps_per_s"] > best[precision]["steps_per_s"]:
+                best[precision] = result
+    return best
 
 
 def _ppo_update(num_envs: int) -> float:
@@ -84,22 +103,18 @@ def _ppo_update(num_envs: int) -> float:
 def run(quick: bool = False) -> dict:
     threads = torch.get_num_threads()
     try:
-        steps = 50 if quick else 200
-        out: dict[str, float] = {}
+        steps, repeats = (50, 1) if quick else (200, 3)
+        out: dict[str, float | str] = {"precision": resolve_precision("auto", "cpu"), "episodes_per_figure": repeats}
         for n in (4,) if quick else (4, 8):
-            full = _loop(n, steps, detector=True)
-            for k, v in full.items():
+            runs = _loop(n, steps, detector=True, precisions=("auto", "fp32"), repeats=repeats)
+            for k, v in runs["auto"].items():
                 out[f"{k}_{WIDTH}x{HEIGHT}_{n}env_full_loop" if k == "steps_per_s" else f"{k}_per_step_{n}env"] = round(v, 2)
-            fp32 = _loop(n, steps, detector=True, precision="fp32")
-            out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_full_loop_fp32"] = round(fp32["steps_per_s"], 2)
-            out[f"ms_detect_per_step_{n}env_fp32"] = round(fp32["ms_detect"], 2)
-            nodet = _loop(n, steps, detector=False)
+            out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_full_loop_fp32"] = round(runs["fp32"]["steps_per_s"], 2)
+            out[f"ms_detect_per_step_{n}env_fp32"] = round(runs["fp32"]["ms_detect"], 2)
+            nodet = _loop(n, steps, detector=False)["auto"]
             out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_no_detector"] = round(nodet["steps_per_s"], 2)
         for n in (4,) if quick else (4, 8):
             out[f"ppo_update_s_20x{n}_4epochs_8minibatches"] = round(_ppo_update(n), 3)
-        from curator.device import resolve_precision
-
-        out["precision"] = resolve_precision("auto", "cpu")
         out["torch_threads"] = threads
         out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
         return out
