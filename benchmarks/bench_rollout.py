@@ -58,14 +58,17 @@ def _loop(num_envs: int, steps: int, detector: bool, seed: int = 0, precisions: 
     loop = LoopConfig(episode_steps=steps)
     agent = ExplorationAgent(num_envs, RandomGoals(225, torch.Generator().manual_seed(seed)), det, loop=loop, reward=RewardConfig(name="eits"))
     best: dict[str, dict[str, float]] = {}
-    for precision in precisions:  # warm-up: house meshes, shaders, caches, kernels of each precision
+
+    def use(precision: str) -> None:
         if det is not None:
             det.precision = resolve_precision(precision, "cpu")
+
+    for precision in precisions:  # warm-up: house meshes, shaders, caches, kernels of each precision
+        use(precision)
         run_episode(env, agent, seed=seed)
     for rep in range(repeats):
         for precision in precisions:
-            if det is not None:
-                det.precision = resolve_precision(precision, "cpu")
+            use(precision)
             agent.timings = dict.fromkeys(agent.timings, 0.0)
             render["s"] = 0.0
             ep = run_episode(env, agent, seed=seed + 1 + rep)
