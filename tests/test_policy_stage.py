@@ -236,3 +236,12 @@ def test_eits_terms_are_balanced_by_their_running_means():
     assert r.tolist() == pytest.approx([30 / 20 + 1 / 0.5, 10 / 20 + 0.0])
     assert combine(terms, RewardConfig(name="eits", balance=False)).tolist() == [31.0, 10.0]
     assert combine(terms, RewardConfig(name="coverage"), balance).tolist() == [2.0, 2.0]  # one term: raw
+
+
+def test_summary_reports_curve_means_over_the_first_and_last_updates_not_one_update():
+    from curator.stages.train_policy import curve_ends
+
+    rows = [{"r_u_per_episode": float(v)} for v in [1, 2, 3, 4, 100]]
+    ends = curve_ends(rows, ("r_u_per_episode",), window=2)
+    assert ends == {"r_u_per_episode_first2": 1.5, "r_u_per_episode_last2": 52.0}
+    assert curve_ends(rows[:1], ("r_u_per_episode",)) == {"r_u_per_episode_first10": 1.0, "r_u_per_episode_last10": 1.0}

@@ -29,6 +29,7 @@ from __future__ import annotations
 import shutil
 from typing import Literal
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
@@ -195,13 +196,22 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         "reward": params.reward,
         "updates": len(rows),
         "env_steps": int(last["env_steps"]),
-        "final_explored_m2": round(last["explored_m2"], 2),
-        "final_episode_return": round(last["episode_return"], 3),
-        "final_r_u_per_episode": round(last["r_u_per_episode"], 2),
+        **curve_ends(rows, ("explored_m2", "episode_return", "r_u_per_episode")),
         "steps_per_s": round(last["env_steps"] / max(last["wall_s"], 1e-9), 1),
         "detector": None if detector is None else getattr(detector, "model_id", None),
         **({"continued_from": previous.name} if previous is not None else {}),
     }
+
+
+def curve_ends(rows: list[dict], keys: tuple[str, ...], window: int = 10) -> dict[str, float]:
+    """Mean of each curve over the first and the last ``window`` updates (``<key>_first10``,
+    ``<key>_last10``): one update's value is one noisy episode batch and says little on its own."""
+    n = min(window, len(rows))
+    out = {}
+    for key in keys:
+        out[f"{key}_first{window}"] = round(float(np.mean([r[key] for r in rows[:n]])), 2)
+        out[f"{key}_last{window}"] = round(float(np.mean([r[key] for r in rows[-n:]])), 2)
+    return out
 
 
 def _check_same_detector(previous, detector, stage_name: str) -> None:
