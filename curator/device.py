@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+from typing import Literal, get_args
 
 import torch
 
-PRECISIONS = ("auto", "fp32", "bf16")
+Precision = Literal["auto", "fp32", "bf16"]
 """``auto``: bf16 autocast where the hardware runs it fast (see :func:`bf16_is_fast`), else fp32."""
+PRECISIONS: tuple[str, ...] = get_args(Precision)
 
 
 def resolve_device(preference: str = "auto") -> torch.device:

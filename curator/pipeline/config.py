@@ -16,6 +16,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
 
 from curator.categories import CATEGORIES
+from curator.device import Precision
 from curator.pipeline.registry import StageParams, StageType, load_stages, producers_of
 
 STAGE_NAME = r"^[A-Za-z][A-Za-z0-9_-]*$"
@@ -31,7 +32,7 @@ class Settings(BaseModel):
         description="Target categories; curator's models and tables use the six built-in ones.",
     )
     device: str = Field("auto", description="Torch device: 'auto' (cuda when present, else cpu), 'cpu', 'cuda'.")
-    precision: Literal["auto", "fp32", "bf16"] = Field(
+    precision: Precision = Field(
         "auto",
         description="Arithmetic of the built-in detector (training and inference): 'auto' = bf16 autocast where the "
                     "hardware runs it fast (CUDA, CPUs with AMX), else fp32. Like device, not part of cache keys.",
