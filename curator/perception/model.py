@@ -21,10 +21,10 @@ per-pixel distribution for the 3D semantic map comes for free.
 
 Size. Default ModelConfig: encoder 24-48-96-128 channels (strides 2-16), decoder 128-64-32,
 0.84 M parameters, ~10-13 ms of CPU per 160x120 frame batched in fp32 (network + post-processing),
-i.e. >= 100 frames/s on two cores, and ~35 ms of CPU per training image (12 epochs over 2000 catalog
-images: ~900 CPU-s). On CPUs with AMX, bf16 autocast and channels-last weights (curator.device,
-settings ``precision: auto``) halve both: 6.6 ms of CPU per frame batched (223 frames/s) and a
-229 s pre-training. The smaller 16-32-48-64 / 64-48-32 network is 1.7x cheaper but scored
+i.e. >= 100 frames/s on two cores, and ~35 ms of CPU per training image in fp32. On CPUs with AMX,
+bf16 autocast and channels-last weights (curator.device, settings ``precision: auto``) halve both:
+6.6 ms of CPU per frame batched (223 frames/s), and the default pre-training (36 epochs over 2000
+catalog images) takes about 11 minutes (12 epochs: 229 s). The smaller 16-32-48-64 / 64-48-32 network is 1.7x cheaper but scored
 49 vs 63 AP50 on held-out catalog images, with the same (poor) AP50 on houses.
 
 What it trades away against Mask R-CNN: no overlapping instances (every pixel belongs to at most

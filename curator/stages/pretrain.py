@@ -34,7 +34,11 @@ CHECKPOINT = "checkpoint.pt"
 class PretrainParams(StageParams):
     images: int = Field(2000, ge=1, description="Catalog training images.")
     val_images: int = Field(300, ge=0, description="Held-out catalog images for the model card's AP50 (split 'val').")
-    epochs: int = Field(12, ge=1, description="Passes over the training images.")
+    epochs: int = Field(
+        36, ge=1,
+        description="Passes over the training images. 36 fits the 15-minute budget in bf16 on an AMX CPU (about 11 min); "
+                    "12 epochs scored AP50 5.1 on test-house frames against 11.0 for 36 (without AMX, fp32: about 22 min).",
+    )
     batch_size: int = Field(32, ge=1, description="Images per optimisation step.")
     lr: float = Field(3e-3, gt=0, description="Peak AdamW learning rate (warm-up, then cosine decay).")
     weight_decay: float = Field(1e-4, ge=0, description="AdamW weight decay.")
