@@ -22,7 +22,8 @@ rooms: from a standing person's eye height (1.1-1.7 m), a few metres from one of
 aimed at it and tilted down, with a clean camera (no vignetting). What still separates them from
 the robot's frames is the viewpoint (the robot's camera is at 0.88 m, level, and pointed wherever
 it happens to walk), the framing and the houses themselves. Off by default: a pre-training with
-40 % home photos scored 7.0 AP50 on test-house frames against 6.6 for the default mix (noise).
+40 % home photos scored 7.0 AP50 on test-house frames against 6.6 for the default mix (noise);
+at 36 epochs, 50 % and 80 % home photos scored 11.6 and 11.2 against 11.0 (640 test-house frames).
 """
 
 from __future__ import annotations
