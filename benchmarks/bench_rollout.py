@@ -9,8 +9,9 @@ The detector is briefly pre-trained on catalog images first (``PRETRAIN_IMAGES``
 ``PRETRAIN_EPOCHS`` epochs, 240 steps; about a minute) so that it finds what a pre-trained model
 finds: post-processing, map painting and the reward's instance terms cost in proportion to the
 instances, and an untrained network labels scattered pixels as objects that post-processing
-drops as specks (0 instances per frame), while 48 steps of training predict all background. This one finds about 8 instances per 128x128 house frame, as
-the default 36-epoch pre-trained model does (8.6; the demo's fine-tuned model 2.4).
+drops as specks (0 instances per frame), while 48 steps of training predict all background.
+This one finds about 7 instances per 128x128 house frame, as the default 36-epoch pre-trained
+model does (8.6; the demo's fine-tuned model 2.4).
 ``detector_instances_per_frame`` is what it found during the timed episodes, so the load the
 figures carry is on record.
 
