@@ -7,23 +7,29 @@ part-based builders as the houses but from a separate random stream, and their t
 disjoint seed range, so no catalog instance or texture ever appears in a house. What differs
 from the houses (framing, lighting, clutter, occlusion, camera height) is the domain gap.
 
-A share of the images (``context``, default 0.5) are *lifestyle* shots instead, as product photos
-on the internet often are: the targets stand in a furnished room corner (two walls, a floor, one
-to four non-target pieces such as tables, cabinets, shelves, lamps, pictures, rugs; a plant may
-stand on a table, a TV on a cabinet; a quarter of them show no target at all) under room lights, seen from a person's eye height or lower,
-from further away. They teach the detector that walls, doors of cabinets and framed pictures are
-not objects; without them a catalog-trained detector fires on every textured wall of a house.
-Their pieces and textures come from the same disjoint catalog streams.
+A share of the images (``context``; 0.5 here, 0.2 in the pretrain stage's default mix) are *lifestyle* shots instead, as product photos
+on the internet often are: the targets stand in a furnished room corner (two walls, a floor, a
+ceiling; a window in 60 % of them, a doorway onto another room in 40 %; one to four non-target
+pieces such as tables, cabinets, shelves, lamps, pictures, rugs, bathtubs, fridges; a plant may
+stand on a table, a TV on a cabinet; a quarter of them show no target at all) under room lights,
+seen from a person's eye height or lower, from further away. They teach the detector that walls,
+doors of cabinets and framed pictures are not objects; without them a catalog-trained detector
+fires on every textured wall of a house. Their pieces and textures come from the same disjoint
+catalog streams. Windows, doorways and ceilings came in catalog version 2, after the pre-trained
+detector was seen painting house windows as TVs and toilets: on 640 `test`-house frames they cut
+the share of background pixels it calls an object from 8.7 % to 2.5 % and its instances per frame
+from 10.7 to 5.6 (those lying on a target of their class: 4.0 % -> 7.9 %), at the same AP50
+(10.5 before, 10.3 after; one pre-training each, of the half-lifestyle, half-product mix).
 
-Another share (``homes``, default 0) are *home photos*: pictures of whole furnished homes that
-the catalog builds with the house generator but from its own random stream and texture range
-(so, again, no instance or texture of a scene set's house), taken the way people photograph
-rooms: from a standing person's eye height (1.1-1.7 m), a few metres from one of the targets,
-aimed at it and tilted down, with a clean camera (no vignetting). What still separates them from
-the robot's frames is the viewpoint (the robot's camera is at 0.88 m, level, and pointed wherever
-it happens to walk), the framing and the houses themselves. Off by default: a pre-training with
-40 % home photos scored 7.0 AP50 on test-house frames against 6.6 for the default mix (noise);
-at 36 epochs, 50 % and 80 % home photos scored 11.6 and 11.2 against 11.0 (640 test-house frames).
+Another share (``homes``; 0 here, 0.8 in the pretrain stage's default mix) are *home photos*:
+pictures of whole furnished homes that the catalog builds with the house generator but from its
+own random stream and texture range (so, again, no instance or texture of a scene set's house),
+taken the way people photograph rooms: from a standing person's eye height (1.1-1.7 m), a few
+metres from one of the targets, aimed at it and tilted down, with a clean camera (no vignetting).
+What still separates them from the robot's frames is the viewpoint (the robot's camera is at
+0.88 m, level, and pointed wherever it happens to walk), the framing and the houses themselves.
+With the full augmentation (mosaics) they did not help (80 %: 11.2 AP50 on 640 test-house frames
+against 11.0); with the light one they do (15.4; curator.stages.pretrain says why).
 """
 
 from __future__ import annotations
@@ -39,21 +45,33 @@ from scipy import ndimage
 from curator.categories import CATEGORIES, CATEGORY_IDS
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.sim.furniture import BUILDERS, Furniture
-from curator.sim.house import House, build_house
+from curator.sim.house import House, add_window, build_house
+from curator.sim.layout import WALL_THICKNESS, Window
 from curator.sim.materials import CATALOG_SEED_RANGE, Material, Palette, Pattern, hsv
 from curator.sim.mesh import Mesh, MeshBuilder, pose
 from curator.sim.scene import Light, Scene
 from curator.sim.topdown import rasterize
 
 CATALOG_STREAM = 0x434154414C  # "CATAL": keeps catalog randomness apart from the houses'
+CATALOG_VERSION = 2
+"""Changes whenever the images catalog_samples renders change (2: windows, doorways, ceilings in the
+lifestyle shots). Model cards record it, so a fine-tune that replays pre-training images knows
+whether it renders the same ones."""
 SPLITS = {"train": 1, "val": 2, "test": 3}
 HFOV_DEG = 79.0
 _MAP_CELL = 0.05
 _MAP_HALF = 6.0  # backdrop map covers [-6, 6] m around the objects
 _BATCH = 16
-DISTRACTORS = ("table", "coffee_table", "cabinet", "bookshelf", "lamp", "stool", "bench", "desk", "clutter", "sink", "wardrobe", "picture", "rug", "counter")
+DISTRACTORS = ("table", "coffee_table", "cabinet", "bookshelf", "lamp", "stool", "bench", "desk", "clutter", "sink", "wardrobe", "picture", "rug", "counter",
+               "bathtub", "fridge")
 """Non-target pieces a lifestyle shot may show (they render as background)."""
-_AGAINST_WALL = {"cabinet", "bookshelf", "wardrobe", "counter", "sink", "desk"}
+_AGAINST_WALL = {"cabinet", "bookshelf", "wardrobe", "counter", "sink", "desk", "bathtub", "fridge"}
+WINDOW_SHARE = 0.6
+"""Share of lifestyle shots whose room corner has a window (glowing glass in a frame, as in the
+houses): a catalog without windows taught the detector that a bright framed panel is a TV."""
+DOORWAY_SHARE = 0.4
+"""Share of lifestyle shots whose back wall has a door opening onto another room, as most house
+views have: the opening's edges and the room behind are background too."""
 PHOTOS_PER_HOME = 8
 """Consecutive home photos taken in one catalog home (building a home takes ~0.15 s)."""
 
@@ -163,29 +181,72 @@ def _shade_map(objects: Mesh) -> tuple[np.ndarray, tuple[float, float]]:
     return np.clip(ndimage.gaussian_filter(foot.astype(np.float32), 2.5) * 1.2, 0, 1).astype(np.float32), origin
 
 
-def _room_corner(rng: np.random.Generator, pal: Palette, back: float, side: float) -> Mesh:
-    """Floor, a back wall at x = ``back`` facing +x and a side wall at y = ``side`` facing the middle."""
+def _room_corner(rng: np.random.Generator, pal: Palette, back: float, side: float) -> tuple[Mesh, float]:
+    """Floor, ceiling, a back wall at x = ``back`` facing +x (maybe with a doorway), a side wall at
+    y = ``side`` facing the middle (maybe with a window); returns the mesh and the ceiling height."""
     b = MeshBuilder()
     s, top = 4 * _MAP_HALF, float(rng.uniform(2.4, 2.8))
     kind = str(rng.choice(["living", "bedroom", "bathroom", "kitchen"]))
     b.quad(np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]]), pal.floor(kind))
-    b.quad(np.array([[back, -s, 0], [back, s, 0], [back, s, top], [back, -s, top]]), pal.wall())
+    ceiling = Material(hsv(0.1, float(rng.uniform(0, 0.05)), float(rng.uniform(0.85, 0.97))), (0, 0, 0), Pattern.PLAIN, 1.0, pal._seed(), 0.0)
+    b.quad(np.array([[-s, -s, top], [-s, s, top], [s, s, top], [s, -s, top]]), ceiling)  # faces down, as in the houses
+    back_wall = pal.wall()
     rng.random()  # a draw once meant to repeat the back wall's paint; kept so catalogs stay reproducible
+    door = _doorway(b, rng, pal, back, side, top, back_wall) if rng.random() < DOORWAY_SHARE else None
+    if door is None:
+        b.quad(np.array([[back, -s, 0], [back, s, 0], [back, s, top], [back, -s, top]]), back_wall)
     side_wall = pal.wall()
     if side < 0:
         b.quad(np.array([[s, side, 0], [back, side, 0], [back, side, top], [s, side, top]]), side_wall)
     else:
         b.quad(np.array([[back, side, 0], [s, side, 0], [s, side, top], [back, side, top]]), side_wall)
-    return b.build(0)
+    if rng.random() < WINDOW_SHARE:
+        add_window(b, _corner_window(rng, back, side, top, door), pal.wood("painted") if rng.random() < 0.5 else pal.wood(),
+                   pal.emissive(hsv(float(rng.uniform(0.55, 0.62)), float(rng.uniform(0.05, 0.3)), float(rng.uniform(0.85, 1.0)))),
+                   bool(rng.random() < 0.5))
+    return b.build(0), top
 
 
-def _room_lights(rng: np.random.Generator, center: np.ndarray) -> tuple[tuple[float, float, float], list[Light]]:
-    """One or two ceiling lights and a dimmer ambient, like the houses' rooms."""
+def _doorway(b: MeshBuilder, rng: np.random.Generator, pal: Palette, back: float, side: float, top: float,
+             wall: Material) -> tuple[float, float]:
+    """The back wall with a door opening (0.8-1.1 m wide, 2.0-2.15 m high) onto another room: the
+    wall around the opening, its jambs, and that room's far wall 1.5-4 m behind. Returns the
+    opening's (y0, y1)."""
+    s = 4 * _MAP_HALF
+    width, height = float(rng.uniform(0.8, 1.1)), min(top - 0.1, float(rng.uniform(2.0, 2.15)))
+    y0 = float(rng.uniform(-abs(side) + 0.2, max(-abs(side) + 0.2, abs(side) - width - 0.2)))
+    y1, d = y0 + width, WALL_THICKNESS
+    for ya, yb, za in ((-s, y0, 0.0), (y1, s, 0.0), (y0, y1, height)):  # left, right, lintel; all face +x
+        b.quad(np.array([[back, ya, za], [back, yb, za], [back, yb, top], [back, ya, top]]), wall)
+    b.quad(np.array([[back, y0, 0], [back - d, y0, 0], [back - d, y0, height], [back, y0, height]]), wall)  # jambs
+    b.quad(np.array([[back - d, y1, 0], [back, y1, 0], [back, y1, height], [back - d, y1, height]]), wall)
+    far = back - d - float(rng.uniform(1.5, 4.0))
+    b.quad(np.array([[far, -s, 0], [far, s, 0], [far, s, top], [far, -s, top]]), pal.wall())
+    return y0, y1
+
+
+def _corner_window(rng: np.random.Generator, back: float, side: float, top: float,
+                   door: tuple[float, float] | None = None) -> Window:
+    """A window 0.6-1.6 m wide on the back wall (x = ``back``) or the side wall (y = ``side``);
+    on the side wall when the back wall has a doorway."""
+    width, z0 = float(rng.uniform(0.6, 1.6)), float(rng.uniform(0.5, 1.0))
+    z1 = min(top - 0.15, z0 + float(rng.uniform(0.8, 1.5)))
+    half_wall = WALL_THICKNESS / 2
+    if door is None and rng.random() < 0.6:  # back wall: along y, its face at x = back
+        mid = float(rng.uniform(-abs(side) + width / 2 + 0.2, abs(side) - width / 2 - 0.2))
+        return Window("x", back - half_wall, mid - width / 2, mid + width / 2, z0, z1, 1, 0)
+    mid = float(rng.uniform(back + width / 2 + 0.2, back + 3.0))  # side wall: along x, its face at y = side
+    sign = 1 if side > 0 else -1
+    return Window("y", side + sign * half_wall, mid - width / 2, mid + width / 2, z0, z1, -sign, 0)
+
+
+def _room_lights(rng: np.random.Generator, center: np.ndarray, ceiling: float) -> tuple[tuple[float, float, float], list[Light]]:
+    """One or two ceiling lights (just below ``ceiling``) and a dimmer ambient, like the houses' rooms."""
     warm = float(rng.uniform(0, 1))
     tint = np.array([1.0, 0.8, 0.6]) * warm + np.array([0.9, 0.94, 1.0]) * (1 - warm)
     level = float(rng.uniform(0.6, 1.4))
     lights = [
-        Light((float(center[0] + rng.uniform(-1, 1.5)), float(center[1] + rng.uniform(-1.5, 1.5)), float(rng.uniform(2.2, 2.6))),
+        Light((float(center[0] + rng.uniform(-1, 1.5)), float(center[1] + rng.uniform(-1.5, 1.5)), min(float(rng.uniform(2.2, 2.6)), ceiling - 0.15)),
               tuple(tint * level * 1.6), float(rng.uniform(1.8, 3.2)))
         for _ in range(int(rng.integers(1, 3)))
     ]
@@ -258,9 +319,10 @@ def _context_scene(rng: np.random.Generator, pal: Palette, key: str, aspect: flo
     cam[1] = float(np.clip(cam[1], -abs(side) + 0.3, abs(side) - 0.3))
     cam[0] = max(cam[0], float(objects.bounds()[1][0]) + 0.4)
     T = _look_at(cam, center)
-    mesh = Mesh.concat([objects, _room_corner(rng, pal, back, side)])
+    room, ceiling = _room_corner(rng, pal, back, side)
+    mesh = Mesh.concat([objects, room])
     shade, origin = _shade_map(objects)
-    ambient, lights = _room_lights(rng, center)
+    ambient, lights = _room_lights(rng, center, ceiling)
     scene = Scene(key, mesh, np.zeros(shade.shape, np.float32), shade, origin, _MAP_CELL, [ambient], [lights], float(rng.uniform(0.85, 1.25)))
     return scene, T, categories
 

@@ -222,7 +222,7 @@ def _structure_meshes(plan: FloorPlan, pal: Palette, lights: list[list[Light]]) 
                 b.box((length, 0.012, 0.08), (mid, so, 0.04), skirting, skip_bottom=True)
     frame = Material(hsv(0, 0, float(r.uniform(0.7, 0.95))), (0, 0, 0), Pattern.PLAIN, 1.0, pal._seed(), 0.3)
     for w in plan.windows:
-        _window(builders[w.room], w, frame, pal.emissive(hsv(float(r.uniform(0.55, 0.62)), float(r.uniform(0.05, 0.3)), float(r.uniform(0.85, 1.0)))), bool(r.random() < 0.5))
+        add_window(builders[w.room], w, frame, pal.emissive(hsv(float(r.uniform(0.55, 0.62)), float(r.uniform(0.05, 0.3)), float(r.uniform(0.85, 1.0)))), bool(r.random() < 0.5))
     lamp_m = pal.emissive((1.0, 0.95, 0.85))
     for b, room_lights in zip(builders, lights):
         for light in room_lights:
@@ -236,7 +236,7 @@ def _structure_meshes(plan: FloorPlan, pal: Palette, lights: list[list[Light]]) 
     return [b.build(0) for b in builders]
 
 
-def _window(b: MeshBuilder, w: Window, frame: Material, glass: Material, transom: bool) -> None:
+def add_window(b: MeshBuilder, w: Window, frame: Material, glass: Material, transom: bool) -> None:
     """Glowing glass on the wall face, a frame around it, a mullion (and maybe a transom)."""
     t = WALL_THICKNESS
 
