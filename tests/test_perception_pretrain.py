@@ -46,3 +46,20 @@ def test_pretrain_writes_model_and_card_and_resumes(tmp_path, monkeypatch):
     results = run_pipeline(_spec(), tmp_path / "killed")
     assert results[0].status == "resumed"
     assert load_detector(tmp_path / "killed" / "work" / "pretrain").model_id == clean_id
+
+
+def test_augmentation_levels_and_the_older_boolean_form():
+    from pydantic import ValidationError
+
+    from curator.perception.train import AugmentConfig, augment_config
+    from curator.stages.pretrain import PretrainParams
+
+    assert PretrainParams().augment == "light" and PretrainParams().homes == 0.8
+    assert PretrainParams(augment=True).augment == "full" and PretrainParams(augment=False).augment == "off"
+    with pytest.raises(ValidationError, match="augment"):
+        PretrainParams(augment="heavy")
+    light, full = augment_config("light"), augment_config("full")
+    assert full == AugmentConfig() and light.mosaic == 0 and light.erase == 0 and light.flip and light.brightness > 0
+    assert not augment_config("off").enabled
+    with pytest.raises(ValueError, match="known: light, full, off"):
+        augment_config("heavy")

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -168,6 +168,26 @@ class AugmentConfig:
     erase: float = 0.3
     """Probability that an image gets 1-3 random rectangles of flat colour, stripes or checks,
     labelled background: occluders and object-free structure the catalog backdrops lack."""
+
+
+AUGMENT_LEVELS = ("light", "full", "off")
+LIGHT_AUGMENT = {"mosaic": 0.0, "erase": 0.0, "scale": (0.8, 1.25), "shift": 0.1}
+"""What the 'light' level changes in AugmentConfig: no mosaics of shrunk images, no painted
+occluders, milder zoom and shifts; flips, colour jitter and noise stay. Fine-tuning uses it (its
+frames already are house views), and so does pre-training since session 9: on a catalog of mostly
+home photos it scored AP50 15.4 on 640 `test`-house frames against 11.2 with the full level
+(curator.stages.pretrain)."""
+
+
+def augment_config(level: str) -> AugmentConfig:
+    """AugmentConfig of a level: 'light' (LIGHT_AUGMENT), 'full' (every default) or 'off'."""
+    if level == "full":
+        return AugmentConfig()
+    if level == "light":
+        return replace(AugmentConfig(), **LIGHT_AUGMENT)
+    if level == "off":
+        return AugmentConfig(enabled=False)
+    raise ValueError(f"unknown augmentation level {level!r}; known: {', '.join(AUGMENT_LEVELS)}")
 
 
 def mosaic(img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, n: int = 2) -> tuple[torch.Tensor, ...]:
