@@ -14,9 +14,11 @@ from curator.perception.builtin import BuiltinDetector
 from curator.perception.model import DenseDetectorNet
 from curator.pipeline.runner import StageFailed
 from curator.pipeline.testing import read_table
+from curator.sim.catalog import CATALOG_VERSION
 from curator.training.finetune import EpochRecord, FinetuneConfig, History, holdout_split
 
-PARAMS = {"epochs": 25, "batch_size": 4, "lr": 3e-3, "warmup_steps": 2, "holdout_fraction": 0.2, "patience": 6}
+PARAMS = {"epochs": 25, "batch_size": 4, "lr": 3e-3, "warmup_steps": 2, "holdout_fraction": 0.2, "patience": 6,
+          "replay": 0.0}  # the synthetic start model has no catalog to replay (tested below)
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +115,43 @@ def test_finetune_needs_labels_and_a_model(world, tmp_path):
         run_stage_fn(tmp_path, "ft", "finetune", {}, [pre, coll, empty])
     with pytest.raises(StageFailed, match="needs a starting model"):
         run_stage_fn(tmp_path, "ft2", "finetune", {}, [coll, empty])
+
+
+CATALOG_CARD = {"source": "curator.sim.catalog", "catalog_version": CATALOG_VERSION, "split": "train", "images": 40,
+                "seed": 3, "lifestyle_share": 0.5, "home_photo_share": 0.0}
+
+
+def test_replay_mixes_the_models_own_pretraining_images_into_every_epoch(world):
+    tmp, collect, train_labels, _, _ = world
+    torch.manual_seed(0)
+    BuiltinDetector(DenseDetectorNet()).save(tmp / "pretrain_catalog", training_data=CATALOG_CARD)
+    pre = write_stage(tmp, "pretrain_catalog", "pretrain", {})
+    params = {"epochs": 2, "batch_size": 4, "warmup_steps": 1, "replay": 0.5}
+    summary, tuned = run_stage_fn(tmp, "ft_replay", "finetune", params, [pre, collect, train_labels])
+    assert summary["train_frames"] == 15 and summary["replay_images"] == 15 and summary["replay_same_images"]
+    assert summary["steps"] == 2 * (30 // 4)  # labeled frames + as many catalog images, every epoch
+    card = json.loads((tmp / "ft_replay" / "model_card.json").read_text())
+    assert card["pretraining_data"] == CATALOG_CARD and card["training"]["replay"] == 0.5
+    # a fine-tune of the fine-tuned model still knows what to replay
+    again, _ = run_stage_fn(tmp, "ft_replay2", "finetune", {**params, "replay": 0.75}, [tuned, collect, train_labels])
+    assert again["replay_images"] == 40  # 45 wanted, capped at the 40 images pre-training had
+
+
+def test_replayed_images_are_the_pretraining_images():
+    from curator.sim.catalog import catalog_samples
+    from curator.training.finetune import pretraining_data, replay_count, replay_set
+
+    replayed = replay_set(CATALOG_CARD, 5, width=64, height=48)
+    originals = list(catalog_samples(8, 3, width=64, height=48, split="train"))[:5]
+    assert (replayed.images == [s.rgb for s in originals]).all()
+    assert replayed.semantic.max() > 0  # targets, not just background
+    assert pretraining_data({"training_data": {"labels_sources": ["simulator"]}}) is None
+    assert pretraining_data({"training_data": {}, "pretraining_data": CATALOG_CARD}) == CATALOG_CARD
+    assert [replay_count(150, s, 2000) for s in (0.0, 0.25, 0.5)] == [0, 50, 150]
+    assert replay_count(0, 0.5, 2000) == 0 and replay_count(150, 0.9, 100) == 100
+
+
+def test_replay_without_catalog_pretraining_is_a_clear_error(world):
+    tmp, collect, train_labels, _, pretrain = world  # the fixture's model card names no training data
+    with pytest.raises(StageFailed, match="names none from curator's catalog.*set replay: 0"):
+        run_stage_fn(tmp, "ft_noreplay", "finetune", {"epochs": 1, "replay": 0.5}, [pretrain, collect, train_labels])

@@ -100,7 +100,8 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
             models[name] = (inp.name, inp.dir)
             s = inp.manifest.summary
             if inp.manifest.type == "finetune" and "labeled_frames" in s:
-                notes[name] = f"fine-tuned on {s['labeled_frames']} labeled frames ({s.get('objects', '?')} objects), " \
+                replayed = f" + {s['replay_images']} replayed pre-training images" if s.get("replay_images") else ""
+                notes[name] = f"fine-tuned on {s['labeled_frames']} labeled frames ({s.get('objects', '?')} objects){replayed}, " \
                               f"{s.get('steps', '?')} steps, kept epoch {s.get('kept_epoch', '?')}"
     for key, path in params.checkpoints.items():
         models[params.names.get(key, key)] = (key, path)

@@ -4,7 +4,8 @@ Inputs: the starting model (an input stage of type ``pretrain`` or ``finetune``,
 ``checkpoint`` param), a ``labels`` table (label or import stage) and the ``frames`` table those
 labels refer to (collect or a robot-log source). The work is curator.training.finetune on top of
 curator.perception.train: fixed learning rate, seeded data order and augmentation, all
-``epochs`` by default; optionally the tail of each episode's labeled frames held out for early
+``epochs`` by default, the labeled frames mixed with as many of the model's own pre-training
+images (``replay``); optionally the tail of each episode's labeled frames held out for early
 stopping, the best epoch kept.
 
 Stage folder (a model folder like pretrain's, so detect / evaluate / another finetune load it)::
@@ -45,6 +46,13 @@ class FinetuneParams(StageParams):
     )
     patience: int = Field(8, ge=1, description="Stop after this many epochs without a better held-out loss.")
     boundary_radius: int = Field(1, ge=1, le=4, description="Half-width (px) of the seam targets between touching objects.")
+    replay: float = Field(
+        0.5, ge=0, le=0.9,
+        description="Share of the training set made of the starting model's own pre-training images (catalog images "
+                    "rendered again from its model card), so that fine-tuning on a few hundred frames does not forget the "
+                    "categories they lack; 0.5 doubles the steps per epoch. Needs a model pre-trained by curator's "
+                    "pretrain stage (0 for others). See curator.training.finetune for the measurement.",
+    )
 
 
 def _model_path(ctx: StageContext, params: FinetuneParams):
@@ -58,6 +66,25 @@ def _model_path(ctx: StageContext, params: FinetuneParams):
     return source.dir
 
 
+def _replay(ctx: StageContext, params: FinetuneParams, pretraining: dict | None, train):
+    """The pre-training images to mix into ``train`` (None when ``replay`` is 0)."""
+    from curator.training.finetune import replay_count, replay_set
+
+    if params.replay <= 0:
+        return None
+    if pretraining is None:
+        raise StageInputError(
+            f"stage {ctx.stage_name!r}: params.replay={params.replay} needs the starting model's pre-training images, "
+            "but its model card names none from curator's catalog (a model not pre-trained by curator's pretrain stage); "
+            "set replay: 0"
+        )
+    count = replay_count(len(train), params.replay, int(pretraining.get("images", 0)))
+    if count == 0:
+        return None
+    height, width = train.images.shape[1:3]
+    return replay_set(pretraining, count, width, height, params.boundary_radius)
+
+
 @stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="2", needs=("frames", "labels"))
 def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     """Fine-tune the detector on labeled frames (fixed lr, seeded, held-out early stopping, resumable)."""
@@ -65,7 +92,10 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
 
     from curator.perception.builtin import BuiltinDetector
     from curator.perception.loading import load_detector
-    from curator.training.finetune import FinetuneConfig, FinetuneRun, holdout_split, labeled_set, plot_loss_curve, subset
+    from curator.sim.catalog import CATALOG_VERSION
+    from curator.training.finetune import (
+        FinetuneConfig, FinetuneRun, concat, holdout_split, labeled_set, plot_loss_curve, pretraining_data, subset,
+    )
 
     start = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision)
     if not isinstance(start, BuiltinDetector):
@@ -80,6 +110,10 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     train_idx, hold_idx = holdout_split(labeled.keys, params.holdout_fraction)
     train = subset(labeled.data, train_idx)
     holdout = subset(labeled.data, hold_idx) if len(hold_idx) else None
+    pretraining = pretraining_data(start.card)
+    replayed = _replay(ctx, params, pretraining, train)
+    if replayed is not None:
+        train = concat(train, replayed)
 
     torch.manual_seed(ctx.seed)
     config = FinetuneConfig(
@@ -108,9 +142,12 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     plot_loss_curve(rows, ctx.stage_dir / "loss_curve.png", f"{ctx.stage_name}: {len(train)} labeled frames",
                     best.epoch if best else None)
     epochs_run = len(run.history.epochs)
+    replay_images = 0 if replayed is None else len(replayed)
     detector = BuiltinDetector(net, start.postprocess, device=ctx.device, precision=ctx.precision)
     metrics = {
-        "train_frames": len(train),
+        "train_frames": len(train) - replay_images,
+        "replay_images": replay_images,
+        "replay_same_images": replay_images > 0 and pretraining.get("catalog_version", 1) == CATALOG_VERSION,
         "holdout_frames": 0 if holdout is None else len(holdout),
         "objects": labeled.objects,
         "epochs_run": epochs_run,
@@ -127,6 +164,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
                        "inputs": sorted(ctx.inputs)},
         training={**params.model_dump(), "schedule": "constant", "optimizer": "AdamW", "precision": ctx.precision},
         parent_model_id=parent_id,
+        pretraining_data=pretraining,
         seed=ctx.seed,
         metrics=metrics,
     )

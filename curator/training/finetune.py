@@ -21,6 +21,17 @@ all 60 epochs 6.18; earlier selection: 1.71 vs 5.18). The pixel loss on a tail o
 trajectories measures how well near-duplicate frames are memorised, not how well objects are
 found elsewhere. Early stopping stays available for labeled sets large enough to spare frames.
 
+Why replay (``replay_set``, the stage's ``replay`` param, default 0.5: as many catalog images as
+labeled frames): the labeled frames of a few houses hold few objects of some categories (the
+demo's 150 frames: 7 couches, 31 TVs against 80 plants), and 60 epochs on them alone make the
+model forget what pre-training taught it about the rest. On 640 frames at random poses in 8
+`test` houses the demo's pre-trained model scores AP50 10.5; fine-tuned on its 150 frames alone
+6.4 (couch 12.1 -> 7.3, TV 19.8 -> 2.0), fine-tuned on them plus 150 of its catalog images 10.6
+(TV 9.7, plants 14.9 -> 24.5, chairs 0.7 -> 4.4). On the demo's own 300 evaluation frames, which
+hold few TVs and couches, the gain shrinks from 5.8 -> 8.6 to 5.8 -> 7.5 (one seed each; the
+same frames fine-tuned with other seeds without replay scored 6.8-7.6 there). Replay is the
+usual remedy for this forgetting; it doubles the steps per epoch.
+
 Why a fixed 1e-3 (AdamW) for the built-in model: it is a third of the pre-training peak
 (3e-3, curator.stages.pretrain), high enough to adapt in the few hundred steps a CPU budget
 allows, low enough not to wreck the pre-trained features on a hundred frames (3e-4 gave 5.50
@@ -44,7 +55,7 @@ import torch
 from curator.labeling.frames import FrameKey, iter_frames, key_of
 from curator.perception.model import DenseDetectorNet
 from curator.perception.rle import rle_to_mask
-from curator.perception.train import AugmentConfig, TrainConfig, Trainer, TrainingSet, evaluate_loss
+from curator.perception.train import AugmentConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
 from curator.store.codecs import decode_rgb
 from curator.store.schemas import TableSchema, register_table
 from curator.store.tables import TableReader
@@ -132,6 +143,56 @@ def subset(data: TrainingSet, idx: np.ndarray) -> TrainingSet:
     return TrainingSet(data.images[idx], data.semantic[idx], data.boundary[idx])
 
 
+def concat(first: TrainingSet, second: TrainingSet) -> TrainingSet:
+    """One TrainingSet holding both sets' images (same image size)."""
+    if first.images.shape[1:] != second.images.shape[1:]:
+        raise ValueError(f"cannot mix images of shape {first.images.shape[1:3]} and {second.images.shape[1:3]}")
+    return TrainingSet(*(np.concatenate([a, b]) for a, b in
+                         ((first.images, second.images), (first.semantic, second.semantic), (first.boundary, second.boundary))))
+
+
+# -- replay of pre-training images -------------------------------------------------------------
+
+CATALOG_SOURCE = "curator.sim.catalog"
+
+
+def pretraining_data(card: Mapping[str, Any]) -> dict | None:
+    """What a built-in model was pre-trained on, from its model card; None when it is not catalog images.
+
+    A pretrain card names its catalog images in ``training_data``; a fine-tuned model's card keeps
+    its ancestor's as ``pretraining_data`` (its own ``training_data`` is the labeled frames).
+    """
+    for key in ("pretraining_data", "training_data"):
+        data = card.get(key)
+        if isinstance(data, Mapping) and data.get("source") == CATALOG_SOURCE:
+            return dict(data)
+    return None
+
+
+def replay_count(labeled_frames: int, share: float, available: int) -> int:
+    """Pre-training images to mix in so that they are ``share`` of the training set (at most ``available``)."""
+    if share <= 0 or labeled_frames == 0:
+        return 0
+    return min(available, round(labeled_frames * share / (1.0 - share)))
+
+
+def replay_set(pretraining: Mapping[str, Any], count: int, width: int, height: int, boundary_radius: int = 1) -> TrainingSet:
+    """The first ``count`` catalog images a model was pre-trained on, rendered again at ``width`` x ``height``.
+
+    Catalog images are fixed by (seed, split, index), so these are the very images pre-training
+    saw (the first ``count`` of them) as long as the catalog's code is the one the model card
+    names (``catalog_version``, curator.sim.catalog.CATALOG_VERSION); a model pre-trained on an
+    older catalog gets the current catalog's images of the same mix, still source-domain photos.
+    """
+    from curator.sim.catalog import catalog_samples
+
+    samples = catalog_samples(
+        count, int(pretraining["seed"]), width=width, height=height, split=str(pretraining.get("split", "train")),
+        context=float(pretraining.get("lifestyle_share", 0.5)), homes=float(pretraining.get("home_photo_share", 0.0)),
+    )
+    return TrainingSet.from_samples(samples, boundary_radius=boundary_radius)
+
+
 # -- the run -----------------------------------------------------------------------------------
 
 
@@ -162,16 +223,11 @@ class FinetuneConfig:
         )
 
 
-FINETUNE_AUGMENT = {"mosaic": 0.0, "erase": 0.0, "scale": (0.8, 1.25), "shift": 0.1}
-"""Pre-training's augmentation minus what imitates house views (mosaics of shrunk images,
-painted occluders) and with milder zoom: fine-tuning frames already are house views, and their
-objects are small enough."""
-
-
 def finetune_augmentation(enabled: bool = True) -> AugmentConfig:
-    """AugmentConfig for fine-tuning: flips, mild zoom and shifts, colour jitter, noise."""
-    known = {f.name for f in fields(AugmentConfig)}
-    return replace(AugmentConfig(enabled=enabled), **{k: v for k, v in FINETUNE_AUGMENT.items() if k in known})
+    """AugmentConfig for fine-tuning: the 'light' level (flips, mild zoom and shifts, colour jitter,
+    noise; no mosaics of shrunk images or painted occluders: fine-tuning frames already are house
+    views, and their objects are small enough)."""
+    return augment_config("light" if enabled else "off")
 
 
 @dataclass
