@@ -4,8 +4,11 @@ time of the ``pretrain`` stage from nothing (catalog rendering + training + held
 and the pre-trained model's AP50 on held-out catalog images vs frames of `test` houses.
 
 Full mode runs the pretrain stage with its default params (the <= 15 minute target on two CPU
-cores); quick mode a short one (200 images, 1 epoch). Frames/s are measured with the model that
-run produced, on rendered house frames, so post-processing sees realistic instance maps.
+cores) and scores it on 640 frames at random poses in the first 8 `test` houses (80 each, the
+set the README's detector figures use; until session 9 it was 240 frames of 6 houses, on which
+the session-9 default scored 14.0 against 15.4-15.5 on the 640); quick mode a short one (200
+images, 1 epoch) on 60 frames. Frames/s are measured with the model that run produced, on
+rendered house frames, so post-processing sees realistic instance maps.
 
 ``precision`` is what settings' ``auto`` chose on this machine (curator.device: bf16 autocast on
 CUDA and AMX CPUs, else fp32). Frames/s and training ms per image are also measured in fp32 in the
@@ -115,7 +118,7 @@ def run(quick: bool = False, keep_model: str | None = None) -> dict:
     from curator.perception.train import TrainingSet
 
     precision = resolve_precision("auto", "cpu")
-    houses = _house_frames(3 if quick else 6, 20 if quick else 40)
+    houses = _house_frames(3 if quick else 8, 20 if quick else 80)  # full: the README's 640 frames of 8 test houses
     frames = np.stack([f.rgb for f in houses[:64]])
     fps1, cpu1 = _fps(detector, frames, 1)
     fps32, cpu32 = _fps(detector, frames, 32)
