@@ -12,8 +12,9 @@ on 640 frames at random poses in 8 `test` houses): the earlier default (half lif
 product shots, full augmentation with mosaics and painted occluders) scored 10.5; 80 % home
 photos with the full augmentation 11.2 (session 8); 80 % home photos with the light augmentation
 **15.4**. Mosaics shrink objects that home photos already show small and slow learning on them
-(in-domain, session 5: 3.8 with the full level against 9.4 without, after 8 epochs); without the
-home photos the full level was the better one (4.4 against 1.9).
+(in-domain, session 5: 3.8 with the full level against 9.4 without, after 8 epochs). It takes
+both: without the home photos the light level is the worse one (half lifestyle, half product
+shots: 7.6 light against 10.3 full; it fits the catalog far closer, training loss 0.14 vs 0.37).
 
 Stage folder::
 
