@@ -112,6 +112,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     holdout = subset(labeled.data, hold_idx) if len(hold_idx) else None
     pretraining = pretraining_data(start.card)
     replayed = _replay(ctx, params, pretraining, train)
+    train_frames, replay_images = len(train), 0 if replayed is None else len(replayed)
     if replayed is not None:
         train = concat(train, replayed)
 
@@ -139,13 +140,12 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     import pyarrow.parquet as pq
 
     rows = [r for p in sorted(curve.glob("part-*.parquet")) for r in pq.read_table(p).to_pylist()] if curve.exists() else []
-    plot_loss_curve(rows, ctx.stage_dir / "loss_curve.png", f"{ctx.stage_name}: {len(train)} labeled frames",
+    plot_loss_curve(rows, ctx.stage_dir / "loss_curve.png", f"{ctx.stage_name}: {train_frames} labeled frames" + (f" + {replay_images} replayed" if replay_images else ""),
                     best.epoch if best else None)
     epochs_run = len(run.history.epochs)
-    replay_images = 0 if replayed is None else len(replayed)
     detector = BuiltinDetector(net, start.postprocess, device=ctx.device, precision=ctx.precision)
     metrics = {
-        "train_frames": len(train) - replay_images,
+        "train_frames": train_frames,
         "replay_images": replay_images,
         "replay_same_images": replay_images > 0 and pretraining.get("catalog_version", 1) == CATALOG_VERSION,
         "holdout_frames": 0 if holdout is None else len(holdout),
