@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from curator.policy.network import GlobalPolicyNet, NetworkConfig, goal_cells, observation_shapes, policy_observation
+from curator.policy.network import (
+    GlobalPolicyNet,
+    NetworkConfig,
+    goal_block_features,
+    goal_cells,
+    observation_shapes,
+    policy_observation,
+)
 from curator.policy.ppo import PPOConfig, RolloutBuffer, compute_gae, ppo_losses, ppo_update
 
 
@@ -150,9 +157,43 @@ def test_uncertainty_channel_is_the_last_map_plane_and_old_configs_load_without_
     assert policy_observation(zeros, zeros, zeros, torch.tensor([[120.5, 120.5]]), torch.zeros(1, 6, L, L), torch.zeros(1), 60)["maps"].shape[1] == 11
     old = {"map_size": 60, "goal_grid": 15, "channels": [32, 64, 64], "hidden": 128, "egocentric": True, "in_channels": 11}
     assert NetworkConfig.from_dict(old).in_channels == 11
+    assert not NetworkConfig.from_dict(old).goal_inputs  # nor the goal-block inputs of the actor head
     new = NetworkConfig()
     assert NetworkConfig.from_dict(new.to_dict()) == new
     assert GlobalPolicyNet(NetworkConfig.from_dict(old)).encoder[0].in_channels == 11 + 3
+
+
+def test_goal_block_features_are_z_scores_across_the_grid():
+    maps = torch.zeros(2, 1, 8, 8)
+    maps[0, 0, :2, :2] = 0.02  # a faint block still stands out (the spread's floor keeps it below a strong one)
+    maps[1, 0, :2, :2] = 0.5
+    z = goal_block_features(maps, 4)
+    assert z.shape == (2, 2, 4, 4)
+    assert torch.allclose(z.mean(dim=(2, 3)), torch.zeros(2, 2), atol=1e-6)
+    # one block of value v among 15 zeros: mean v / 16, standard deviation v / 4
+    assert float(z[0, 0, 0, 0]) == pytest.approx(0.02 * 15 / 16 / (0.02 / 4 + 0.01), rel=1e-4)  # 1.25
+    assert float(z[1, 0, 0, 0]) == pytest.approx(0.5 * 15 / 16 / (0.5 / 4 + 0.01), rel=1e-4)  # 3.47
+    assert float(z[1, 0, 1, 1]) < 0
+    assert torch.equal(goal_block_features(torch.zeros(1, 3, 8, 8), 4), torch.zeros(1, 6, 4, 4))  # nothing to tell apart
+
+
+def test_goal_inputs_give_each_goal_logit_its_own_blocks_channels():
+    """With the conv features silenced, uncertainty in one goal block moves that goal's logit most."""
+    torch.manual_seed(0)
+    cfg = NetworkConfig(map_size=16, goal_grid=4, channels=(8, 16, 16), hidden=32)
+    net = GlobalPolicyNet(cfg)
+    for layer in net.encoder:
+        if isinstance(layer, torch.nn.Conv2d):
+            torch.nn.init.zeros_(layer.weight)
+            torch.nn.init.zeros_(layer.bias)
+    maps, state = torch.zeros(1, cfg.in_channels, 16, 16), torch.zeros(1, 3)
+    confused = maps.clone()
+    confused[0, -1, 4:8, 8:12] = 0.4  # goal block (1, 2) of the 4 x 4 grid
+    with torch.no_grad():
+        moved = (net(confused, state)[0] - net(maps, state)[0]).abs()[0]
+    assert int(moved.argmax()) == 1 * 4 + 2 and float(moved.max()) > 2 * float(moved.sort().values[-2])
+    plain = GlobalPolicyNet(NetworkConfig(map_size=16, goal_grid=4, channels=(8, 16, 16), hidden=32, goal_inputs=False))
+    assert plain.actor[0].in_channels == 16 + 32 and net.actor[0].in_channels == 16 + 32 + 2 * cfg.in_channels
 
 
 def test_egocentric_inputs_and_goals_are_centred_on_the_agent():

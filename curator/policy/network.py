@@ -29,8 +29,12 @@ Architecture: three 3x3 conv layers (two 2x max-pools) give a ``goal_grid``-size
 a global vector (mean- and max-pooled features + state -> MLP) feeds the critic and is
 broadcast back to every cell, where a 1x1 conv head gives that cell's goal logit. The actor is
 thus (nearly) translation-equivariant — "go to the frontier next to me" is one local pattern,
-wherever the agent stands — which is what lets it learn from a few hundred global steps. The
-last actor layer starts near zero, so the untrained policy is the uniform random-goal baseline.
+wherever the agent stands — which is what lets it learn from a few hundred global steps. With
+``goal_inputs`` the head also reads each goal block's own input channels (their mean and max
+over the block, standardised across the blocks), so "this block holds uncertain objects next to
+unexplored space" is a few weights away instead of something the conv features must first learn
+to carry. The last actor layer starts near zero, so
+the untrained policy is the uniform random-goal baseline.
 """
 
 from __future__ import annotations
@@ -67,6 +71,9 @@ class NetworkConfig:
     """Centre the input maps (and the goal grid) on the agent instead of the episode's start."""
     uncertainty_channel: bool = True
     """Add the map's per-column uncertainty u as an input channel (see the module docstring)."""
+    goal_inputs: bool = True
+    """Feed each goal block's own input channels (mean and max over the block, standardised across
+    the blocks: :func:`goal_block_features`) to the actor head."""
 
     @property
     def in_channels(self) -> int:
@@ -88,6 +95,7 @@ class NetworkConfig:
         in_channels = d.pop("in_channels", None)
         if "uncertainty_channel" not in d and in_channels is not None:
             d["uncertainty_channel"] = int(in_channels) > NUM_MAP_CHANNELS
+        d.setdefault("goal_inputs", False)  # files written before the option had no such input
         return cls(**d)
 
 
@@ -112,7 +120,8 @@ class GlobalPolicyNet(nn.Module):
             _init(nn.Conv2d(c2, c3, 3, padding=1), g), relu,
         )
         self.global_mlp = nn.Sequential(_init(nn.Linear(2 * c3 + STATE_SIZE, config.hidden), g), relu)
-        self.actor = nn.Sequential(_init(nn.Conv2d(c3 + config.hidden, 32, 1), g), relu, _init(nn.Conv2d(32, 1, 1), 0.01))
+        head_in = c3 + config.hidden + (2 * config.in_channels if config.goal_inputs else 0)
+        self.actor = nn.Sequential(_init(nn.Conv2d(head_in, 32, 1), g), relu, _init(nn.Conv2d(32, 1, 1), 0.01))
         self.critic = _init(nn.Linear(config.hidden, 1), 1.0)
 
     def forward(self, maps: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -124,7 +133,10 @@ class GlobalPolicyNet(nn.Module):
             f = F.adaptive_max_pool2d(f, self.config.goal_grid)
         glob = self.global_mlp(torch.cat([f.mean(dim=(2, 3)), f.amax(dim=(2, 3)), state], dim=1))
         g = self.config.goal_grid
-        logits = self.actor(torch.cat([f, glob[:, :, None, None].expand(b, glob.shape[1], g, g)], dim=1)).flatten(1)
+        head = [f, glob[:, :, None, None].expand(b, glob.shape[1], g, g)]
+        if self.config.goal_inputs:
+            head.append(goal_block_features(maps, g))
+        logits = self.actor(torch.cat(head, dim=1)).flatten(1)
         return logits, self.critic(glob).squeeze(1)
 
     def get_action_and_value(
@@ -143,6 +155,26 @@ class GlobalPolicyNet(nn.Module):
             else:
                 action = torch.multinomial(dist.probs, 1, generator=generator).squeeze(1)
         return action, dist.log_prob(action), dist.entropy(), value
+
+
+GOAL_FEATURE_EPS = 0.01
+"""Floor of the spread in :func:`goal_block_features`: blocks that differ by less stay near 0."""
+
+
+def goal_block_features(maps: torch.Tensor, goal_grid: int) -> torch.Tensor:
+    """``(B, 2 * channels, G, G)``: each goal block's mean and max of every input channel, as
+    z-scores across the blocks of the same map.
+
+    Why z-scores: raw block means are tiny for sparse channels (a confused chair fills a few
+    cells of a 3.4 m block, so the block's mean u is ~0.02), and Adam moves a weight by about the
+    learning rate per step, so a logit proportional to that mean needs weights no few hundred
+    updates reach. Standardised across the grid, "this block stands out in u (or in unexplored
+    space)" is a feature of size 1-3 whatever the channel's scale.
+    """
+    blocks = torch.cat([F.adaptive_avg_pool2d(maps, goal_grid), F.adaptive_max_pool2d(maps, goal_grid)], dim=1)
+    mean = blocks.mean(dim=(2, 3), keepdim=True)
+    spread = blocks.std(dim=(2, 3), keepdim=True)
+    return (blocks - mean) / (spread + GOAL_FEATURE_EPS)
 
 
 # ----------------------------------------------------------------------------------- inputs

@@ -76,6 +76,9 @@ class TrainPolicyParams(StageParams):
         True, description="Give the policy the map's per-column uncertainty u (max over height of each voxel's second-largest "
                           "class probability) as an input channel; false: the paper's map channels only.",
     )
+    goal_inputs: bool = Field(
+        True, description="The actor head also reads each goal block's own input channels (mean and max over the block).",
+    )
     use_detector: Literal["auto", "always", "never"] = Field(
         "auto", description="auto: run the detector when the reward needs it (eits*, semantic_curiosity)."
     )
@@ -120,7 +123,8 @@ def _train_config(ctx: StageContext, params: TrainPolicyParams):
             learning_rate=params.learning_rate, clip_coef=params.clip_coef, ent_coef=params.ent_coef, vf_coef=params.vf_coef,
             reward_coef=params.reward_coef, gamma=params.gamma, gae_lambda=params.gae_lambda,
         ),
-        network=NetworkConfig(map_size=4 * params.goal_grid, goal_grid=params.goal_grid, uncertainty_channel=params.uncertainty_channel),  # two 2x pools
+        network=NetworkConfig(map_size=4 * params.goal_grid, goal_grid=params.goal_grid, uncertainty_channel=params.uncertainty_channel,
+                              goal_inputs=params.goal_inputs),  # two 2x pools
         loop=LoopConfig(
             local_steps=params.local_steps, episode_steps=params.episode_steps, map_size_m=params.map_size_m,
             map_height_m=params.map_height_m, voxel_m=params.voxel_m,
