@@ -185,18 +185,23 @@ class ExplorationPreset:
 
     workdir: str = "runs/exploration"
     seeds: tuple[int, ...] = (0, 1, 2)
-    rewards: tuple[str, ...] = ("random", "coverage", "eits")
-    delta: float = 0.28
+    rewards: tuple[str, ...] = ("random", "eits")
+    """Coverage (Active Neural SLAM) is left out to keep the run under an hour on two cores; add
+    "coverage" to compare it too (its learning against random goals is pinned by a test)."""
+    delta: float = 0.2
     """delta of EITS's r_u. The paper's 0.1 fits Mask R-CNN's calibration; with the built-in detector
-    98 % of frames have an object with u > 0.1 (r_u would be 1 at every step). u > 0.28 holds for
-    31 % of the frames of the demo's random-goal walks in `train` houses (1,208 frames, default
-    pre-trained detector): a reward that is on for about a third of the steps. Set on `train`
+    most frames have an object with u > 0.1. u > 0.2 holds for 31 % of the frames of the demo's
+    random-goal walks in `train` houses (1,208 frames, the session-9 pre-trained detector; 0.28
+    did for the earlier one): a reward that is on for about a third of the steps. Set on `train`
     houses only, never from the held-out ones."""
     policy: dict[str, Any] = field(default_factory=lambda: {
-        "env_steps": 30000, "learning_rate": 0.001, "scenes": 8, "num_envs": 4, "width": 128, "height": 128,
-        "episode_steps": 250})
+        "env_steps": 60000, "learning_rate": 0.001, "gamma": 0.5, "scenes": 8, "num_envs": 8, "width": 128, "height": 128,
+        "episode_steps": 250, "goal_grid": 7})
+    """7 x 7 goals 3.4 m apart (the default 15 x 15 grid leaves most goals outside the house and a
+    near-uniform policy rarely tries an informative one); gamma 0.5 per global step instead of the
+    paper's 0.99: at 24 PPO updates the returns of later, random goals drown a goal's own effect."""
     collect: dict[str, Any] = field(default_factory=lambda: {
-        "scene_set": "test", "scenes": 6, "episodes_per_scene": 1, "steps": 150})
+        "scene_set": "test", "scenes": 6, "episodes_per_scene": 3, "steps": 150})
     thresholds: tuple[float, ...] = (0.1, 0.2, 0.25, 0.28, 0.3)
 
 
@@ -238,7 +243,7 @@ def render_exploration(preset: ExplorationPreset = EXPLORATION) -> str:
         "# does the EITS policy gather more high-uncertainty frames than random long-term goals? Edit the\n"
         "# preset there, not this file. Two CPU cores, about 45 minutes.\n#\n"
         "#   curator run pipelines/exploration.yaml\n#\n"
-        "# Per seed, Random (random long-term goals, no training), Coverage and EITS policies are trained on\n"
+        f"# Per seed, the policies ({', '.join(EXPLORATION_NAMES[r] for r in preset.rewards)}; Random: random long-term goals, no training) are trained on\n"
         f"# `train` houses ({preset.policy['env_steps']} env steps), then each walks the same held-out `test` houses; every\n"
         "# frame is scored with the same pre-trained detector and the `compare` stage counts, per episode,\n"
         f"# the frames where some object has u > delta (delta = {', '.join(f'{t:g}' for t in preset.thresholds)}).\n"

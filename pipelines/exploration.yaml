@@ -4,11 +4,11 @@
 #
 #   curator run pipelines/exploration.yaml
 #
-# Per seed, Random (random long-term goals, no training), Coverage and EITS policies are trained on
-# `train` houses (30000 env steps), then each walks the same held-out `test` houses; every
+# Per seed, the policies (Random, EITS; Random: random long-term goals, no training) are trained on
+# `train` houses (60000 env steps), then each walks the same held-out `test` houses; every
 # frame is scored with the same pre-trained detector and the `compare` stage counts, per episode,
 # the frames where some object has u > delta (delta = 0.1, 0.2, 0.25, 0.28, 0.3).
-# EITS's reward uses delta = 0.28 (see ExplorationPreset.delta for why not the paper's 0.1).
+# EITS's reward uses delta = 0.2 (see ExplorationPreset.delta for why not the paper's 0.1).
 # The `audit` stage says where the uncertain detections of the random-goal walks lie (targets,
 # other furniture, walls and floors).
 workdir: runs/exploration
@@ -25,13 +25,15 @@ stages:
 - name: policy_random_s0
   type: train_policy
   params:
-    env_steps: 30000
+    env_steps: 60000
     learning_rate: 0.001
+    gamma: 0.5
     scenes: 8
-    num_envs: 4
+    num_envs: 8
     width: 128
     height: 128
     episode_steps: 250
+    goal_grid: 7
     reward: random
   inputs:
   - pretrain
@@ -41,7 +43,7 @@ stages:
   params:
     scene_set: test
     scenes: 6
-    episodes_per_scene: 1
+    episodes_per_scene: 3
     steps: 150
     policy: learned
   inputs:
@@ -56,62 +58,25 @@ stages:
 - name: score_random_s0
   type: score
   params:
-    u_threshold: 0.28
+    u_threshold: 0.2
   inputs:
   - collect_random_s0
   - detect_random_s0
   seed: 0
-- name: policy_coverage_s0
-  type: train_policy
-  params:
-    env_steps: 30000
-    learning_rate: 0.001
-    scenes: 8
-    num_envs: 4
-    width: 128
-    height: 128
-    episode_steps: 250
-    reward: coverage
-  inputs:
-  - pretrain
-  seed: 0
-- name: collect_coverage_s0
-  type: collect
-  params:
-    scene_set: test
-    scenes: 6
-    episodes_per_scene: 1
-    steps: 150
-    policy: learned
-  inputs:
-  - policy_coverage_s0
-  seed: 0
-- name: detect_coverage_s0
-  type: detect
-  inputs:
-  - collect_coverage_s0
-  - pretrain
-  seed: 0
-- name: score_coverage_s0
-  type: score
-  params:
-    u_threshold: 0.28
-  inputs:
-  - collect_coverage_s0
-  - detect_coverage_s0
-  seed: 0
 - name: policy_eits_s0
   type: train_policy
   params:
-    env_steps: 30000
+    env_steps: 60000
     learning_rate: 0.001
+    gamma: 0.5
     scenes: 8
-    num_envs: 4
+    num_envs: 8
     width: 128
     height: 128
     episode_steps: 250
+    goal_grid: 7
     reward: eits
-    delta: 0.28
+    delta: 0.2
   inputs:
   - pretrain
   seed: 0
@@ -120,7 +85,7 @@ stages:
   params:
     scene_set: test
     scenes: 6
-    episodes_per_scene: 1
+    episodes_per_scene: 3
     steps: 150
     policy: learned
   inputs:
@@ -135,7 +100,7 @@ stages:
 - name: score_eits_s0
   type: score
   params:
-    u_threshold: 0.28
+    u_threshold: 0.2
   inputs:
   - collect_eits_s0
   - detect_eits_s0
@@ -143,13 +108,15 @@ stages:
 - name: policy_random_s1
   type: train_policy
   params:
-    env_steps: 30000
+    env_steps: 60000
     learning_rate: 0.001
+    gamma: 0.5
     scenes: 8
-    num_envs: 4
+    num_envs: 8
     width: 128
     height: 128
     episode_steps: 250
+    goal_grid: 7
     reward: random
   inputs:
   - pretrain
@@ -159,7 +126,7 @@ stages:
   params:
     scene_set: test
     scenes: 6
-    episodes_per_scene: 1
+    episodes_per_scene: 3
     steps: 150
     policy: learned
   inputs:
@@ -174,62 +141,25 @@ stages:
 - name: score_random_s1
   type: score
   params:
-    u_threshold: 0.28
+    u_threshold: 0.2
   inputs:
   - collect_random_s1
   - detect_random_s1
   seed: 1
-- name: policy_coverage_s1
-  type: train_policy
-  params:
-    env_steps: 30000
-    learning_rate: 0.001
-    scenes: 8
-    num_envs: 4
-    width: 128
-    height: 128
-    episode_steps: 250
-    reward: coverage
-  inputs:
-  - pretrain
-  seed: 1
-- name: collect_coverage_s1
-  type: collect
-  params:
-    scene_set: test
-    scenes: 6
-    episodes_per_scene: 1
-    steps: 150
-    policy: learned
-  inputs:
-  - policy_coverage_s1
-  seed: 1
-- name: detect_coverage_s1
-  type: detect
-  inputs:
-  - collect_coverage_s1
-  - pretrain
-  seed: 1
-- name: score_coverage_s1
-  type: score
-  params:
-    u_threshold: 0.28
-  inputs:
-  - collect_coverage_s1
-  - detect_coverage_s1
-  seed: 1
 - name: policy_eits_s1
   type: train_policy
   params:
-    env_steps: 30000
+    env_steps: 60000
     learning_rate: 0.001
+    gamma: 0.5
     scenes: 8
-    num_envs: 4
+    num_envs: 8
     width: 128
     height: 128
     episode_steps: 250
+    goal_grid: 7
     reward: eits
-    delta: 0.28
+    delta: 0.2
   inputs:
   - pretrain
   seed: 1
@@ -238,7 +168,7 @@ stages:
   params:
     scene_set: test
     scenes: 6
-    episodes_per_scene: 1
+    episodes_per_scene: 3
     steps: 150
     policy: learned
   inputs:
@@ -253,7 +183,7 @@ stages:
 - name: score_eits_s1
   type: score
   params:
-    u_threshold: 0.28
+    u_threshold: 0.2
   inputs:
   - collect_eits_s1
   - detect_eits_s1
@@ -261,13 +191,15 @@ stages:
 - name: policy_random_s2
   type: train_policy
   params:
-    env_steps: 30000
+    env_steps: 60000
     learning_rate: 0.001
+    gamma: 0.5
     scenes: 8
-    num_envs: 4
+    num_envs: 8
     width: 128
     height: 128
     episode_steps: 250
+    goal_grid: 7
     reward: random
   inputs:
   - pretrain
@@ -277,7 +209,7 @@ stages:
   params:
     scene_set: test
     scenes: 6
-    episodes_per_scene: 1
+    episodes_per_scene: 3
     steps: 150
     policy: learned
   inputs:
@@ -292,62 +224,25 @@ stages:
 - name: score_random_s2
   type: score
   params:
-    u_threshold: 0.28
+    u_threshold: 0.2
   inputs:
   - collect_random_s2
   - detect_random_s2
   seed: 2
-- name: policy_coverage_s2
-  type: train_policy
-  params:
-    env_steps: 30000
-    learning_rate: 0.001
-    scenes: 8
-    num_envs: 4
-    width: 128
-    height: 128
-    episode_steps: 250
-    reward: coverage
-  inputs:
-  - pretrain
-  seed: 2
-- name: collect_coverage_s2
-  type: collect
-  params:
-    scene_set: test
-    scenes: 6
-    episodes_per_scene: 1
-    steps: 150
-    policy: learned
-  inputs:
-  - policy_coverage_s2
-  seed: 2
-- name: detect_coverage_s2
-  type: detect
-  inputs:
-  - collect_coverage_s2
-  - pretrain
-  seed: 2
-- name: score_coverage_s2
-  type: score
-  params:
-    u_threshold: 0.28
-  inputs:
-  - collect_coverage_s2
-  - detect_coverage_s2
-  seed: 2
 - name: policy_eits_s2
   type: train_policy
   params:
-    env_steps: 30000
+    env_steps: 60000
     learning_rate: 0.001
+    gamma: 0.5
     scenes: 8
-    num_envs: 4
+    num_envs: 8
     width: 128
     height: 128
     episode_steps: 250
+    goal_grid: 7
     reward: eits
-    delta: 0.28
+    delta: 0.2
   inputs:
   - pretrain
   seed: 2
@@ -356,7 +251,7 @@ stages:
   params:
     scene_set: test
     scenes: 6
-    episodes_per_scene: 1
+    episodes_per_scene: 3
     steps: 150
     policy: learned
   inputs:
@@ -371,7 +266,7 @@ stages:
 - name: score_eits_s2
   type: score
   params:
-    u_threshold: 0.28
+    u_threshold: 0.2
   inputs:
   - collect_eits_s2
   - detect_eits_s2
@@ -385,10 +280,6 @@ stages:
       - score_random_s0
       - score_random_s1
       - score_random_s2
-      Coverage (Active Neural SLAM):
-      - score_coverage_s0
-      - score_coverage_s1
-      - score_coverage_s2
       EITS:
       - score_eits_s0
       - score_eits_s1
@@ -404,9 +295,6 @@ stages:
   - score_random_s0
   - score_random_s1
   - score_random_s2
-  - score_coverage_s0
-  - score_coverage_s1
-  - score_coverage_s2
   - score_eits_s0
   - score_eits_s1
   - score_eits_s2
