@@ -33,8 +33,8 @@ wherever the agent stands — which is what lets it learn from a few hundred glo
 ``goal_inputs`` the head also reads each goal block's own input channels (their mean and max
 over the block, standardised across the blocks), so "this block holds uncertain objects next to
 unexplored space" is a few weights away instead of something the conv features must first learn
-to carry. The last actor layer starts near zero, so
-the untrained policy is the uniform random-goal baseline.
+to carry. The last actor layer starts near zero, so the untrained policy is the uniform
+random-goal baseline.
 """
 
 from __future__ import annotations
@@ -166,7 +166,7 @@ def goal_block_features(maps: torch.Tensor, goal_grid: int) -> torch.Tensor:
     z-scores across the blocks of the same map.
 
     Why z-scores: raw block means are tiny for sparse channels (a confused chair fills a few
-    cells of a 3.4 m block, so the block's mean u is ~0.02), and Adam moves a weight by about the
+    cells of a 3.4 m block, so the block's mean u is a few hundredths), and Adam moves a weight by about the
     learning rate per step, so a logit proportional to that mean needs weights no few hundred
     updates reach. Standardised across the grid, "this block stands out in u (or in unexplored
     space)" is a feature of size 1-3 whatever the channel's scale.
