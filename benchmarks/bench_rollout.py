@@ -44,13 +44,12 @@ PRETRAIN_EPOCHS = 20
 def _briefly_pretrained_weights(images: int, epochs: int) -> tuple[dict[str, torch.Tensor], float]:
     """State dict of the default network after a short catalog pre-training, and its seconds."""
     from curator.perception.model import DenseDetectorNet
-    from curator.perception.train import TrainConfig, fit
-    from curator.stages.pretrain import load_catalog
+    from curator.perception.train import TrainConfig, TrainingSet, fit
 
     t0 = time.perf_counter()
     torch.manual_seed(0)
     net = DenseDetectorNet()
-    data, _ = load_catalog(images, seed=0, width=160, height=120, split="train", boundary_radius=1)
+    data = TrainingSet.from_catalog(images, seed=0, width=160, height=120, split="train", boundary_radius=1)
     fit(net, data, TrainConfig(epochs=epochs, warmup_steps=10))
     return {k: v.detach().clone() for k, v in net.state_dict().items()}, time.perf_counter() - t0
 

@@ -94,6 +94,18 @@ class TrainingSet:
         return cls(np.stack(images), np.stack(semantic), np.stack(boundary))
 
     @classmethod
+    def from_catalog(
+        cls, count: int, seed: int, width: int, height: int, split: str = "train", boundary_radius: int = 1,
+        context: float = 0.5, homes: float = 0.0,
+    ) -> TrainingSet:
+        """``count`` catalog images (curator.sim.catalog.catalog_samples: fixed by seed, split and
+        index), the pre-training data; ``context`` / ``homes`` are the lifestyle / home-photo shares."""
+        from curator.sim.catalog import catalog_samples
+
+        samples = catalog_samples(count, seed, width=width, height=height, split=split, context=context, homes=homes)
+        return cls.from_samples(samples, boundary_radius=boundary_radius)
+
+    @classmethod
     def from_masks(
         cls,
         rgbs: Iterable[np.ndarray],

@@ -84,16 +84,6 @@ class PretrainParams(StageParams):
         return self
 
 
-def load_catalog(count: int, seed: int, width: int, height: int, split: str, boundary_radius: int, context: float = 0.5,
-                 homes: float = 0.0):
-    """Catalog images as a TrainingSet (plus the samples, for evaluation)."""
-    from curator.perception.train import TrainingSet
-    from curator.sim.catalog import catalog_samples
-
-    samples = list(catalog_samples(count, seed, width=width, height=height, split=split, context=context, homes=homes))
-    return TrainingSet.from_samples(samples, boundary_radius=boundary_radius), samples
-
-
 def _save_data(path: Path, data) -> None:
     tmp = path.with_name(".tmp-" + path.name)
     with open(tmp, "wb") as f:
@@ -127,7 +117,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in)."""
     from curator.perception.builtin import BuiltinDetector
     from curator.perception.model import DenseDetectorNet
-    from curator.perception.train import TrainConfig, Trainer, augment_config
+    from curator.perception.train import TrainConfig, Trainer, TrainingSet, augment_config
     from curator.sim.catalog import CATALOG_VERSION
     from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
 
@@ -137,14 +127,14 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
 
     # 1. training images (cached in the folder so a resumed run does not render them again)
     for unit in ctx.pending_units(["catalog"], label="catalog images"):
-        data, _ = load_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
+        data = TrainingSet.from_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
         _save_data(cache, data)
         with ctx.unit(unit):
             pass
     if cache.exists():
         data = _load_data(cache)
     else:  # killed after the image cache was dropped: render again (deterministic)
-        data, _ = load_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
+        data = TrainingSet.from_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
 
     # 2. train, one resumable unit per epoch
     torch.manual_seed(seed)

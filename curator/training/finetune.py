@@ -186,13 +186,10 @@ def replay_set(pretraining: Mapping[str, Any], count: int, width: int, height: i
     names (``catalog_version``, curator.sim.catalog.CATALOG_VERSION); a model pre-trained on an
     older catalog gets the current catalog's images of the same mix, still source-domain photos.
     """
-    from curator.sim.catalog import catalog_samples
-
-    samples = catalog_samples(
-        count, int(pretraining["seed"]), width=width, height=height, split=str(pretraining.get("split", "train")),
+    return TrainingSet.from_catalog(
+        count, int(pretraining["seed"]), width, height, split=str(pretraining.get("split", "train")), boundary_radius=boundary_radius,
         context=float(pretraining.get("lifestyle_share", 0.5)), homes=float(pretraining.get("home_photo_share", 0.0)),
     )
-    return TrainingSet.from_samples(samples, boundary_radius=boundary_radius)
 
 
 # -- the run -----------------------------------------------------------------------------------
