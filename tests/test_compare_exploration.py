@@ -81,7 +81,17 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
         if s.type.name == "collect":
             assert s.params.scene_set == "test" and s.params.policy == "learned"
     assert by_name["policy_eits_s0"].params.delta == benchmark.EXPLORATION.delta
-    assert len(by_name["compare"].params.policies["EITS"]) == len(benchmark.EXPLORATION.seeds)
+    first, longest = benchmark.EXPLORATION.budgets[0], benchmark.EXPLORATION.budgets[-1]
+    tag = f"_{longest // 1000}k"
+    for seed in benchmark.EXPLORATION.seeds:
+        # the longest budget continues the shorter run of the same seed, with only env_steps changed
+        long, short = by_name[f"policy_eits_s{seed}{tag}"], by_name[f"policy_eits_s{seed}"]
+        assert f"policy_eits_s{seed}" in long.inputs and long.seed(0) == short.seed(0) == seed
+        assert (long.params.env_steps, short.params.env_steps) == (longest, first)
+        assert long.params.model_copy(update={"env_steps": first}) == short.params
+    policies = by_name["compare"].params.policies
+    assert len(policies) == 1 + len(benchmark.EXPLORATION.budgets)  # Random (trains nothing) + EITS per budget
+    assert policies[f"EITS ({longest // 1000}k steps)"] == [f"score_eits_s{s}{tag}" for s in benchmark.EXPLORATION.seeds]
     assert by_name["audit"].inputs == ["collect_random_s0", "detect_random_s0"]
 
 
