@@ -81,17 +81,19 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
         if s.type.name == "collect":
             assert s.params.scene_set == "test" and s.params.policy == "learned"
     assert by_name["policy_eits_s0"].params.delta == benchmark.EXPLORATION.delta
-    first, longest = benchmark.EXPLORATION.budgets[0], benchmark.EXPLORATION.budgets[-1]
-    tag = f"_{longest // 1000}k"
+    budgets = benchmark.EXPLORATION.budgets
+    names = ["policy_eits_s{}"] + [f"policy_eits_s{{}}_{b // 1000}k" for b in budgets[1:]]
     for seed in benchmark.EXPLORATION.seeds:
-        # the longest budget continues the shorter run of the same seed, with only env_steps changed
-        long, short = by_name[f"policy_eits_s{seed}{tag}"], by_name[f"policy_eits_s{seed}"]
-        assert f"policy_eits_s{seed}" in long.inputs and long.seed(0) == short.seed(0) == seed
-        assert (long.params.env_steps, short.params.env_steps) == (longest, first)
-        assert long.params.model_copy(update={"env_steps": first}) == short.params
+        # each budget continues the previous one's run of the same seed, with only env_steps changed
+        for (short_name, short_budget), (long_name, long_budget) in zip(zip(names, budgets), zip(names[1:], budgets[1:])):
+            short, long = by_name[short_name.format(seed)], by_name[long_name.format(seed)]
+            assert short.name in long.inputs and long.seed(0) == short.seed(0) == seed
+            assert (short.params.env_steps, long.params.env_steps) == (short_budget, long_budget)
+            assert long.params.model_copy(update={"env_steps": short_budget}) == short.params
     policies = by_name["compare"].params.policies
-    assert len(policies) == 1 + len(benchmark.EXPLORATION.budgets)  # Random (trains nothing) + EITS per budget
-    assert policies[f"EITS ({longest // 1000}k steps)"] == [f"score_eits_s{s}{tag}" for s in benchmark.EXPLORATION.seeds]
+    assert len(policies) == 1 + len(budgets)  # Random (trains nothing) + EITS at each budget
+    tag = f"_{budgets[-1] // 1000}k"
+    assert policies[f"EITS ({budgets[-1] // 1000}k steps)"] == [f"score_eits_s{s}{tag}" for s in benchmark.EXPLORATION.seeds]
     assert by_name["audit"].inputs == ["collect_random_s0", "detect_random_s0"]
 
 
