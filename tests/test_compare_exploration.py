@@ -85,11 +85,11 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
     names = ["policy_eits_s{}"] + [f"policy_eits_s{{}}_{b // 1000}k" for b in budgets[1:]]
     for seed in benchmark.EXPLORATION.seeds:
         # each budget continues the previous one's run of the same seed, with only env_steps changed
-        for (short_name, short_budget), (long_name, long_budget) in zip(zip(names, budgets), zip(names[1:], budgets[1:])):
-            short, long = by_name[short_name.format(seed)], by_name[long_name.format(seed)]
+        for k in range(1, len(budgets)):
+            short, long = by_name[names[k - 1].format(seed)], by_name[names[k].format(seed)]
             assert short.name in long.inputs and long.seed(0) == short.seed(0) == seed
-            assert (short.params.env_steps, long.params.env_steps) == (short_budget, long_budget)
-            assert long.params.model_copy(update={"env_steps": short_budget}) == short.params
+            assert (short.params.env_steps, long.params.env_steps) == budgets[k - 1 : k + 1]
+            assert long.params.model_copy(update={"env_steps": budgets[k - 1]}) == short.params
     policies = by_name["compare"].params.policies
     assert len(policies) == 1 + len(budgets)  # Random (trains nothing) + EITS at each budget
     tag = f"_{budgets[-1] // 1000}k"
