@@ -126,15 +126,18 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     cache = ctx.stage_dir / DATA_CACHE
 
     # 1. training images (cached in the folder so a resumed run does not render them again)
+    def render_catalog() -> TrainingSet:
+        return TrainingSet.from_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
+
     for unit in ctx.pending_units(["catalog"], label="catalog images"):
-        data = TrainingSet.from_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
+        data = render_catalog()
         _save_data(cache, data)
         with ctx.unit(unit):
             pass
     if cache.exists():
         data = _load_data(cache)
     else:  # killed after the image cache was dropped: render again (deterministic)
-        data = TrainingSet.from_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
+        data = render_catalog()
 
     # 2. train, one resumable unit per epoch
     torch.manual_seed(seed)
