@@ -18,6 +18,10 @@ def inspect_command(
     save: Annotated[Optional[Path], typer.Option("--save", help="Write the recording here (default: WORKDIR/inspect.rrd).", dir_okay=False)] = None,
     spawn: Annotated[bool, typer.Option("--spawn", help="Open a local Rerun viewer instead of saving.")] = False,
     serve: Annotated[bool, typer.Option("--serve", help="Serve the recording over gRPC + web viewer until Ctrl-C.")] = False,
+    host: Annotated[str, typer.Option("--host", help="Address --spawn/--serve listen on. Default 127.0.0.1 (this machine "
+                                      "only); another address opens the frames to that network, unauthenticated.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option("--port", help="gRPC port of --spawn/--serve.", min=1, max=65535)] = 9876,
+    web_port: Annotated[int, typer.Option("--web-port", help="Web viewer port of --serve.", min=1, max=65535)] = 9090,
     replay: Annotated[bool, typer.Option("--replay/--no-replay", help="Replay episodes for the per-voxel disagreement view "
                                          "when the score stage's saved map lacks it (--no-replay: faster, that view empty).")] = True,
 ) -> None:
@@ -28,13 +32,19 @@ def inspect_command(
     if sum([save is not None, spawn, serve]) > 1:
         _fail("choose one of --save, --spawn and --serve", code=2)
     mode = "spawn" if spawn else "serve" if serve else "save"
+    from curator.viz.serve import is_loopback
+
+    if mode != "save" and not is_loopback(host):
+        console.print(f"[yellow]warning:[/] --host {host}: the viewer accepts connections from that network, with no "
+                      "authentication; anyone who reaches it sees the run's camera frames", soft_wrap=True)
 
     def progress(done: int, total: int) -> None:
         if not _State.quiet:
             console.print(f"inspect: episode {done}/{total} logged", highlight=False, soft_wrap=True)
 
     try:
-        result = inspect_run(workdir, episode or None, mode=mode, save_path=save, on_episode=progress, replay=replay)
+        result = inspect_run(workdir, episode or None, mode=mode, save_path=save, on_episode=progress, replay=replay,
+                             host=host, grpc_port=port, web_port=web_port)
     except InspectError as e:
         _fail(str(e))
     meta = result.meta
@@ -45,16 +55,15 @@ def inspect_command(
                   highlight=False, soft_wrap=True)
         out.print(f"open it with: rerun {rrd}", highlight=False, soft_wrap=True)
     elif mode == "spawn":
-        out.print(f"sent episodes {shown} to a local Rerun viewer", highlight=False, soft_wrap=True)
+        out.print(f"sent episodes {shown} to a Rerun viewer listening on {meta['server_uri']}", highlight=False, soft_wrap=True)
     else:
-        import rerun as rr
-
         uri = meta["server_uri"]
-        rr.serve_web_viewer(connect_to=uri, open_browser=False)
-        out.print(f"serving episodes {shown} at {uri}; web viewer on http://localhost:9090 "
+        out.print(f"serving episodes {shown} at {uri}; web viewer on {meta['web_viewer_url']} "
                   f"(or `rerun --connect {uri}`); Ctrl-C stops", highlight=False, soft_wrap=True)
         try:
-            while True:
+            while result.viewer.process.poll() is None:
                 time.sleep(1.0)
         except KeyboardInterrupt:
             pass
+        finally:
+            result.viewer.stop()

@@ -25,6 +25,7 @@ from curator.viz.blueprint import build_blueprint
 from curator.viz.log import log_episode, log_static_context
 from curator.viz.map_data import episode_map
 from curator.viz.run_data import InspectError, find_stages, list_episodes, load_episode
+from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, ViewerProcess, ViewerStartError, start_rerun
 
 log = logging.getLogger("curator")
 
@@ -42,6 +43,8 @@ class Inspection:
     meta: dict[str, Any]
     """What the sidecar holds: rerun_sdk_version, workdir, episodes (with counts), stages, ..."""
     recording: rr.RecordingStream
+    viewer: ViewerProcess | None = None
+    """The viewer or server process of ``spawn`` / ``serve`` (its ``stop()`` ends it)."""
 
 
 def sdk_manifest_extra() -> dict[str, str]:
@@ -69,12 +72,16 @@ def inspect_run(
     save_path: Path | None = None,
     on_episode: Callable[[int, int], None] | None = None,
     replay: bool = True,
+    host: str = LOOPBACK,
+    grpc_port: int = GRPC_PORT,
+    web_port: int = WEB_PORT,
 ) -> Inspection:
     """Log a run's frames, detections, scores, selections and maps into one recording.
 
     ``mode="save"`` writes ``save_path`` (default ``<workdir>/inspect.rrd``) and its JSON sidecar;
-    ``"spawn"`` starts a local viewer; ``"serve"`` starts a gRPC server (the caller keeps the
-    process alive and opens the web viewer). ``on_episode(done, total)`` reports progress.
+    ``"spawn"`` starts a local viewer; ``"serve"`` starts a gRPC server with the web viewer (the
+    caller keeps it alive and stops it); both listen on ``host`` only (default loopback, see
+    curator.viz.serve). ``on_episode(done, total)`` reports progress.
     ``replay=False`` skips replaying episodes whose saved map lacks per-voxel disagreement
     (faster; that 3D view stays empty). Without a saved map the episode is always replayed.
     Returns the sidecar's content (also for spawn/serve, where nothing is written) and the
@@ -97,15 +104,17 @@ def inspect_run(
 
     rec = new_recording(recording_id)
     target: Path | None = None
-    server_uri = None
+    viewer: ViewerProcess | None = None
     if mode == "save":
         target = Path(save_path) if save_path is not None else workdir / DEFAULT_RRD
         target.parent.mkdir(parents=True, exist_ok=True)
         rec.save(target, default_blueprint=blueprint)
-    elif mode == "spawn":
-        rec.spawn(default_blueprint=blueprint)
-    elif mode == "serve":
-        server_uri = rec.serve_grpc(default_blueprint=blueprint)
+    elif mode in ("spawn", "serve"):
+        try:
+            viewer = start_rerun("viewer" if mode == "spawn" else "server", host, grpc_port, web_port)
+        except ViewerStartError as exc:
+            raise InspectError(f"--{mode}: {exc}") from None
+        rec.connect_grpc(viewer.grpc_url, default_blueprint=blueprint)
     else:
         raise ValueError(f"unknown mode {mode!r}; use save, spawn or serve")
 
@@ -134,6 +143,9 @@ def inspect_run(
         rec.disconnect()  # closes the file sink: the .rrd is complete on return
         meta["rrd"] = str(target.resolve())
         atomic_write_bytes(sidecar_path(target), json.dumps(meta, indent=2).encode())
-    if server_uri is not None:
-        meta["server_uri"] = server_uri
-    return Inspection(meta, rec)
+    if viewer is not None:
+        meta["server_uri"] = viewer.grpc_url
+        meta["bind"] = viewer.host
+        if viewer.web_url is not None:
+            meta["web_viewer_url"] = viewer.web_url
+    return Inspection(meta, rec, viewer)
