@@ -1,23 +1,32 @@
-"""Detector speed and domain gap: frames/s of the built-in model at 160x120 (batch 1 and
-batched, network + post-processing, the way the policy and the detect stage call it), the wall
-time of the ``pretrain`` stage from nothing (catalog rendering + training + held-out evaluation),
-and the pre-trained model's AP50 on held-out catalog images vs frames of `test` houses.
+"""The built-in detector: speed, pre-training time, domain gap, what labels buy, and a diagnosis.
 
-Full mode runs the pretrain stage with its default params (the <= 15 minute target on two CPU
-cores) and scores it on 640 frames at random poses in the first 8 `test` houses (80 each, the
-set the README's detector figures use; until session 9 it was 240 frames of 6 houses, on which
-the session-9 default scored 14.0 against 15.4-15.5 on the 640); quick mode a short one (200
-images, 1 epoch) on 60 frames. Frames/s are measured with the model that run produced, on
-rendered house frames, so post-processing sees realistic instance maps.
+One run prints every figure the detector is judged by, on one machine:
 
-``precision`` is what settings' ``auto`` chose on this machine (curator.device: bf16 autocast on
-CUDA and AMX CPUs, else fp32). Frames/s and training ms per image are also measured in fp32 in the
-same run (``*_fp32`` keys), so the speed-up is a ratio of two figures from one machine state.
+- ``pretrain_s``: the ``pretrain`` stage from nothing (catalog rendering + training + held-out
+  catalog AP50), with its default params;
+- ``houses_test_ap50_*``: that pre-trained model on 640 frames at random poses in the first 8
+  `test` houses (80 each, the evaluation set of every detector figure in the README);
+- ``indomain_ap50_*``: the *in-domain ceiling*: the same network and schedule trained from
+  nothing on 2,000 frames of 50 `train` houses instead of the catalog;
+- ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (20 epochs, batch 16,
+  lr 1e-3, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
+  3 seeds (which frames, data order, augmentation): AP50 gain on the 640 frames;
+- the diagnosis on the 640 frames: ground-truth semantics through the post-processing, with and
+  without ground-truth boundaries (the grouping's ceiling); ground-truth instance masks with the
+  model's class distributions (the classifier's ceiling); the model's per-pixel semantics as
+  semantic segmentation (IoU per class, pixel recall of objects by size), for the pre-trained and
+  the in-domain model;
+- frames/s at 160x120 (network + post-processing, batch 1 and batched) and training ms per
+  image, in the arithmetic ``auto`` picks here and in fp32, same run.
+
+``CURATOR_BENCH_PRECISION`` (``auto``, ``fp32``, ``bf16``; default ``auto``) sets the arithmetic
+of pre-training, in-domain training and fine-tuning. Quick mode (CI-sized) shrinks every count.
 """
 
 from __future__ import annotations
 
-import shutil
+import os
+import platform
 import tempfile
 import time
 from pathlib import Path
@@ -30,122 +39,261 @@ from curator.bench import peak_rss_mb
 WIDTH, HEIGHT = 160, 120
 
 
-def _house_frames(houses: int, per_house: int) -> list:
-    """Frames at random poses of the first `test` houses that show at least one target."""
-    from curator.sim import house_frames, scene_ids
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def house_frames(split: str, houses: int, per_house: int, seed: int) -> list:
+    """Frames at random poses of the first ``houses`` houses of ``split`` showing a target."""
+    from curator.sim import house_frames as frames_of, scene_ids
 
     frames = []
-    for sid in scene_ids("test", houses):
+    for sid in scene_ids(split, houses):
         try:
-            frames += list(house_frames(sid, per_house, seed=1, width=WIDTH, height=HEIGHT, min_targets=1))
+            frames += list(frames_of(sid, per_house, seed=seed, width=WIDTH, height=HEIGHT, min_targets=1))
         except ValueError:  # a house the generator cannot build: skip it, the figure says how many frames
             continue
     return frames
 
 
-def _house_ap50(detector, frames: list) -> dict:
-    from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
+def _truths(frames: list) -> list:
+    from curator.training.evaluation import objects_from_instance_ids
 
-    truths = [objects_from_instance_ids(f.instance_ids, f.categories) for f in frames]
-    rgbs = np.stack([f.rgb for f in frames])
-    all_sizes = evaluate_detector(detector, rgbs, truths)
-    large = evaluate_detector(detector, rgbs, truths, min_area=200)
-    return {
-        "houses_test_ap50_bbox": round(all_sizes.bbox, 2),
-        "houses_test_ap50_segm": round(all_sizes.segm, 2),
-        "houses_test_ap50_bbox_min200px": round(large.bbox, 2),
-        "houses_test_frames": len(frames),
-    }
+    return [objects_from_instance_ids(f.instance_ids, f.categories) for f in frames]
 
 
-def _fps(detector, frames: np.ndarray, batch: int, seconds: float = 3.0) -> tuple[float, float]:
-    """(frames/s, CPU ms per frame) over repeated passes.
+def _ap(detector, frames: list, prefix: str) -> dict:
+    from curator.training.evaluation import evaluate_detector
 
-    Frames/s is the best pass (the machine may be shared); CPU ms per frame is this process's CPU
-    time over all passes, which contention inflates far less than wall time (two threads: a
-    dedicated two-core machine runs at about 2000 / cpu_ms frames/s at best).
-    """
+    rgbs, depths, truths = np.stack([f.rgb for f in frames]), np.stack([f.depth for f in frames]), _truths(frames)
+    res = evaluate_detector(detector, rgbs, truths, depths=depths)
+    out = {f"{prefix}_ap50_bbox": round(res.bbox, 2), f"{prefix}_ap50_segm": round(res.segm, 2)}
+    out.update({f"{prefix}_ap50_bbox_{c}": round(v, 1) for c, v in res.ap50["bbox"].items() if c != "average"})
+    return out
+
+
+# -- diagnosis ---------------------------------------------------------------------------------
+
+
+def grouping_ceiling(frames: list, boundaries: bool) -> float:
+    """AP50 bbox of one-hot ground-truth semantics (and boundaries) through the post-processing."""
+    from curator.perception.postprocess import instances_from_dense
+    from curator.perception.train import make_targets
+    from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections
+
+    images = []
+    for f, truth in zip(frames, _truths(frames)):
+        sem, bnd = make_targets(f.instance_ids, f.categories)
+        probs = np.eye(7, dtype=np.float32)[sem].transpose(2, 0, 1)
+        seams = bnd.astype(np.float32) if boundaries else np.zeros(sem.shape, np.float32)
+        images.append(EvalImage(HEIGHT, WIDTH, truth, objects_from_detections(instances_from_dense(probs, seams))))
+    return evaluate_ap50(images).bbox
+
+
+def _dense_probs(detector, frames: list) -> np.ndarray:
+    out = []
+    for start in range(0, len(frames), 64):
+        chunk = frames[start : start + 64]
+        dense = detector.forward(np.stack([f.rgb for f in chunk]), np.stack([f.depth for f in chunk]))
+        out.append(dense.class_logits.softmax(1).numpy())
+    return np.concatenate(out)
+
+
+def classifier_ceiling(frames: list, probs: np.ndarray) -> float:
+    """AP50 bbox of the ground-truth instance masks, each labelled by the mean of the model's
+    per-pixel distribution over it: what perfect grouping would give with these semantics."""
+    from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_masks
+
+    images = []
+    for f, p, truth in zip(frames, probs, _truths(frames)):
+        ids = [i for i in sorted(f.categories) if f.categories[i]]
+        preds = []
+        if ids:
+            masks = np.stack([f.instance_ids == i for i in ids])
+            dist = np.stack([p[:, m].mean(axis=1) for m in masks])
+            labels = dist[:, 1:].argmax(1) + 1
+            preds = objects_from_masks(masks, labels, dist[np.arange(len(ids)), labels])
+        images.append(EvalImage(HEIGHT, WIDTH, truth, preds))
+    return evaluate_ap50(images).bbox
+
+
+SIZE_BUCKETS = ((0, 64), (64, 256), (256, 1024), (1024, None))
+"""Object sizes (pixels at 160x120) for the pixel recall of the semantics."""
+
+
+def semantic_figures(frames: list, probs: np.ndarray, prefix: str) -> dict:
+    """IoU per class of the argmax semantics, and the share of each object's pixels given its class."""
+    from curator.categories import CATEGORIES
+    from curator.perception.train import make_targets
+
+    pred = probs.argmax(1)
+    sem = np.stack([make_targets(f.instance_ids, f.categories)[0] for f in frames])
+    out = {}
+    for k, name in enumerate(("background", *CATEGORIES)):
+        inter, union = np.sum((pred == k) & (sem == k)), np.sum((pred == k) | (sem == k))
+        out[f"{prefix}_iou_{name}"] = round(100.0 * inter / max(union, 1), 1)
+    recall: dict[tuple, list[float]] = {b: [] for b in SIZE_BUCKETS}
+    for f, p in zip(frames, pred):
+        for i, c in f.categories.items():
+            m = f.instance_ids == i
+            area = int(m.sum())
+            for lo, hi in SIZE_BUCKETS:
+                if area >= lo and (hi is None or area < hi):
+                    recall[(lo, hi)].append(float(np.mean(p[m] == c)))
+    for (lo, hi), v in recall.items():
+        out[f"{prefix}_pixel_recall_{lo}_{hi or 'up'}px"] = round(100.0 * float(np.mean(v)), 1) if v else None
+    return out
+
+
+# -- speed -------------------------------------------------------------------------------------
+
+
+def _fps(detector, rgbs: np.ndarray, depths: np.ndarray, batch: int, seconds: float = 3.0) -> float:
+    """Best frames/s over repeated passes (network + post-processing)."""
     detector.batch_size = batch
-    detector.predict(frames[:batch])  # warm-up
-    best, frames_done = 0.0, 0
-    cpu0, deadline = time.process_time(), time.perf_counter() + seconds
+    detector.predict(rgbs[:batch], depths[:batch])  # warm-up
+    best, deadline = 0.0, time.perf_counter() + seconds
     while time.perf_counter() < deadline:
         t = time.perf_counter()
         if batch == 1:
-            for f in frames[:16]:
-                detector.predict(f[None])
+            for f, d in zip(rgbs[:16], depths[:16]):
+                detector.predict(f[None], d[None])
             n = 16
         else:
-            detector.predict(frames)
-            n = len(frames)
-        frames_done += n
+            detector.predict(rgbs, depths)
+            n = len(rgbs)
         best = max(best, n / (time.perf_counter() - t))
-    return best, 1000.0 * (time.process_time() - cpu0) / frames_done
+    return best
 
 
 def _train_ms_per_image(net, data, precision: str, steps: int = 6) -> float:
-    """Wall ms per training image of pre-training's step (augmentation + forward + backward + AdamW)."""
+    """Wall ms per training image of pre-training's step (light augmentation + forward + backward + AdamW)."""
     import copy
 
-    from curator.perception.train import AugmentConfig, augment, train_step
+    from curator.perception.train import augment, augment_config, train_step
 
     net = copy.deepcopy(net).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
     idx = np.arange(min(32, len(data)))
     gen = torch.Generator().manual_seed(0)
-    train_step(net, opt, augment(data.batch(idx), AugmentConfig(), gen), precision=precision)  # warm-up
+    aug = augment_config("light")
+    train_step(net, opt, augment(data.batch(idx), aug, gen), precision=precision)  # warm-up
     t = time.perf_counter()
     for _ in range(steps):
-        train_step(net, opt, augment(data.batch(idx), AugmentConfig(), gen), precision=precision)
+        train_step(net, opt, augment(data.batch(idx), aug, gen), precision=precision)
     return 1000.0 * (time.perf_counter() - t) / (steps * len(idx))
 
 
-def run(quick: bool = False, keep_model: str | None = None) -> dict:
+# -- training runs -----------------------------------------------------------------------------
+
+
+def train_in_domain(data, params, precision: str, seed: int = 0):
+    """The pretrain stage's network and schedule, trained on house frames instead of the catalog."""
     from curator.perception import BuiltinDetector
+    from curator.perception.model import DenseDetectorNet
+    from curator.perception.train import TrainConfig, augment_config, fit
+
+    torch.manual_seed(seed)
+    net = DenseDetectorNet()
+    config = TrainConfig(epochs=params.epochs, batch_size=params.batch_size, lr=params.lr, weight_decay=params.weight_decay,
+                         seed=seed, precision=precision, augment=augment_config(params.augment))
+    fit(net, data, config)
+    return BuiltinDetector(net, precision=precision)
+
+
+def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precision: str, work: Path):
+    """The demo's fine-tuning on ``count`` frames drawn at random (oracle labels), replay included."""
+    import json
+
+    from curator.perception import BuiltinDetector
+    from curator.perception.train import TrainingSet
+    from curator.training.finetune import FinetuneConfig, FinetuneRun, concat, replay_set
+
+    pick = np.random.default_rng([seed, 150]).choice(len(frames), size=min(count, len(frames)), replace=False)
+    labeled = TrainingSet.from_samples([frames[i] for i in sorted(pick)])
+    card = json.loads((model_dir / "model_card.json").read_text())
+    data = concat(labeled, replay_set(card["training_data"], len(labeled), WIDTH, HEIGHT))
+    detector = BuiltinDetector.load(model_dir, precision=precision)
+    net = detector.net
+    folder = work / f"finetune-{seed}"
+    folder.mkdir(parents=True, exist_ok=True)
+    config = FinetuneConfig(max_epochs=20, batch_size=16, lr=1e-3, seed=seed, precision=precision)
+    run = FinetuneRun(net, data, None, config, folder)
+    for epoch in range(config.max_epochs):
+        run.epoch(epoch)
+    run.finish()
+    return BuiltinDetector(net, detector.postprocess, precision=precision)
+
+
+def run(quick: bool = False) -> dict:
+    from curator.device import bf16_is_fast, resolve_precision
+    from curator.perception import BuiltinDetector
+    from curator.perception.train import TrainingSet
     from curator.pipeline.testing import run_pipeline
     from curator.stages.pretrain import PretrainParams
 
-    params = {"images": 200, "epochs": 1, "val_images": 50} if quick else {}
+    requested = os.environ.get("CURATOR_BENCH_PRECISION", "auto")
+    precision = resolve_precision(requested, "cpu")
+    pretrain_params = {"images": 200, "epochs": 1, "val_images": 50} if quick else {}
+    params = PretrainParams(**pretrain_params)
+    out: dict = {"cpu": cpu_model(), "amx_bf16_fast": bf16_is_fast("cpu"), "precision": precision,
+                 "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
-        t0, cpu0 = time.perf_counter(), time.process_time()
-        results = run_pipeline({"seed": 0, "stages": [{"name": "pretrain", "type": "pretrain", "params": params}]}, Path(tmp))
-        pretrain_s, pretrain_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
-        summary = results[0].summary
-        detector = BuiltinDetector.load(Path(tmp) / "work" / "pretrain", device="cpu")
-        if keep_model is not None:  # keep the trained model (to look at, or reuse)
-            shutil.copytree(Path(tmp) / "work" / "pretrain", keep_model, dirs_exist_ok=True)
-    from curator.device import resolve_precision
-    from curator.perception.train import TrainingSet
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        pipeline = {"seed": 0, "settings": {"precision": requested}, "stages": [{"name": "pretrain", "type": "pretrain", "params": pretrain_params}]}
+        summary = run_pipeline(pipeline, tmp)[0].summary
+        out.update(pretrain_s=round(time.perf_counter() - t0, 1), pretrain_images=params.images, pretrain_epochs=params.epochs,
+                   catalog_val_ap50_bbox=summary.get("catalog_val_ap50_bbox"))
+        model_dir = tmp / "work" / "pretrain"
+        pretrained = BuiltinDetector.load(model_dir, precision=precision)
 
-    precision = resolve_precision("auto", "cpu")
-    houses = _house_frames(3 if quick else 8, 20 if quick else 80)  # full: the README's 640 frames of 8 test houses
-    frames = np.stack([f.rgb for f in houses[:64]])
-    fps1, cpu1 = _fps(detector, frames, 1)
-    fps32, cpu32 = _fps(detector, frames, 32)
-    fp32 = BuiltinDetector(detector.net, detector.postprocess, device="cpu", precision="fp32")
-    fps1_fp32, _ = _fps(fp32, frames, 1)
-    fps32_fp32, _ = _fps(fp32, frames, 32)
-    data = TrainingSet.from_samples(houses[:32])
-    train_ms = _train_ms_per_image(detector.net, data, precision)
-    train_ms_fp32 = _train_ms_per_image(detector.net, data, "fp32")
-    return {
-        "precision": precision,
-        "pretrain_s": round(pretrain_s, 1),
-        "pretrain_cpu_s": round(pretrain_cpu_s, 1),
-        "pretrain_images": params.get("images", PretrainParams().images),
-        "pretrain_epochs": params.get("epochs", PretrainParams().epochs),
-        "catalog_val_ap50_bbox": summary.get("catalog_val_ap50_bbox"),
-        "catalog_val_ap50_segm": summary.get("catalog_val_ap50_segm"),
-        **_house_ap50(detector, houses),
-        "fps_160x120_batch1": round(fps1, 1),
-        "fps_160x120_batched": round(fps32, 1),
-        "fps_160x120_batch1_fp32": round(fps1_fp32, 1),
-        "fps_160x120_batched_fp32": round(fps32_fp32, 1),
-        "train_ms_per_image_160x120": round(train_ms, 2),
-        "train_ms_per_image_160x120_fp32": round(train_ms_fp32, 2),
-        "cpu_ms_per_frame_160x120_batch1": round(cpu1, 2),
-        "cpu_ms_per_frame_160x120_batched": round(cpu32, 2),
-        "batch_size_batched": 32,
-        "torch_threads": torch.get_num_threads(),
-        "peak_rss_mb": round(peak_rss_mb(), 1),
-    }
+        test = house_frames("test", 3 if quick else 8, 20 if quick else 80, seed=1)
+        train = house_frames("train", 4 if quick else 50, 10 if quick else 40, seed=7)
+        out.update(houses_test_frames=len(test), houses_train_frames=len(train))
+        out.update(_ap(pretrained, test, "houses_test"))
+
+        # diagnosis: the grouping's and the classifier's ceilings, the semantics
+        out["gt_semantics_ap50_bbox"] = round(grouping_ceiling(test, boundaries=False), 2)
+        out["gt_semantics_gt_boundaries_ap50_bbox"] = round(grouping_ceiling(test, boundaries=True), 2)
+        probs = _dense_probs(pretrained, test)
+        out["pretrained_gt_masks_ap50_bbox"] = round(classifier_ceiling(test, probs), 2)
+        out.update(semantic_figures(test, probs, "pretrained"))
+
+        # in-domain ceiling
+        t = time.perf_counter()
+        indomain = train_in_domain(TrainingSet.from_samples(train), params, precision)
+        out["indomain_train_s"] = round(time.perf_counter() - t, 1)
+        out.update(_ap(indomain, test, "indomain"))
+        probs = _dense_probs(indomain, test)
+        out["indomain_gt_masks_ap50_bbox"] = round(classifier_ceiling(test, probs), 2)
+        out.update(semantic_figures(test, probs, "indomain"))
+
+        # what 150 random labels buy
+        gains = []
+        for seed in range(3):
+            tuned = finetune_random(model_dir, train, 20 if quick else 150, seed, precision, tmp)
+            ap = _ap(tuned, test, "tuned")["tuned_ap50_bbox"]
+            gains.append(round(ap - out["houses_test_ap50_bbox"], 2))
+        out.update(finetune_labeled_frames=20 if quick else 150, finetune_gain_bbox_per_seed=gains,
+                   finetune_gain_bbox_mean=round(float(np.mean(gains)), 2))
+
+        # speed
+        rgbs, depths = np.stack([f.rgb for f in test[:64]]), np.stack([f.depth for f in test[:64]])
+        fp32 = BuiltinDetector(pretrained.net, pretrained.postprocess, precision="fp32")
+        out["fps_160x120_batch1_fp32"] = round(_fps(fp32, rgbs, depths, 1), 1)
+        out["fps_160x120_batched_fp32"] = round(_fps(fp32, rgbs, depths, 32), 1)
+        data = TrainingSet.from_samples(test[:32])
+        out["train_ms_per_image_160x120_fp32"] = round(_train_ms_per_image(pretrained.net, data, "fp32"), 2)
+        if precision != "fp32":
+            auto = BuiltinDetector(pretrained.net, pretrained.postprocess, precision=precision)
+            out[f"fps_160x120_batched_{precision}"] = round(_fps(auto, rgbs, depths, 32), 1)
+            out[f"train_ms_per_image_160x120_{precision}"] = round(_train_ms_per_image(pretrained.net, data, precision), 2)
+    out["peak_rss_mb"] = round(peak_rss_mb(), 1)
+    return out

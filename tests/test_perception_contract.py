@@ -65,6 +65,22 @@ def test_touching_regions_of_different_classes_are_different_instances_without_a
     np.testing.assert_allclose(det.probs[det.labels == 1][0, 1], 0.8, atol=1e-5)
 
 
+def test_a_speck_beside_another_class_is_not_merged_into_it():
+    # a couch with a thin seam band inside it, and beside it a 2x2 chair speck (below min_seed_area):
+    # the speck must not join the couch (that would stretch the couch's box), and the band's pixels
+    # go back to the couch, not to the speck
+    probs = _dense([(slice(5, 25), slice(10, 40), 2, 0.8), (slice(5, 7), slice(8, 10), 1, 0.7)])
+    boundary = np.zeros((H, W), np.float32)
+    boundary[14:16, 10:40] = 0.9  # a predicted seam across one object: seeds on both sides
+    det = instances_from_dense(probs, boundary, PostprocessConfig(min_area=3, min_seed_area=6)).validate()
+    couch = [m for m, lab in zip(det.masks, det.labels) if lab == 2]
+    assert det.boxes[det.labels == 2].tolist() != [[8, 5, 40, 25]]  # not stretched over the speck
+    assert not any(m[5:7, 8:10].any() for m in couch)
+    assert sum(m.sum() for m in couch) == 20 * 30  # band pixels returned to the couch's pieces
+    chair = det.masks[det.labels == 1]
+    assert len(chair) == 1 and chair[0].sum() == 4  # the speck is its own (small) instance
+
+
 def test_masks_boxes_and_rle_agree():
     probs = _dense([(slice(3, 11), slice(7, 30), 4, 0.9), (slice(25, 39), slice(40, 59), 6, 0.8)])
     det = instances_from_dense(probs, np.zeros((H, W), np.float32)).validate()

@@ -23,14 +23,15 @@ from safetensors.torch import load_file, save_file
 
 from curator.categories import CATEGORIES, NUM_CLASSES_WITH_BG
 from curator.device import autocast, resolve_precision
-from curator.perception.interface import FrameDetections, check_frames
-from curator.perception.model import ARCHITECTURE, DenseDetectorNet, DenseOutput, ModelConfig, images_to_tensor
+from curator.perception.interface import FrameDetections, check_depth, check_frames
+from curator.perception.model import ARCHITECTURE, DenseDetectorNet, DenseOutput, ModelConfig, depth_to_tensor, images_to_tensor
 from curator.perception.postprocess import PostprocessConfig, postprocess_batch
 
 WEIGHTS_FILE = "model.safetensors"
 CARD_FILE = "model_card.json"
 CARD_FORMAT = "curator-detector"
-CARD_VERSION = 1
+CARD_VERSION = 2
+"""2: the RGB-D encoder-decoder (curator.perception.model); version-1 cards hold the older RGB network."""
 
 
 class ModelLoadError(ValueError):
@@ -75,20 +76,28 @@ class BuiltinDetector:
     # -- inference ---------------------------------------------------------------------------
 
     @torch.inference_mode()
-    def forward(self, frames: np.ndarray) -> DenseOutput:
-        """(N, H, W, 3) uint8 -> raw network output (eval mode), fp32 whatever the arithmetic."""
+    def forward(self, frames: np.ndarray, depth: np.ndarray | None = None) -> DenseOutput:
+        """(N, H, W, 3) uint8 (+ (N, H, W) depth, metres) -> raw network output (eval mode), fp32
+        whatever the arithmetic."""
         self.net.eval()
-        images = images_to_tensor(check_frames(frames), self.device).contiguous(memory_format=torch.channels_last)
+        frames = check_frames(frames)
+        images = images_to_tensor(frames, self.device).contiguous(memory_format=torch.channels_last)
+        depth_t = depth_to_tensor(check_depth(depth, frames), self.device)
         with autocast(self.device, self.precision):
-            output = self.net(images)
+            output = self.net(images, depth_t)
         return DenseOutput(class_logits=output.class_logits.float(), boundary_logits=output.boundary_logits.float())
 
-    def predict(self, frames: np.ndarray) -> list[FrameDetections]:
-        """(N, H, W, 3) uint8 RGB -> one FrameDetections per frame (batched by ``batch_size``)."""
+    def predict(self, frames: np.ndarray, depth: np.ndarray | None = None) -> list[FrameDetections]:
+        """(N, H, W, 3) uint8 RGB (+ (N, H, W) depth in metres, 0 = no reading) -> one
+        FrameDetections per frame (batched by ``batch_size``). Without depth the network sees
+        "no reading" everywhere, as it does for the share of training images it gets without."""
         frames = check_frames(frames)
+        depth = check_depth(depth, frames)
         results: list[FrameDetections] = []
         for start in range(0, len(frames), self.batch_size):
-            results.extend(postprocess_batch(self.forward(frames[start : start + self.batch_size]), self.postprocess))
+            chunk = slice(start, start + self.batch_size)
+            output = self.forward(frames[chunk], None if depth is None else depth[chunk])
+            results.extend(postprocess_batch(output, self.postprocess))
         return results
 
     # -- persistence -------------------------------------------------------------------------
@@ -141,6 +150,11 @@ class BuiltinDetector:
             raise ModelLoadError(
                 f"{weights}: model card format_version {card['format_version']} is newer than this "
                 f"curator ({CARD_VERSION}); upgrade curator"
+            )
+        if int(card.get("format_version", 0)) < CARD_VERSION:
+            raise ModelLoadError(
+                f"{weights}: model card format_version {card.get('format_version')} holds the older RGB-only network, "
+                f"which this curator no longer builds; pre-train again (a pretrain stage) or use an older curator"
             )
         if card.get("classes") != ["background", *CATEGORIES]:
             raise ModelLoadError(f"{weights}: classes {card.get('classes')} differ from curator's {list(CATEGORIES)}")

@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
-from curator.perception.interface import Detector, FrameDetections
+from curator.perception.interface import Detector, FrameDetections, predict_with_depth
 from curator.perception.rle import masks_to_rles
-from curator.store.codecs import decode_rgb
+from curator.store.codecs import decode_depth, decode_rgb
 from curator.store.schemas import DETECTIONS
 
-FRAME_COLUMNS = ["scene_id", "episode_index", "frame_index", "rgb"]
+FRAME_COLUMNS = ["scene_id", "episode_index", "frame_index", "rgb", "depth"]
 """The columns of the frames table that detection reads."""
 
 
@@ -41,13 +41,15 @@ def detect_batch(detector: Detector, frames: pa.RecordBatch | pa.Table) -> pa.Ta
     """Frames rows (at least FRAME_COLUMNS) -> detections table (curator.store.schemas.DETECTIONS)."""
     data = frames.select(FRAME_COLUMNS).to_pydict()
     rgbs = [decode_rgb(b) for b in data["rgb"]]
+    depths = [decode_depth(b) for b in data["depth"]]
     results: list[FrameDetections | None] = [None] * len(rgbs)
     # frames of one size are predicted as one batch (sources may mix sizes)
     sizes: dict[tuple, list[int]] = {}
     for i, rgb in enumerate(rgbs):
         sizes.setdefault(rgb.shape, []).append(i)
     for idx in sizes.values():
-        for i, det in zip(idx, detector.predict(np.stack([rgbs[i] for i in idx]))):
+        batch_depth = np.stack([depths[i] for i in idx]) if all(depths[i].shape == rgbs[i].shape[:2] for i in idx) else None
+        for i, det in zip(idx, predict_with_depth(detector, np.stack([rgbs[i] for i in idx]), batch_depth)):
             results[i] = det
     rows = []
     for i, det in enumerate(results):

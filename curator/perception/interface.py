@@ -113,8 +113,9 @@ class Detector(Protocol):
     model_id: str
     """Stable id of the weights (kind + content hash); written into every detections row."""
 
-    def predict(self, frames: np.ndarray) -> list[FrameDetections]:
-        """(N, H, W, 3) uint8 RGB frames -> one FrameDetections per frame, in order."""
+    def predict(self, frames: np.ndarray, depth: np.ndarray | None = None) -> list[FrameDetections]:
+        """(N, H, W, 3) uint8 RGB frames (+ optional (N, H, W) depth in metres, 0 = no reading)
+        -> one FrameDetections per frame, in order. Detectors that see RGB only ignore depth."""
         ...
 
 
@@ -126,3 +127,27 @@ def check_frames(frames: np.ndarray) -> np.ndarray:
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
         raise DetectionError(f"frames must be (N, H, W, 3) uint8 RGB, got {frames.shape} {frames.dtype}")
     return frames
+
+
+def predict_with_depth(detector: Detector, frames: np.ndarray, depth: np.ndarray | None) -> list[FrameDetections]:
+    """``detector.predict(frames, depth)``, or ``predict(frames)`` for a detector whose predict
+    takes RGB only (a user's own class written against the RGB-only protocol)."""
+    import inspect
+
+    try:
+        takes_depth = "depth" in inspect.signature(detector.predict).parameters
+    except (TypeError, ValueError):
+        takes_depth = False
+    return detector.predict(frames, depth=depth) if takes_depth else detector.predict(frames)
+
+
+def check_depth(depth: np.ndarray | None, frames: np.ndarray) -> np.ndarray | None:
+    """``None``, or (N, H, W) / a single (H, W) depth image in metres matching ``frames``' batch."""
+    if depth is None:
+        return None
+    depth = np.asarray(depth)
+    if depth.ndim == 2:
+        depth = depth[None]
+    if depth.shape != frames.shape[:3] or not np.issubdtype(depth.dtype, np.floating):
+        raise DetectionError(f"depth must be float metres of shape {frames.shape[:3]} (one per frame), got {depth.shape} {depth.dtype}")
+    return depth

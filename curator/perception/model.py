@@ -1,44 +1,58 @@
-"""curator's built-in detector network: a small fully-convolutional encoder-decoder.
+"""curator's built-in detector network: a small RGB-D encoder-decoder with pyramid pooling.
 
 Why this architecture
 ---------------------
 The detector runs at every step of a learned exploration policy and must be pre-trained from
-nothing (no weights can be downloaded) on two CPU cores, so the budget is ~10 ms per 160x120 frame
-for inference and ~15 minutes for pre-training. A two-stage detector (Mask R-CNN) does not fit:
-even with a tiny backbone its RPN, RoIAlign and per-box heads cost far more than 10 ms on CPU,
-and it needs hours to learn proposals from scratch.
-
-A dense network does fit. It predicts, for every pixel,
+nothing (no weights can be downloaded) on two CPU cores without AMX in about 12 minutes, so it
+must learn fast and run at >= 150 frames/s. A two-stage detector (Mask R-CNN) does not fit: its
+RPN, RoIAlign and per-box heads cost far more than that on a CPU, and it needs hours to learn
+proposals from scratch. A dense network fits. It predicts, for every pixel,
 
 - C + 1 class logits (background + the six categories), and
 - one *instance boundary* logit: "this pixel lies where two different objects touch".
 
-Instances are then recovered by post-processing (curator.perception.postprocess): foreground
-pixels minus predicted boundaries, split into connected components of one predicted class each,
-grown back over the boundary pixels. Each instance's class distribution is the mean of the per-pixel softmax over its mask,
-so it is a real distribution over C + 1 classes, background included, as EITS needs; the dense
-per-pixel distribution for the 3D semantic map comes for free.
+Instances are then recovered by post-processing (curator.perception.postprocess). Each
+instance's class distribution is the mean of the per-pixel softmax over its mask, so it is a
+real distribution over C + 1 classes, background included, as EITS needs; the dense per-pixel
+distribution for the 3D semantic map comes for free.
 
-Size. Default ModelConfig: encoder 24-48-96-128 channels (strides 2-16), decoder 128-64-32,
-0.84 M parameters, ~10-13 ms of CPU per 160x120 frame batched in fp32 (network + post-processing),
-i.e. >= 100 frames/s on two cores, and ~35 ms of CPU per training image in fp32. On CPUs with AMX,
-bf16 autocast and channels-last weights (curator.device, settings ``precision: auto``) halve both:
-6.6 ms of CPU per frame batched (223 frames/s), and the default pre-training (36 epochs over 2000
-catalog images) takes about 11 minutes (12 epochs: 229 s). The smaller 16-32-48-64 / 64-48-32 network is 1.7x cheaper but scored
-49 vs 63 AP50 on held-out catalog images, with the same (poor) AP50 on houses.
+What the design rests on (AP50 bbox on 640 frames at random poses in 8 `test` houses; in-domain
+= trained on 2,000 frames of 50 `train` houses; 2-core AMD EPYC, fp32):
+
+- Grouping is not the limit: ground-truth semantics through the post-processing score 85.9
+  (86.4 with ground-truth boundaries).
+- Per-pixel semantics from RGB are: the previous RGB network (0.84 M parameters, stride-16
+  encoder, stride-2 decoder) trained in-domain for 6 epochs scored 4.5 (chair IoU 11, couch 4,
+  bed and toilet 0; objects over 1,024 px got 18 % of their pixels right, fewer than mid-sized
+  ones). It could not fit its own training frames either (same IoUs there): house furniture wears
+  a random texture per instance, so shape is the only cue, and from RGB it is slow to learn.
+  A deeper ResNet-style RGB encoder did no better (5.5).
+- **Depth** gives shape directly: the same small network with a depth channel scored 10.8 against
+  3.9 from RGB alone, same 6 epochs (chair IoU 46 vs 10, bed 27 vs 1), and 24.4 after 20
+  epochs (classifier ceiling with ground-truth masks 56.3). The agent always has depth (the
+  simulator, ROS bags, TUM), so the built-in model reads it; it is trained with 10 % of its images
+  without depth, so an RGB-only input still works (a lower figure).
+- A stride-32 stage with PSPNet's pyramid pooling gives every pixel the whole view's context,
+  cheaply at 5x4 cells; the top-down path stops at stride 4 (the stride-2 decoder of the old
+  network was two thirds of its cost).
+
+Size. Default ModelConfig: encoder 16-32-64-128-192 channels (strides 2-32, residual blocks
+0-1-1-2-1), decoder 48 channels, 1.84 M parameters, 168 M multiply-adds per 160x120 frame (the
+previous network: 351 M).
 
 What it trades away against Mask R-CNN: no overlapping instances (every pixel belongs to at most
 one object, so an occluded object is only its visible part, as in the ground truth); two touching
 objects of the same class are split only where the boundary head sees the seam; no per-box
-non-maximum suppression or class-specific boxes; small receptive field compared with a ResNet-50
-FPN, hence weaker context. The model is composed of three parts — Encoder, Decoder, DenseHeads —
-and its forward pass returns one typed result, DenseOutput, in train and eval mode alike.
+non-maximum suppression or class-specific boxes. The model is composed of four parts —
+InputEncoding, Encoder, Decoder, DenseHeads — and its forward pass returns one typed result,
+DenseOutput, in train and eval mode alike.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -53,12 +67,16 @@ ARCHITECTURE = "curator-fcn"
 class ModelConfig:
     """Shape of the built-in network (stored in the model card so weights can be rebuilt)."""
 
-    encoder_channels: tuple[int, int, int, int] = (24, 48, 96, 128)
-    """Channels at strides 2, 4, 8 and 16."""
-    decoder_channels: tuple[int, int, int] = (128, 64, 32)
-    """Channels of the top-down path at strides 8, 4 and 2."""
+    channels: tuple[int, int, int, int, int] = (16, 32, 64, 128, 192)
+    """Encoder channels at strides 2, 4, 8, 16 and 32."""
+    blocks: tuple[int, int, int, int, int] = (0, 1, 1, 2, 1)
+    """Residual blocks after the strided convolution of each encoder stage."""
+    decoder_channels: int = 48
+    """Channels of the top-down path (strides 32 -> 4)."""
     num_classes: int = NUM_CLASSES_WITH_BG
     """Class logits per pixel: background + categories."""
+    depth_input: bool = True
+    """Whether the network reads a depth channel (and its validity mask) besides RGB."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,9 +84,11 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, data: dict) -> ModelConfig:
         return cls(
-            encoder_channels=tuple(data["encoder_channels"]),
-            decoder_channels=tuple(data["decoder_channels"]),
+            channels=tuple(data["channels"]),
+            blocks=tuple(data["blocks"]),
+            decoder_channels=int(data["decoder_channels"]),
             num_classes=int(data["num_classes"]),
+            depth_input=bool(data["depth_input"]),
         )
 
 
@@ -82,43 +102,69 @@ class DenseOutput:
     """(N, 1, H, W) per-pixel logit of lying on a seam between two instances."""
 
 
-def conv_bn_relu(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+def conv_bn_relu(cin: int, cout: int, stride: int = 1, kernel: int = 3) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False),
+        nn.Conv2d(cin, cout, kernel, stride, padding=kernel // 2, bias=False),
         nn.BatchNorm2d(cout),
         nn.ReLU(inplace=True),
     )
 
 
-class Normalize(nn.Module):
-    """uint8-range RGB in [0, 1] -> roughly zero-mean unit-variance input."""
+class ResidualBlock(nn.Module):
+    """Two 3x3 convolutions with an identity shortcut (ResNet's basic block)."""
 
-    def __init__(self) -> None:
+    def __init__(self, channels: int) -> None:
         super().__init__()
+        self.body = nn.Sequential(
+            conv_bn_relu(channels, channels),
+            nn.Conv2d(channels, channels, 3, padding=1, bias=False),
+            nn.BatchNorm2d(channels),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.body(x), inplace=True)
+
+
+DEPTH_SCALE_M = 2.5
+"""Depth d (metres) enters the network as d / 2.5 - 1 (about -1..1 over the sensor's 0.5-5 m)."""
+
+
+class InputEncoding(nn.Module):
+    """RGB in [0, 1] -> roughly zero-mean unit-variance; depth (metres, 0 = no reading) -> a
+    scaled depth channel and a validity channel, so frames without depth are a known input."""
+
+    def __init__(self, depth_input: bool) -> None:
+        super().__init__()
+        self.depth_input = depth_input
         self.register_buffer("mean", torch.tensor([0.45, 0.45, 0.45]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return (images - self.mean) / self.std
+    @property
+    def channels(self) -> int:
+        return 5 if self.depth_input else 3
+
+    def forward(self, images: torch.Tensor, depth: torch.Tensor | None) -> torch.Tensor:
+        rgb = (images - self.mean) / self.std
+        if not self.depth_input:
+            return rgb
+        if depth is None:
+            depth = torch.zeros_like(images[:, :1])
+        elif depth.dim() == 3:
+            depth = depth[:, None]
+        depth = depth.to(rgb.dtype)
+        valid = (depth > 0).to(rgb.dtype)
+        return torch.cat([rgb, (depth / DEPTH_SCALE_M - 1.0) * valid, valid], dim=1)
 
 
 class Encoder(nn.Module):
-    """Four stride-2 stages; the last uses dilated convolutions to widen the receptive field."""
+    """Five stages, each a stride-2 3x3 convolution and residual blocks (strides 2 to 32)."""
 
-    def __init__(self, channels: tuple[int, int, int, int]) -> None:
+    def __init__(self, in_channels: int, channels: tuple[int, ...], blocks: tuple[int, ...]) -> None:
         super().__init__()
-        c2, c4, c8, c16 = channels
+        cins = (in_channels, *channels[:-1])
         self.stages = nn.ModuleList(
-            [
-                conv_bn_relu(3, c2, stride=2),
-                nn.Sequential(conv_bn_relu(c2, c4, stride=2), conv_bn_relu(c4, c4)),
-                nn.Sequential(conv_bn_relu(c4, c8, stride=2), conv_bn_relu(c8, c8)),
-                nn.Sequential(
-                    conv_bn_relu(c8, c16, stride=2),
-                    conv_bn_relu(c16, c16, dilation=2),
-                    conv_bn_relu(c16, c16, dilation=4),
-                ),
-            ]
+            nn.Sequential(conv_bn_relu(cin, cout, stride=2), *[ResidualBlock(cout) for _ in range(n)])
+            for cin, cout, n in zip(cins, channels, blocks)
         )
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
@@ -126,32 +172,50 @@ class Encoder(nn.Module):
         for stage in self.stages:
             x = stage(x)
             features.append(x)
-        return features  # strides 2, 4, 8, 16
+        return features  # strides 2, 4, 8, 16, 32
+
+
+class PyramidPooling(nn.Module):
+    """PSPNet's context module: the stride-32 features pooled to 1x1, 2x2 and 4x4 grids and
+    appended, so every pixel sees the whole view (what tells a bed from a floor up close)."""
+
+    def __init__(self, channels: int, bins: tuple[int, ...] = (1, 2, 4)) -> None:
+        super().__init__()
+        self.bins = bins
+        branch = max(channels // 4, 8)
+        self.branches = nn.ModuleList(conv_bn_relu(channels, branch, kernel=1) for _ in bins)
+        self.project = conv_bn_relu(channels + branch * len(bins), channels, kernel=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        size = x.shape[-2:]
+        pooled = [
+            F.interpolate(branch(F.adaptive_avg_pool2d(x, b)), size=size, mode="bilinear", align_corners=False)
+            for b, branch in zip(self.bins, self.branches)
+        ]
+        return self.project(torch.cat([x, *pooled], dim=1))
 
 
 class Decoder(nn.Module):
-    """Top-down path: global context + upsample + lateral skip + 3x3 conv, down to stride 2."""
+    """FPN-style top-down path: 1x1 laterals, upsample + add + 3x3 conv, from stride 32 to 4."""
 
-    def __init__(self, encoder_channels: tuple[int, ...], decoder_channels: tuple[int, int, int]) -> None:
+    def __init__(self, encoder_channels: tuple[int, ...], channels: int) -> None:
         super().__init__()
-        c2, c4, c8, c16 = encoder_channels
-        d8, d4, d2 = decoder_channels
-        self.context = nn.Sequential(nn.Conv2d(c16, c16, 1), nn.ReLU(inplace=True))
-        self.laterals = nn.ModuleList([nn.Conv2d(c, d, 1) for c, d in ((c8, c16), (c4, d8), (c2, d4))])
-        self.blocks = nn.ModuleList([conv_bn_relu(c16, d8), conv_bn_relu(d8, d4), conv_bn_relu(d4, d2)])
-        self.out_channels = d2
+        self.context = PyramidPooling(encoder_channels[-1])
+        self.laterals = nn.ModuleList(nn.Conv2d(c, channels, 1) for c in encoder_channels[1:])  # strides 4..32
+        self.blocks = nn.ModuleList(conv_bn_relu(channels, channels) for _ in encoder_channels[1:-1])
+        self.out_channels = channels
 
     def forward(self, features: list[torch.Tensor]) -> torch.Tensor:
-        *skips, y = features
-        y = y + self.context(y.mean(dim=(2, 3), keepdim=True))  # image-level context
-        for skip, lateral, block in zip(reversed(skips), self.laterals, self.blocks):
+        skips = features[1:]  # strides 4, 8, 16, 32
+        y = self.laterals[-1](self.context(skips[-1]))
+        for skip, lateral, block in zip(reversed(skips[:-1]), reversed(self.laterals[:-1]), reversed(self.blocks)):
             y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
             y = block(y + lateral(skip))
-        return y  # stride 2
+        return y  # stride 4
 
 
 class DenseHeads(nn.Module):
-    """1x1 convolutions to class and boundary logits, upsampled to the input size."""
+    """1x1 convolution to class and boundary logits, upsampled to the input size."""
 
     def __init__(self, in_channels: int, num_classes: int) -> None:
         super().__init__()
@@ -164,18 +228,22 @@ class DenseHeads(nn.Module):
 
 
 class DenseDetectorNet(nn.Module):
-    """Normalize -> Encoder -> Decoder -> DenseHeads. Input: (N, 3, H, W) float RGB in [0, 1]."""
+    """InputEncoding -> Encoder -> Decoder -> DenseHeads.
+
+    Input: (N, 3, H, W) float RGB in [0, 1] and, optionally, (N, H, W) depth in metres (0 where
+    the sensor has no reading; ``None``: no depth at all, as for an RGB-only photo).
+    """
 
     def __init__(self, config: ModelConfig | None = None) -> None:
         super().__init__()
         self.config = config or ModelConfig()
-        self.normalize = Normalize()
-        self.encoder = Encoder(self.config.encoder_channels)
-        self.decoder = Decoder(self.config.encoder_channels, self.config.decoder_channels)
+        self.encoding = InputEncoding(self.config.depth_input)
+        self.encoder = Encoder(self.encoding.channels, self.config.channels, self.config.blocks)
+        self.decoder = Decoder(self.config.channels, self.config.decoder_channels)
         self.heads = DenseHeads(self.decoder.out_channels, self.config.num_classes)
 
-    def forward(self, images: torch.Tensor) -> DenseOutput:
-        x = self.normalize(images)
+    def forward(self, images: torch.Tensor, depth: torch.Tensor | None = None) -> DenseOutput:
+        x = self.encoding(images, depth)
         features = self.encoder(x)
         fused = self.decoder(features)
         return self.heads(fused, size=images.shape[-2:])
@@ -185,3 +253,10 @@ def images_to_tensor(frames, device: torch.device | str = "cpu") -> torch.Tensor
     """(N, H, W, 3) uint8 numpy/tensor -> (N, 3, H, W) float32 in [0, 1] on device."""
     t = torch.as_tensor(frames).to(device, non_blocking=True)
     return t.permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def depth_to_tensor(depth, device: torch.device | str = "cpu") -> torch.Tensor | None:
+    """(N, H, W) metres (numpy/tensor, any float dtype) -> float32 tensor on device; None stays None."""
+    if depth is None:
+        return None
+    return torch.as_tensor(np.asarray(depth, dtype=np.float32)).to(device, non_blocking=True)

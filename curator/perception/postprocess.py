@@ -2,14 +2,19 @@
 
 Per frame, in steps (see ``instances_from_dense``): foreground = argmax is not background;
 seeds = foreground minus predicted instance boundaries; instances = connected components of the
-seeds *of one predicted class each*, grown back over the foreground pixels the boundary removed;
-per-instance distribution = mean of the per-pixel softmax over the instance's mask, renormalised.
+seeds *of one predicted class each*, grown back over the foreground pixels the boundary removed,
+each pixel only into a component *of its own class* (pixels no seed of their class claims form
+pieces of their own); per-instance distribution = mean of the per-pixel softmax over the
+instance's mask, renormalised.
 
 Why components per class: where the network paints half a blob "chair" and half "couch", it has
 itself said these are different things; merging them into one instance gave masks no ground-truth
-object matches (AP50 on 200 held-out house frames: 4.7 -> 6.6 for the default pre-trained model,
-12.2 -> 12.8 for one trained on houses; a product-shot-only model 5.7 -> 7.2 on houses and
-65.5 -> 64.0 on 200 catalog images).
+object matches (AP50 on 200 held-out house frames: 4.7 -> 6.6 for an earlier pre-trained model).
+Why growing within a class: growing into the nearest seed of *any* class merged specks and
+boundary bands into a neighbour of another class and stretched its box (ground-truth semantics
+with ground-truth boundaries scored 71.1 against 84.2 without them on the demo's evaluation
+frames). Smoothing the probabilities before the argmax (3x3, 5x5) or larger minimum areas
+(25, 50 px) changed AP50 by at most 0.5 on 320 `val`-house frames, so the defaults stay.
 """
 
 from __future__ import annotations
@@ -59,6 +64,28 @@ def _components_per_class(seeds: np.ndarray, classes: np.ndarray) -> tuple[np.nd
     return components, n
 
 
+def _grow_within_class(components: np.ndarray, foreground: np.ndarray, classes: np.ndarray) -> np.ndarray:
+    """Assign unlabelled foreground pixels to the nearest component of the same predicted class
+    (never across classes, so a boundary band or a speck never stretches another class's box);
+    leftovers of a class with no component nearby are labelled as components of their own."""
+    unassigned = foreground & (components == 0)
+    if not unassigned.any():
+        return components
+    components = components.copy()
+    n = int(components.max())
+    for k in np.unique(classes[unassigned]):
+        todo = unassigned & (classes == k)
+        own = (components > 0) & (classes == k)
+        if own.any():
+            _, (iy, ix) = ndimage.distance_transform_edt(~own, return_indices=True)
+            components[todo] = components[iy[todo], ix[todo]]
+        else:
+            labels, count = ndimage.label(todo, structure=_EIGHT_CONNECTED)
+            components[todo] = labels[todo] + n
+            n += count
+    return components
+
+
 def instances_from_dense(
     probs: np.ndarray, boundary: np.ndarray, config: PostprocessConfig = PostprocessConfig()
 ) -> FrameDetections:
@@ -84,11 +111,9 @@ def instances_from_dense(
     if small.any():
         components[small[components]] = 0
 
-    # 4. grow the components back over the foreground pixels that were cut away (nearest seed)
-    unassigned = foreground & (components == 0)
-    if unassigned.any() and (components > 0).any():
-        _, (iy, ix) = ndimage.distance_transform_edt(components == 0, return_indices=True)
-        components = np.where(foreground, components[iy, ix], 0)
+    # 4. grow the components back over the foreground pixels that were cut away: each pixel joins
+    #    the nearest seed *of its own class*; what no seed of its class claims becomes its own piece
+    components = _grow_within_class(components, foreground, classes)
 
     # 5. renumber the surviving components 1..K and measure their areas
     ids, components = np.unique(components, return_inverse=True)

@@ -245,7 +245,8 @@ class TorchvisionDetector:
         results = m.transform.postprocess(results, images.image_sizes, original_sizes)  # back to frame pixels
         return [_to_frame_detections(r, k, size) for r, k, size in zip(results, kept, original_sizes)]
 
-    def predict(self, frames: np.ndarray) -> list[FrameDetections]:
+    def predict(self, frames: np.ndarray, depth: np.ndarray | None = None) -> list[FrameDetections]:
+        """RGB only: a torchvision detector has no depth input, so ``depth`` is ignored."""
         frames = check_frames(frames)
         out: list[FrameDetections] = []
         for start in range(0, len(frames), self.batch_size):

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from scipy import ndimage
 
 from curator.device import autocast, resolve_precision
-from curator.perception.model import DenseDetectorNet, DenseOutput, images_to_tensor
+from curator.perception.model import DenseDetectorNet, DenseOutput, depth_to_tensor, images_to_tensor
 
 # -- targets -----------------------------------------------------------------------------------
 
@@ -68,7 +68,7 @@ def instance_ids_from_masks(masks: np.ndarray, height: int, width: int) -> np.nd
 
 @dataclass
 class TrainingSet:
-    """Images and dense targets held in memory (160x120: ~80 kB per image)."""
+    """Images, depth and dense targets held in memory (160x120: ~120 kB per image)."""
 
     images: np.ndarray
     """(N, H, W, 3) uint8 RGB."""
@@ -76,22 +76,32 @@ class TrainingSet:
     """(N, H, W) uint8 category ids (0 = background)."""
     boundary: np.ndarray
     """(N, H, W) uint8 seam targets."""
+    depth: np.ndarray | None = None
+    """(N, H, W) float16 depth in metres (0 = no reading); None: RGB-only images."""
+
+    def __post_init__(self) -> None:
+        if self.depth is None:
+            self.depth = np.zeros(self.semantic.shape, np.float16)
+        self.depth = np.asarray(self.depth, np.float16)
 
     def __len__(self) -> int:
         return len(self.images)
 
     @classmethod
     def from_samples(cls, samples: Iterable, boundary_radius: int = 1) -> TrainingSet:
-        """From objects with ``rgb``, ``instance_ids`` and ``categories`` (e.g. CatalogSample)."""
-        images, semantic, boundary = [], [], []
+        """From objects with ``rgb``, ``instance_ids``, ``categories`` and optionally ``depth``
+        (CatalogSample, HouseFrame); a sample without depth gets "no reading" everywhere."""
+        images, semantic, boundary, depth = [], [], [], []
         for s in samples:
             sem, bnd = make_targets(s.instance_ids, s.categories, boundary_radius)
             images.append(np.asarray(s.rgb, np.uint8))
             semantic.append(sem)
             boundary.append(bnd)
+            d = getattr(s, "depth", None)
+            depth.append(np.zeros(sem.shape, np.float16) if d is None else np.asarray(d, np.float16))
         if not images:
             raise ValueError("no training samples")
-        return cls(np.stack(images), np.stack(semantic), np.stack(boundary))
+        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth))
 
     @classmethod
     def from_catalog(
@@ -112,10 +122,14 @@ class TrainingSet:
         masks: Iterable[np.ndarray],
         category_ids: Iterable[Iterable[int]],
         boundary_radius: int = 1,
+        depths: Iterable[np.ndarray | None] | None = None,
     ) -> TrainingSet:
-        """From labeled frames: per frame an RGB image, (K, H, W) masks and K category ids 1..C."""
-        images, semantic, boundary = [], [], []
-        for rgb, m, cats in zip(rgbs, masks, category_ids):
+        """From labeled frames: per frame an RGB image, (K, H, W) masks, K category ids 1..C and
+        optionally a depth image (metres; None or a missing list: no reading)."""
+        images, semantic, boundary, depth = [], [], [], []
+        rgbs = list(rgbs)
+        depths = [None] * len(rgbs) if depths is None else list(depths)
+        for rgb, m, cats, d in zip(rgbs, masks, category_ids, depths):
             h, w = rgb.shape[:2]
             m = np.asarray(m, bool).reshape(-1, h, w)
             ids = instance_ids_from_masks(m, h, w)
@@ -123,15 +137,21 @@ class TrainingSet:
             images.append(np.asarray(rgb, np.uint8))
             semantic.append(sem)
             boundary.append(bnd)
+            depth.append(np.zeros((h, w), np.float16) if d is None else np.asarray(d, np.float16))
         if not images:
             raise ValueError("no labeled frames")
-        return cls(np.stack(images), np.stack(semantic), np.stack(boundary))
+        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth))
+
+    def concat(self, other: TrainingSet) -> TrainingSet:
+        """Both sets' images in one (e.g. labeled frames + replayed pre-training images)."""
+        return TrainingSet(*(np.concatenate([getattr(self, f), getattr(other, f)]) for f in ("images", "semantic", "boundary", "depth")))
 
     def batch(self, indices: np.ndarray, device: torch.device | str = "cpu") -> TrainingBatch:
         return TrainingBatch(
             images=images_to_tensor(self.images[indices], device),
             semantic=torch.as_tensor(self.semantic[indices]).to(device).long(),
             boundary=torch.as_tensor(self.boundary[indices]).to(device).float(),
+            depth=depth_to_tensor(self.depth[indices], device),
         )
 
 
@@ -145,6 +165,8 @@ class TrainingBatch:
     """(B, H, W) int64 category ids."""
     boundary: torch.Tensor
     """(B, H, W) float 0/1 seam targets."""
+    depth: torch.Tensor | None = None
+    """(B, H, W) float depth in metres (0 = no reading)."""
 
 
 # -- augmentation ------------------------------------------------------------------------------
@@ -180,6 +202,9 @@ class AugmentConfig:
     erase: float = 0.3
     """Probability that an image gets 1-3 random rectangles of flat colour, stripes or checks,
     labelled background: occluders and object-free structure the catalog backdrops lack."""
+    depth_dropout: float = 0.1
+    """Probability that an image's depth is removed (all "no reading"), so the network still
+    detects on RGB alone (a photo, a recording without depth)."""
 
 
 AUGMENT_LEVELS = ("light", "full", "off")
@@ -202,8 +227,12 @@ def augment_config(level: str) -> AugmentConfig:
     raise ValueError(f"unknown augmentation level {level!r}; known: {', '.join(AUGMENT_LEVELS)}")
 
 
-def mosaic(img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, n: int = 2) -> tuple[torch.Tensor, ...]:
-    """n x n mosaics of 1/n-size images: output i tiles inputs i, i+1, ..., i+n*n-1 (mod batch)."""
+def mosaic(
+    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, n: int = 2, depth: torch.Tensor | None = None
+) -> tuple[torch.Tensor, ...]:
+    """n x n mosaics of 1/n-size images: output i tiles inputs i, i+1, ..., i+n*n-1 (mod batch).
+
+    Returns (image, semantic, boundary) and, when ``depth`` is given, the mosaic of depth too."""
     h, w = img.shape[-2:]
     th, tw = h // n, w // n
     small = F.interpolate(img, size=(th, tw), mode="bilinear", align_corners=False, antialias=True)
@@ -219,15 +248,21 @@ def mosaic(img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, n: int = 2) 
     m_img = tile(small, img.clone())  # sizes not divisible by n keep a strip of the original
     m_sem = tile(small_sem, torch.zeros_like(sem, dtype=torch.float32)).long()
     m_bnd = tile(small_bnd, torch.zeros_like(bnd))
-    return m_img, m_sem, m_bnd
+    if depth is None:
+        return m_img, m_sem, m_bnd
+    small_depth = F.interpolate(depth[:, None], size=(th, tw), mode="nearest")[:, 0]
+    return m_img, m_sem, m_bnd, tile(small_depth, depth.clone())
 
 
 def random_erase(
-    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, p: float, generator: torch.Generator
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """With probability ``p`` per image, paint 1-3 rectangles (flat, striped or checked) as background."""
+    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, p: float, generator: torch.Generator,
+    depth: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, ...]:
+    """With probability ``p`` per image, paint 1-3 rectangles (flat, striped or checked) as background
+    (a flat occluder: its depth, when given, is one value nearer than the median of what it covers)."""
     b, _, h, w = img.shape
     img, sem, bnd = img.clone(), sem.clone(), bnd.clone()
+    depth = None if depth is None else depth.clone()
     r = torch.rand(b, 3, 9, generator=generator).tolist()  # all random numbers drawn up front
     yy = torch.arange(h, device=img.device).view(h, 1)
     xx = torch.arange(w, device=img.device).view(1, w)
@@ -249,7 +284,10 @@ def random_erase(
             img[i, :, y0 : y0 + rh, x0 : x0 + rw] = patch
             sem[i, y0 : y0 + rh, x0 : x0 + rw] = 0
             bnd[i, y0 : y0 + rh, x0 : x0 + rw] = 0
-    return img, sem, bnd
+            if depth is not None:
+                covered = depth[i, y0 : y0 + rh, x0 : x0 + rw]
+                depth[i, y0 : y0 + rh, x0 : x0 + rw] = torch.where(covered > 0, covered.median() * (0.5 + 0.4 * u[6]), covered)
+    return (img, sem, bnd) if depth is None else (img, sem, bnd, depth)
 
 
 def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Generator) -> TrainingBatch:
@@ -257,6 +295,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
     if not config.enabled:
         return batch
     img, sem, bnd = batch.images, batch.semantic, batch.boundary
+    depth = batch.depth if batch.depth is not None else torch.zeros_like(bnd)
     b, device = img.shape[0], img.device
 
     def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
@@ -267,10 +306,11 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         use = uniform(0, 1) < config.mosaic
         n = 2 + int(torch.rand((), generator=generator) < config.mosaic3)
         if use.any():
-            m_img, m_sem, m_bnd = mosaic(img, sem, bnd, n)
+            m_img, m_sem, m_bnd, m_depth = mosaic(img, sem, bnd, n, depth)
             img = torch.where(use.view(b, 1, 1, 1), m_img, img)
             sem = torch.where(use.view(b, 1, 1), m_sem, sem)
             bnd = torch.where(use.view(b, 1, 1), m_bnd, bnd)
+            depth = torch.where(use.view(b, 1, 1), m_depth, depth)
 
     # geometric: one affine warp per image (zoom, shift, flip); nearest for targets
     zoom = torch.exp(uniform(math.log(config.scale[0]), math.log(config.scale[1])))
@@ -283,13 +323,20 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
     grid = F.affine_grid(theta, list(img.shape), align_corners=False)
     # outside the frame both image and targets are mirrored, so labels stay consistent
     img = F.grid_sample(img, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
-    targets = torch.stack([sem.float(), bnd], 1)
+    # depth warps like the targets (nearest: no blend across an object's silhouette); zooming in
+    # by z brings the scene z times nearer, so depth is divided by the zoom
+    targets = torch.stack([sem.float(), bnd, depth], 1)
     targets = F.grid_sample(targets, grid, mode="nearest", padding_mode="reflection", align_corners=False)
-    sem, bnd = targets[:, 0].long(), targets[:, 1]
+    sem, bnd, depth = targets[:, 0].long(), targets[:, 1], targets[:, 2] / zoom.view(b, 1, 1)
 
     # random erasing: patterned rectangles that occlude objects and count as background
     if config.erase > 0:
-        img, sem, bnd = random_erase(img, sem, bnd, config.erase, generator)
+        img, sem, bnd, depth = random_erase(img, sem, bnd, config.erase, generator, depth)
+
+    # depth dropout: some images without depth, so RGB alone still works
+    if config.depth_dropout > 0:
+        keep = (uniform(0, 1) >= config.depth_dropout).to(depth.dtype)
+        depth = depth * keep.view(b, 1, 1)
 
     # photometric: brightness, contrast, saturation, white balance, noise
     img = img * uniform(1 - config.brightness, 1 + config.brightness).view(b, 1, 1, 1)
@@ -307,7 +354,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         img = torch.where((uniform(0, 1) < config.grayscale).view(b, 1, 1, 1), grey, img)
     if config.noise > 0:
         img = img + torch.randn(img.shape, generator=generator).to(device) * config.noise
-    return TrainingBatch(images=img.clamp(0, 1), semantic=sem, boundary=bnd)
+    return TrainingBatch(images=img.clamp(0, 1), semantic=sem, boundary=bnd, depth=depth)
 
 
 # -- loss and one step -------------------------------------------------------------------------
@@ -351,7 +398,7 @@ def train_step(
     net.train()
     images = batch.images.contiguous(memory_format=torch.channels_last)
     with autocast(images.device, precision):
-        output = net(images)
+        output = net(images, batch.depth)
     losses = dense_loss(output, batch, loss_config)
     optimizer.zero_grad(set_to_none=True)
     losses["loss"].backward()
@@ -369,7 +416,7 @@ def evaluate_loss(
     for start in range(0, len(data), batch_size):
         idx = np.arange(start, min(start + batch_size, len(data)))
         batch = data.batch(idx, device)
-        total += float(dense_loss(net(batch.images), batch)["loss"]) * len(idx)
+        total += float(dense_loss(net(batch.images, batch.depth), batch)["loss"]) * len(idx)
         n += len(idx)
     return total / max(n, 1)
 

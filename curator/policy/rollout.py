@@ -34,6 +34,7 @@ import torch
 from curator.categories import NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world
 from curator.mapping import SemanticVoxelMap, dense_from_instances
+from curator.perception.interface import predict_with_depth
 from curator.policy.network import NetworkConfig, goal_cells, policy_observation
 from curator.policy.planner import FMMPlanner, PlannerConfig
 from curator.policy.rewards import TERMS, RewardConfig, TermBalance, combine, reward_terms
@@ -154,7 +155,7 @@ class ExplorationAgent:
         h, w = depth.shape[1:]
         t0 = time.perf_counter()
         if self.detector is not None:
-            dets = self.detector.predict(np.array(obs["rgb"]))  # type: ignore[attr-defined]
+            dets = predict_with_depth(self.detector, np.array(obs["rgb"]), depth.numpy())  # type: ignore[arg-type]
             # Per-pixel distributions painted from the instances (background outside masks), as
             # the offline score stage does: both see the same input (curator.mapping.paint).
             dense = torch.stack([dense_from_instances(d.masks, d.probs, h, w) for d in dets])

@@ -81,6 +81,7 @@ class CatalogSample:
     rgb: np.ndarray  # (H, W, 3) uint8
     instance_ids: np.ndarray  # (H, W) int32, 0 = background
     categories: dict[int, int]  # instance id -> category id 1..6 (curator.categories)
+    depth: np.ndarray | None = None  # (H, W) float32 metres, the agent's sensor range (0 = no reading)
 
 
 def _target(rng: np.random.Generator, pal: Palette, cat: str) -> Furniture:
@@ -380,6 +381,9 @@ def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, 
     """
     from curator.sim.render import Renderer  # EGL only when images are actually wanted
 
+    from curator.sim.agent import AgentConfig, process_depth
+
+    sensor = AgentConfig()  # the agent's depth range, so catalog depth looks like the robot's
     renderer = Renderer(width, height, max_batch=_BATCH, cache_size=_BATCH)
     K = intrinsics_from_hfov(width, height, HFOV_DEG)
     for start in range(0, count, _BATCH):
@@ -388,7 +392,7 @@ def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, 
         for k, (scene, _, cats) in enumerate(shots):
             ids = out.ids[k]
             present = set(np.unique(ids).tolist())
-            yield CatalogSample(out.rgb[k], ids, {i: c for i, c in cats.items() if i in present})
+            yield CatalogSample(out.rgb[k], ids, {i: c for i, c in cats.items() if i in present}, process_depth(out.depth[k], sensor))
         for key in {scene.key for scene, _, _ in shots}:
             renderer.forget(key)
     renderer.release()

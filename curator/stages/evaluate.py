@@ -68,9 +68,12 @@ def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: 
     return "\n".join(lines)
 
 
-def predict_frames(detector, rgbs: list, batch_size: int) -> list:
-    """FrameDetections for each (H, W, 3) image, in order; images of one size go in one batch."""
+def predict_frames(detector, rgbs: list, batch_size: int, depths: list | None = None) -> list:
+    """FrameDetections for each (H, W, 3) image (+ its (H, W) depth), in order; images of one size
+    go in one batch."""
     import numpy as np
+
+    from curator.perception.interface import predict_with_depth
 
     out: list = [None] * len(rgbs)
     by_size: dict = {}
@@ -79,7 +82,8 @@ def predict_frames(detector, rgbs: list, batch_size: int) -> list:
     for idx in by_size.values():
         for start in range(0, len(idx), batch_size):
             chunk = idx[start : start + batch_size]
-            for i, det in zip(chunk, detector.predict(np.stack([rgbs[i] for i in chunk]))):
+            depth = None if depths is None else np.stack([depths[i] for i in chunk])
+            for i, det in zip(chunk, predict_with_depth(detector, np.stack([rgbs[i] for i in chunk]), depth)):
                 out[i] = det
     return out
 
@@ -89,7 +93,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
     from curator.labeling.frames import iter_frames, key_of
     from curator.perception.loading import load_detector
-    from curator.store.codecs import decode_rgb
+    from curator.store.codecs import decode_depth, decode_rgb
     from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections, objects_from_rows
 
     models: dict[str, tuple[str, object]] = {}
@@ -115,17 +119,18 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     for r in ctx.input_table("labels").read().to_pylist():
         truth.setdefault(key_of(r), []).append(r)
     keys = sorted(truth)
-    frames = {key_of(f): f for f in iter_frames(ctx.input_table("frames"), set(keys), columns=("width", "height", "rgb"))}
+    frames = {key_of(f): f for f in iter_frames(ctx.input_table("frames"), set(keys), columns=("width", "height", "rgb", "depth"))}
     missing = set(keys) - set(frames)
     if missing:
         raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
     rgbs = [decode_rgb(frames[k]["rgb"]) for k in keys]
+    depths = [decode_depth(frames[k]["depth"]) for k in keys]
     gts = [objects_from_rows(truth[k]) for k in keys]
 
     results = {}
     for name, (_, path) in models.items():
         detector = load_detector(path, device=ctx.device, precision=ctx.precision)
-        predictions = predict_frames(detector, rgbs, params.batch_size)
+        predictions = predict_frames(detector, rgbs, params.batch_size, depths)
         images = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
         results[name] = evaluate_ap50(images, min_area=params.min_area)
         notes[name] = "; ".join(filter(None, [detector.model_id, notes.get(name)]))

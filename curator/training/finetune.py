@@ -58,7 +58,7 @@ from curator.labeling.frames import FrameKey, iter_frames, key_of
 from curator.perception.model import DenseDetectorNet
 from curator.perception.rle import rle_to_mask
 from curator.perception.train import AugmentConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
-from curator.store.codecs import decode_rgb
+from curator.store.codecs import decode_depth, decode_rgb
 from curator.store.schemas import TableSchema, register_table
 from curator.store.tables import TableReader
 
@@ -102,7 +102,7 @@ def labeled_set(frames: TableReader, labels: Iterable[Mapping[str, Any]], bounda
         by_key.setdefault(key_of(r), []).append(r)
     if not by_key:
         raise ValueError("the labels input is empty: nothing to fine-tune on")
-    rows = {key_of(f): f for f in iter_frames(frames, set(by_key), columns=("width", "height", "rgb"))}
+    rows = {key_of(f): f for f in iter_frames(frames, set(by_key), columns=("width", "height", "rgb", "depth"))}
     missing = set(by_key) - set(rows)
     if missing:
         raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
@@ -110,15 +110,16 @@ def labeled_set(frames: TableReader, labels: Iterable[Mapping[str, Any]], bounda
     sizes = {(rows[k]["height"], rows[k]["width"]) for k in keys}
     if len(sizes) > 1:
         raise ValueError(f"labeled frames come in several sizes {sorted(sizes)}; fine-tuning needs one size")
-    rgbs, masks, cats, objects = [], [], [], 0
+    rgbs, depths, masks, cats, objects = [], [], [], [], 0
     for k in keys:
         h, w = rows[k]["height"], rows[k]["width"]
         objs = sorted((r for r in by_key[k] if int(r["category_id"]) != 0), key=lambda r: r["annotation_index"])
         rgbs.append(decode_rgb(rows[k]["rgb"]))
+        depths.append(decode_depth(rows[k]["depth"]))
         masks.append(np.stack([rle_to_mask(r["mask_rle"], h, w) for r in objs]) if objs else np.zeros((0, h, w), bool))
         cats.append([int(r["category_id"]) for r in objs])
         objects += len(objs)
-    data = TrainingSet.from_masks(rgbs, masks, cats, boundary_radius=boundary_radius)
+    data = TrainingSet.from_masks(rgbs, masks, cats, boundary_radius=boundary_radius, depths=depths)
     return LabeledSet(data=data, keys=keys, objects=objects)
 
 
@@ -142,15 +143,14 @@ def holdout_split(keys: Sequence[FrameKey], fraction: float) -> tuple[np.ndarray
 
 
 def subset(data: TrainingSet, idx: np.ndarray) -> TrainingSet:
-    return TrainingSet(data.images[idx], data.semantic[idx], data.boundary[idx])
+    return TrainingSet(data.images[idx], data.semantic[idx], data.boundary[idx], data.depth[idx])
 
 
 def concat(first: TrainingSet, second: TrainingSet) -> TrainingSet:
     """One TrainingSet holding both sets' images (same image size)."""
     if first.images.shape[1:] != second.images.shape[1:]:
         raise ValueError(f"cannot mix images of shape {first.images.shape[1:3]} and {second.images.shape[1:3]}")
-    return TrainingSet(*(np.concatenate([a, b]) for a, b in
-                         ((first.images, second.images), (first.semantic, second.semantic), (first.boundary, second.boundary))))
+    return first.concat(second)
 
 
 # -- replay of pre-training images -------------------------------------------------------------
