@@ -50,7 +50,7 @@ def _episode_key(scene_id: str, episode_index: int) -> str:
     return f"{scene_id}/episode-{episode_index:05d}"
 
 
-@stage("detect", params=DetectParams, outputs=("detections",), version="2", needs=("frames",))
+@stage("detect", params=DetectParams, outputs=("detections",), version="3", needs=("frames",))
 def detect(ctx: StageContext, params: DetectParams) -> dict:
     """Run the detector over every frame: boxes, masks (RLE), scores and full class distributions."""
     from curator.perception.detect import FRAME_COLUMNS, detect_batch

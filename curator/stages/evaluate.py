@@ -88,7 +88,7 @@ def predict_frames(detector, rgbs: list, batch_size: int, depths: list | None = 
     return out
 
 
-@stage("evaluate", params=EvaluateParams, outputs=("metrics",), version="3", needs=("frames", "labels"))
+@stage("evaluate", params=EvaluateParams, outputs=("metrics",), version="4", needs=("frames", "labels"))
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
     from curator.labeling.frames import iter_frames, key_of

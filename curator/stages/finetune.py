@@ -85,7 +85,7 @@ def _replay(ctx: StageContext, params: FinetuneParams, pretraining: dict | None,
     return replay_set(pretraining, count, width, height, params.boundary_radius)
 
 
-@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="2", needs=("frames", "labels"))
+@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="3", needs=("frames", "labels"))
 def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     """Fine-tune the detector on labeled frames (fixed lr, seeded, held-out early stopping, resumable)."""
     import torch

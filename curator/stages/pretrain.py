@@ -112,7 +112,7 @@ def save_loss_plot(losses: list[float], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-@stage("pretrain", params=PretrainParams, outputs=(), version="2")
+@stage("pretrain", params=PretrainParams, outputs=(), version="3")
 def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in)."""
     from curator.perception.builtin import BuiltinDetector
