@@ -52,7 +52,10 @@ def _frames(ctx: StageContext, params: FramesParams) -> dict:
 def model_dir(tmp_path_factory):
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("model")
-    BuiltinDetector(DenseDetectorNet()).save(path)
+    net = DenseDetectorNet()
+    with torch.no_grad():  # an untrained network that does predict objects: background logit lowered
+        net.heads.predictor.bias[0] -= 0.5
+    BuiltinDetector(net).save(path)
     return path
 
 

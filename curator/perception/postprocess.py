@@ -103,8 +103,6 @@ def instances_from_dense(
 
     # 3. connected components of the seeds, one class at a time; drop specks
     components, n = _components_per_class(seeds, classes)
-    if n == 0:
-        return FrameDetections.empty(h, w, probs)
     areas = np.bincount(components.ravel(), minlength=n + 1)
     small = areas < config.min_seed_area
     small[0] = False
