@@ -52,7 +52,7 @@ SMALL = Preset(
     name="small",
     workdir="runs/benchmark",
     seeds=(0, 1, 2),
-    pretrain={"val_images": 100},  # the stage defaults: 2,000 catalog images, 36 epochs
+    pretrain={"val_images": 100},  # the stage defaults: 2,000 catalog images, 20 epochs
     policy={"env_steps": 4000, "learning_rate": 0.001, "scenes": 8, "num_envs": 4, "width": 128, "height": 128,
             "episode_steps": 250},
     collect={"scene_set": "train", "scenes": 4, "first_scene": 8, "episodes_per_scene": 1, "steps": 150},

@@ -5,7 +5,8 @@ Public API::
 
     from curator.perception import load_detector, FrameDetections
     det = load_detector(workdir / "pretrain")          # a stage folder, a .safetensors or a .pt file
-    results = det.predict(frames)                       # (N, H, W, 3) uint8 -> list[FrameDetections]
+    results = det.predict(frames, depth)                # (N, H, W, 3) uint8 (+ (N, H, W) metres) -> list[FrameDetections]
+                                                        # depth is optional; torchvision detectors ignore it
 
     from curator.perception import BuiltinDetector, TrainingSet, TrainConfig, fit, train_step
 """

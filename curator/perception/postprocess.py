@@ -12,8 +12,8 @@ itself said these are different things; merging them into one instance gave mask
 object matches (AP50 on 200 held-out house frames: 4.7 -> 6.6 for an earlier pre-trained model).
 Why growing within a class: growing into the nearest seed of *any* class merged specks and
 boundary bands into a neighbour of another class and stretched its box (ground-truth semantics
-with ground-truth boundaries scored 71.1 against 84.2 without them on the demo's evaluation
-frames). Smoothing the probabilities before the argmax (3x3, 5x5) or larger minimum areas
+with ground-truth boundaries scored 71.1 against 84.2 without them on the demo's 300 evaluation
+frames; on the 640-frame set of curator.perception.model, 86.0 and 86.7 with this rule). Smoothing the probabilities before the argmax (3x3, 5x5) or larger minimum areas
 (25, 50 px) changed AP50 by at most 0.5 on 320 `val`-house frames, so the defaults stay.
 """
 

@@ -211,9 +211,9 @@ AUGMENT_LEVELS = ("light", "full", "off")
 LIGHT_AUGMENT = {"mosaic": 0.0, "erase": 0.0, "scale": (0.8, 1.25), "shift": 0.1}
 """What the 'light' level changes in AugmentConfig: no mosaics of shrunk images, no painted
 occluders, milder zoom and shifts; flips, colour jitter and noise stay. Fine-tuning uses it (its
-frames already are house views), and so does pre-training since session 9: on a catalog of mostly
-home photos it scored AP50 15.4 on 640 `test`-house frames against 11.2 with the full level
-(curator.stages.pretrain)."""
+frames already are house views), and so does pre-training: on a catalog of mostly home photos the
+previous RGB network scored AP50 15.4 on 640 `test`-house frames with it against 11.2 with the
+full level (curator.stages.pretrain)."""
 
 
 def augment_config(level: str) -> AugmentConfig:

@@ -7,14 +7,14 @@ own, photographed from eye height), all built from objects and textures that nev
 houses the agent explores, so the pre-trained model has a real domain gap (the paper's COCO ->
 Matterport3D).
 
-Why the default mix and augmentation (session 9; one pre-training of 36 epochs each, AP50 bbox
-on 640 frames at random poses in 8 `test` houses): the earlier default (half lifestyle shots, half
-product shots, full augmentation with mosaics and painted occluders) scored 10.5; 80 % home
-photos with the full augmentation 11.2 (session 8); 80 % home photos with the light augmentation
-**15.4**. Mosaics shrink objects that home photos already show small and slow learning on them
-(in-domain, session 5: 3.8 with the full level against 9.4 without, after 8 epochs). It takes
-both: without the home photos the light level is the worse one (half lifestyle, half product
-shots: 7.6 light against 10.3 full; it fits the catalog far closer, training loss 0.14 vs 0.37).
+Why the default mix and augmentation (measured with the previous RGB network, one pre-training of
+36 epochs each, AP50 bbox on 640 frames at random poses in 8 `test` houses): half lifestyle shots,
+half product shots with the full augmentation (mosaics, painted occluders) scored 10.5; 80 % home
+photos with the full augmentation 11.2; 80 % home photos with the light augmentation 15.4.
+Mosaics shrink objects that home photos already show small. It takes both: without the home
+photos the light level is the worse one (7.6 against 10.3). Why 20 epochs: they fit 12 minutes in
+fp32 on two cores without AMX (630 s with the RGB-D network: 80 s of catalog rendering, 27 s per
+epoch); the RGB-D network then scores 14.3 on those frames.
 
 Stage folder::
 
