@@ -1,8 +1,8 @@
-# The main job: the whole EITS loop on the built-in simulator, on a CPU, in about 15 minutes.
+# The main job: the whole EITS loop on the built-in simulator, on a CPU: 15-20 minutes on two cores without AMX.
 #
 #   curator run pipelines/demo.yaml
 #
-# pretrain   the built-in detector on simulator "catalog" product and lifestyle shots (the paper's COCO stand-in)
+# pretrain   the built-in RGB-D detector on simulator "catalog" home photos and lifestyle shots (the paper's COCO stand-in)
 # collect    an agent walks to random goals in `train` houses (random_goal policy)
 # detect     the pre-trained detector's instances and class distributions on every frame
 # score      3D semantic distribution map per episode; per-frame uncertainty u (second-max)
