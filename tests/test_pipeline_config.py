@@ -62,6 +62,14 @@ def test_ill_typed_param_names_path_and_line(tmp_path):
     assert "'many'" in msg
 
 
+def test_bools_and_non_finite_numbers_are_not_numbers(tmp_path):
+    msg = _problems(tmp_path, GOOD.replace("rows: 10", "rows: true").replace("scale: 2.0", "scale: .nan"))
+    assert "stages[0].params.rows (line 7)" in msg and "expected a number, got true" in msg
+    assert "stages[1].params.scale (line 12)" in msg and "finite number" in msg
+    msg = _problems(tmp_path, GOOD.replace("scale: 2.0", "scale: .inf"))
+    assert "stages[1].params.scale (line 12)" in msg and "finite number" in msg
+
+
 def test_missing_input_names_the_stage_that_should_produce_it(tmp_path):
     msg = _problems(tmp_path, GOOD.replace("inputs: [make]", "inputs: [maker]"))
     assert "stages[1].inputs[0]" in msg
@@ -114,3 +122,15 @@ def test_override_of_unknown_stage_or_param(tmp_path):
 def test_unknown_precision_lists_the_choices(tmp_path):
     msg = _problems(tmp_path, "settings:\n  precision: fp16\n" + GOOD)
     assert "settings.precision (line 2)" in msg and "'auto', 'fp32' or 'bf16'" in msg
+
+
+def test_impossible_image_size_of_a_recording_is_refused():
+    from pydantic import ValidationError
+
+    from curator.sources.common import RecordedSourceParams
+
+    with pytest.raises(ValidationError, match="image_size must be"):
+        RecordedSourceParams(path="x.bag", image_size=(0, 0))
+    with pytest.raises(ValidationError, match="expected a number, got true"):
+        RecordedSourceParams(path="x.bag", max_frames=True)
+    assert RecordedSourceParams(path="x.bag", image_size=(32, 24)).image_size == (32, 24)

@@ -13,16 +13,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel, ConfigDict
+from curator.strict_model import StrictModel
 
 if TYPE_CHECKING:
     from curator.pipeline.context import StageContext
 
 
-class StageParams(BaseModel):
-    """Base of every stage's params: frozen, unknown keys rejected, documented per field."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
+class StageParams(StrictModel):
+    """Base of every stage's params: frozen, unknown keys rejected, strict numbers
+    (curator.strict_model), documented per field."""
 
 
 @dataclass(frozen=True)

@@ -16,18 +16,17 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
 from curator.geometry import Intrinsics, yaw_from_matrix
+from curator.strict_model import StrictModel
 from curator.sources.errors import SourceError
 
 ROS_TO_CURATOR_PIXEL_OFFSET = 0.5
 
 
-class SourceModel(BaseModel):
-    """Base of the source param blocks: frozen, unknown keys rejected."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
+class SourceModel(StrictModel):
+    """Base of the source param blocks: frozen, unknown keys rejected, strict numbers."""
 
 
 class IntrinsicsParams(SourceModel):
@@ -88,6 +87,13 @@ class RecordedSourceParams(SourceModel):
         description="Row-major 4x4 applied on the left of every camera pose (T_world_recordingworld), "
         "e.g. to make a recording's world z-up. None: identity.",
     )
+
+    @field_validator("image_size")
+    @classmethod
+    def _possible_size(cls, v):
+        if v is not None and (min(v) < 16 or max(v) > 4096):
+            raise ValueError(f"image_size must be [width, height] with each side 16-4096 pixels, got {list(v)}")
+        return v
 
     @field_validator("world_transform")
     @classmethod
