@@ -101,6 +101,15 @@ BAD_CASES = [
     ("no segmentation", lambda d: d["annotations"][0].pop("segmentation"), "annotation id 1 (image 1): no segmentation"),
     ("iscrowd", lambda d: d["annotations"][0].update(iscrowd=2), "annotation id 1 (image 1): iscrowd must be 0 or 1 (got 2)"),
     ("missing section", lambda d: d.pop("categories"), "top level: 'categories' must be a list"),
+    # ill-typed fields: each a message, never a bare TypeError
+    ("annotation id a list", lambda d: d["annotations"][0].update(id=[1]), "annotations[0]: id must be an integer >= 0 (got [1])"),
+    ("image id a list", lambda d: d["images"][0].update(id=[1]), "images[0]: id must be an integer >= 0 (got [1])"),
+    ("image_id a list", lambda d: d["annotations"][0].update(image_id=[1]), "annotation id 1: image_id [1] is not an image of the file"),
+    ("category_id a list", lambda d: d["annotations"][0].update(category_id=[1]),
+     "annotation id 1 (image 1): category_id [1] is not a category of the file"),
+    ("iscrowd a list", lambda d: d["annotations"][0].update(iscrowd=[0]), "annotation id 1 (image 1): iscrowd must be 0 or 1 (got [0])"),
+    ("rle size an integer", lambda d: d["annotations"][0].update(segmentation={"size": 48, "counts": "PP"}),
+     "annotation id 1 (image 1): RLE size must be a list [height, width] of integers (got 48)"),
 ]
 
 

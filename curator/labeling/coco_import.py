@@ -207,7 +207,7 @@ def import_coco(
             frame_owner[info.key] = iid
 
     # annotations
-    known_images = {im.get("id") for im in data["images"] if isinstance(im, Mapping)}
+    known_images = {im.get("id") for im in data["images"] if isinstance(im, Mapping) and _is_int(im.get("id"))}
     seen_ids: set[int] = set()
     per_image: dict[int, list[tuple[int, np.ndarray, int]]] = {}
     for i, ann in enumerate(data["annotations"]):
@@ -223,14 +223,14 @@ def import_coco(
         else:
             seen_ids.add(aid)
         iid = ann.get("image_id")
-        if iid not in known_images:
+        if not _is_int(iid) or iid not in known_images:
             problems.append(f"{label}: image_id {_fmt(iid)} is not an image of the file")
             continue
         info = image_frames.get(iid)
         label += f" (image {iid})"
         cid = ann.get("category_id")
         cat = None
-        if cid not in cat_map:
+        if not _is_int(cid) or cid not in cat_map:
             problems.append(f"{label}: category_id {_fmt(cid)} is not a category of the file")
         elif cat_map[cid] is None:
             problems.append(
@@ -238,7 +238,7 @@ def import_coco(
             )
         else:
             cat = cat_map[cid]
-        if ann.get("iscrowd", 0) not in (0, 1):
+        if not _is_int(ann.get("iscrowd", 0)) or ann.get("iscrowd", 0) not in (0, 1):
             problems.append(f"{label}: iscrowd must be 0 or 1 (got {_fmt(ann.get('iscrowd'))})")
         if info is None:
             continue  # the image itself has a problem; box and shape cannot be checked against it
@@ -287,7 +287,9 @@ def import_coco(
                 mask = segmentation_to_mask(seg, h, w)
         elif isinstance(seg, Mapping):
             size, counts = seg.get("size"), seg.get("counts")
-            if list(size or []) != [h, w]:
+            if not (isinstance(size, list) and all(_is_int(v) for v in size)):
+                problems.append(f"{label}: RLE size must be a list [height, width] of integers (got {_fmt(size)})")
+            elif size != [h, w]:
                 problems.append(f"{label}: RLE size {_fmt(size)} differs from the image's [height, width] [{h}, {w}]")
             elif not isinstance(counts, (str, list)):
                 problems.append(f"{label}: RLE counts must be a string or a list of integers")
