@@ -154,6 +154,16 @@ def test_plan_counts_each_dropped_frame_once_in_order():
     np.testing.assert_allclose(depth[plan.depth_index[plan.kept]], color[plan.kept] + 0.004)
 
 
+def test_stamps_that_jump_back_are_dropped_as_time_backwards_not_max_fps():
+    color = np.concatenate([np.arange(6) * 0.1, 0.05 + np.arange(6) * 0.1, [0.9, 0.9]])  # clock reset, then a repeat
+    n = len(color)
+    plan = plan_frames(color, depth_times=None, poses=np.tile(np.eye(4), (n, 1, 1)), pose_ok=np.ones(n, bool),
+                       intrinsics_ok=np.ones(n, bool), tolerance_s=0.02, max_fps=5.0)
+    assert plan.reasons["time_backwards"] == 6  # 0.05 .. 0.45 are before 0.5, and the repeated 0.9
+    assert plan.kept.tolist() == [0, 2, 4, 11, 12]  # 0.0, 0.2, 0.4, 0.55, 0.9 at about 5 fps
+    assert plan.keep.sum() + sum(plan.reasons.values()) == n
+
+
 # ------------------------------------------------------------------ images
 
 

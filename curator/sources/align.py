@@ -5,6 +5,8 @@ depth image and a pose; frames that cannot be paired are dropped with a reason; 
 thinned by frame rate and by motion. Each colour frame ends up either kept or counted under
 exactly one reason, in this order (the first that applies):
 
+    time_backwards  a stamp not later than an earlier colour frame's (a clock reset or a repeated
+                    stamp; with header stamps, `time_source: bag` orders by receive time instead)
     no_depth        no depth image within `tolerance_s`
     no_pose         no pose within `pose_tolerance_s` (never extrapolated, never shifted)
     no_intrinsics   no CameraInfo (and no `intrinsics` override)
@@ -21,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-DROP_REASONS = ("no_depth", "no_pose", "no_intrinsics", "max_fps", "min_motion", "max_frames", "bad_image")
+DROP_REASONS = ("time_backwards", "no_depth", "no_pose", "no_intrinsics", "max_fps", "min_motion", "max_frames", "bad_image")
 
 
 def nearest(ref_times: np.ndarray, query: np.ndarray, tolerance_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -41,6 +43,18 @@ def nearest(ref_times: np.ndarray, query: np.ndarray, tolerance_s: float) -> tup
     pick = np.where(np.abs(q - srt[left]) <= np.abs(srt[right] - q), left, right)
     idx = order[pick]
     return idx, np.abs(ref[idx] - q) <= tolerance_s
+
+
+def stamps_advance(times: np.ndarray) -> np.ndarray:
+    """Mask of frames whose stamp is later than every stamp before them (in recording order).
+
+    Frame-rate thinning and pose lookup assume time moves forward; after a clock reset every later
+    frame would otherwise look "too soon" and vanish as max_fps."""
+    times = np.asarray(times, dtype=np.float64)
+    if len(times) == 0:
+        return np.zeros(0, dtype=bool)
+    before = np.concatenate([[-np.inf], np.maximum.accumulate(times)[:-1]])
+    return times > before
 
 
 def thin_by_rate(times: np.ndarray, max_fps: float | None) -> np.ndarray:
@@ -140,6 +154,7 @@ def plan_frames(
             reasons[reason] += int(hit.sum())
         alive = alive & ~mask
 
+    drop(~stamps_advance(color_times), "time_backwards")
     if depth_times is None:
         depth_index = np.full(n, -1, dtype=np.int64)
     else:

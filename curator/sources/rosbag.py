@@ -23,6 +23,7 @@ the bag's receive time), or by receive time (``time_source: bag``).
 
 from __future__ import annotations
 
+import logging
 import struct
 from collections import Counter, defaultdict
 from collections.abc import Iterator
@@ -461,6 +462,11 @@ class RosbagReader:
             idx = self._index(reader, conns)
             plan = self._plan(idx)
             reasons = Counter(plan.reasons)
+            if reasons["time_backwards"]:
+                hint = " (they are header stamps: try `time_source: bag`, the bag's receive time)" if self.p.time_source == "header" else ""
+                logging.getLogger(__name__).warning(
+                    "%s: %d colour frame(s) dropped as time_backwards: their stamps are not later than an earlier frame's, "
+                    "as after a clock reset%s", self.path, reasons["time_backwards"], hint)
             emitted = 0
             for row in self._decode(reader, conns, idx, plan, reasons):
                 emitted += 1
