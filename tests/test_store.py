@@ -77,3 +77,18 @@ def test_codecs_roundtrip():
     assert np.array_equal(codecs.decode_ids(codecs.encode_ids(ids)), ids)
     with pytest.raises(codecs.CodecError):
         codecs.decode_rgb(b"not an image")
+
+
+def test_atomic_path_keeps_the_old_file_when_the_writer_fails(tmp_path):
+    from curator.store.tables import atomic_path
+
+    target = tmp_path / "model.bin"
+    target.write_bytes(b"old")
+    with pytest.raises(OSError):
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise OSError("disk full")
+    assert target.read_bytes() == b"old" and not list(tmp_path.glob(".tmp-*"))
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(b"new")
+    assert target.read_bytes() == b"new" and not list(tmp_path.glob(".tmp-*"))

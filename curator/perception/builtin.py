@@ -26,6 +26,7 @@ from curator.device import autocast, resolve_precision
 from curator.perception.interface import FrameDetections, check_depth, check_frames
 from curator.perception.model import ARCHITECTURE, DenseDetectorNet, DenseOutput, ModelConfig, depth_to_tensor, images_to_tensor
 from curator.perception.postprocess import PostprocessConfig, postprocess_batch
+from curator.store.tables import atomic_path, atomic_write_bytes
 
 WEIGHTS_FILE = "model.safetensors"
 CARD_FILE = "model_card.json"
@@ -125,10 +126,9 @@ class BuiltinDetector:
         self.card = self.model_card(**card_entries)
         state = {k: v.detach().cpu().contiguous() for k, v in self.net.state_dict().items()}
         weights = folder / WEIGHTS_FILE
-        tmp = weights.with_suffix(".tmp")
-        save_file(state, str(tmp), metadata={"curator.model_card": json.dumps(self.card)})
-        tmp.replace(weights)
-        (folder / CARD_FILE).write_text(json.dumps(self.card, indent=2) + "\n")
+        with atomic_path(weights) as tmp:
+            save_file(state, str(tmp), metadata={"curator.model_card": json.dumps(self.card)})
+        atomic_write_bytes(folder / CARD_FILE, (json.dumps(self.card, indent=2) + "\n").encode())
         return weights
 
     @classmethod

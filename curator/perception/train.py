@@ -30,6 +30,7 @@ from scipy import ndimage
 
 from curator.device import autocast, resolve_precision
 from curator.perception.model import DenseDetectorNet, DenseOutput, depth_to_tensor, images_to_tensor
+from curator.store.tables import atomic_path
 
 # -- targets -----------------------------------------------------------------------------------
 
@@ -543,9 +544,8 @@ class Trainer:
             "step": self.step,
             "step_losses": self.step_losses,
         }
-        tmp = self.checkpoint_path.with_suffix(".tmp")
-        torch.save(state, tmp)
-        tmp.replace(self.checkpoint_path)
+        with atomic_path(self.checkpoint_path) as tmp:
+            torch.save(state, tmp)
 
     def _load_checkpoint(self) -> None:
         state = torch.load(self.checkpoint_path, map_location=self.device, weights_only=True)

@@ -22,7 +22,6 @@ On disk (a ``train_policy`` stage folder)::
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -37,6 +36,7 @@ from curator.policy.planner import PlannerConfig
 from curator.policy.ppo import PPOConfig, RolloutBuffer, ppo_update
 from curator.policy.rewards import TERMS, RewardConfig, TermBalance
 from curator.policy.rollout import ExplorationAgent, LoopConfig, RandomGoals, run_episode
+from curator.store.tables import atomic_path
 
 CHECKPOINT_FILE = "checkpoint.pt"
 POLICY_FILE = "policy.pt"
@@ -259,11 +259,8 @@ def _save_checkpoint(path: Path, cfg: TrainConfig, net, optimizer, generator, ba
 
 def _atomic_save(obj: dict, path: Path) -> None:
     """torch.save to a temporary name, fsync, rename: a kill never leaves half a checkpoint."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
 # ----------------------------------------------------------------------------------- policy files
@@ -272,8 +269,7 @@ def _atomic_save(obj: dict, path: Path) -> None:
 def save_policy(path: Path, net: GlobalPolicyNet, cfg: TrainConfig) -> Path:
     """Write the inference file: weights + the configs needed to rebuild and drive the policy."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(
+    _atomic_save(
         {
             "format": POLICY_FORMAT,
             "format_version": POLICY_VERSION,
@@ -283,9 +279,8 @@ def save_policy(path: Path, net: GlobalPolicyNet, cfg: TrainConfig) -> Path:
             "kind": "random" if not cfg.reward.trains else "learned",
             "state_dict": net.state_dict(),
         },
-        tmp,
+        path,
     )
-    tmp.replace(path)
     return path
 
 

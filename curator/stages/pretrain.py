@@ -85,10 +85,10 @@ class PretrainParams(StageParams):
 
 
 def _save_data(path: Path, data) -> None:
-    tmp = path.with_name(".tmp-" + path.name)
-    with open(tmp, "wb") as f:
+    from curator.store.tables import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, images=data.images, semantic=data.semantic, boundary=data.boundary, depth=data.depth)
-    tmp.replace(path)
 
 
 def _load_data(path: Path):

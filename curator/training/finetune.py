@@ -60,7 +60,7 @@ from curator.perception.rle import rle_to_mask
 from curator.perception.train import AugmentConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
 from curator.store.codecs import decode_depth, decode_rgb
 from curator.store.schemas import TableSchema, register_table
-from curator.store.tables import TableReader
+from curator.store.tables import TableReader, atomic_path, atomic_write_bytes
 
 LOSS_CURVE: TableSchema = register_table(
     TableSchema(
@@ -255,9 +255,7 @@ class History:
         return all(e.holdout_loss > best_before * (1 - config.min_delta) for e in scored[-config.patience :])
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(".tmp-" + path.name)
-        tmp.write_text(json.dumps([asdict(e) for e in self.epochs], indent=1))
-        tmp.replace(path)
+        atomic_write_bytes(path, json.dumps([asdict(e) for e in self.epochs], indent=1).encode())
 
     @classmethod
     def load(cls, path: Path, epochs_done: int) -> History:
@@ -290,9 +288,8 @@ class FinetuneRun:
         record = EpochRecord(epoch, self.trainer.step, float(train_loss), None if hold is None else float(hold))
         self.history.epochs.append(record)
         if hold is not None and self.history.best is record:
-            tmp = self.folder / (".tmp-" + BEST)
-            torch.save(self.net.state_dict(), tmp)
-            tmp.replace(self.folder / BEST)
+            with atomic_path(self.folder / BEST) as tmp:
+                torch.save(self.net.state_dict(), tmp)
         self.history.save(self.folder / HISTORY)
         spe = self.trainer.steps_per_epoch
         steps = self.trainer.step_losses[epoch * spe : (epoch + 1) * spe]
@@ -332,7 +329,6 @@ def plot_loss_curve(rows: Iterable[Mapping[str, Any]], path: Path, title: str, b
     ax.set(xlabel="step", ylabel="loss", title=title, yscale="log")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(".tmp-" + path.name)
-    fig.savefig(tmp, dpi=100, format="png")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    tmp.replace(path)
