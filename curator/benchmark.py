@@ -199,8 +199,8 @@ class ExplorationPreset:
     (a ``train_policy`` stage with the shorter run as input, which ends with the weights a run of
     the whole budget would have), and every budget's policy walks the held-out houses, so one file
     shows the held-out result as training goes on: 60k steps (15 PPO updates) never beat random
-    goals here, r_u on the training houses starts to rise between 60k and 150k (session 11), and
-    at 300k the policy beats random goals on the held-out houses (session 12)."""
+    goals here, r_u on the training houses starts to rise between 60k and 150k, and
+    at 300k the policy beats random goals on the held-out houses (previous RGB detector)."""
     policy: dict[str, Any] = field(default_factory=lambda: {
         "learning_rate": 0.001, "gamma": 0.5, "scenes": 8, "num_envs": 8, "width": 128, "height": 128,
         "episode_steps": 250, "goal_grid": 7})
@@ -209,9 +209,9 @@ class ExplorationPreset:
     paper's 0.99: at 15 PPO updates the returns of later, random goals drown a goal's own effect."""
     collect: dict[str, Any] = field(default_factory=lambda: {
         "scene_set": "test", "scenes": 12, "episodes_per_scene": 4, "steps": 150})
-    """48 held-out episodes per policy and seed. With 18 (6 houses x 3, until session 12) one seed's
+    """48 held-out episodes per policy and seed. With 18 (6 houses x 3) one seed's
     difference from random goals swung by 8 frames between two episode sets: a paired difference's
-    per-episode standard deviation is 15-21 frames here (session 12), so its standard error over
+    per-episode standard deviation is 15-21 frames here, so its standard error over
     48 episodes is about 2.5 frames and over 3 seeds x 48 about 1.5."""
     thresholds: tuple[float, ...] = (0.1, 0.2, 0.25, 0.28, 0.3)
 

@@ -25,12 +25,12 @@ Why replay (``replay_set``, the stage's ``replay`` param, default 0.5: as many c
 labeled frames): the labeled frames of a few houses hold few objects of some categories (the
 demo's 150 frames: 7 couches, 31 TVs against 80 plants), and 60 epochs on them alone make the
 model forget what pre-training taught it about the rest. On 640 frames at random poses in 8
-`test` houses session 8's default pre-trained model scores AP50 10.5; fine-tuned on its 150 frames alone
+`test` houses an earlier RGB pre-trained model scored AP50 10.5; fine-tuned on its 150 frames alone
 6.4 (couch 12.1 -> 7.3, TV 19.8 -> 2.0), fine-tuned on them plus 150 of its catalog images 10.6
 (TV 9.7, plants 14.9 -> 24.5, chairs 0.7 -> 4.4). On the demo's own 300 evaluation frames, which
 hold few TVs and couches, the gain shrinks from 5.8 -> 8.6 to 5.8 -> 7.5 (one seed each; the
 same frames fine-tuned with other seeds without replay scored 6.8-7.6 there). Replay is the
-usual remedy for this forgetting; it doubles the steps per epoch. With session 9's stronger
+usual remedy for this forgetting; it doubles the steps per epoch. With a stronger RGB
 pre-training (15.4 there) even 60 epochs with replay lose (12.2) while 20 gain (15.9; demo set
 11.8 -> 14.9), so the demo fine-tunes 20 epochs.
 
