@@ -191,7 +191,7 @@ class ExplorationPreset:
     delta: float = 0.2
     """delta of EITS's r_u. The paper's 0.1 fits Mask R-CNN's calibration; with the built-in detector
     most frames have an object with u > 0.1. u > 0.2 holds for 31 % of the frames of the demo's
-    random-goal walks in `train` houses (1,208 frames, the session-9 pre-trained detector; 0.28
+    random-goal walks in `train` houses (1,208 frames, the previous RGB pre-trained detector; 0.28
     did for the earlier one): a reward that is on for about a third of the steps. Set on `train`
     houses only, never from the held-out ones."""
     budgets: tuple[int, ...] = (60000, 150000, 300000)
