@@ -16,6 +16,8 @@ Boxes are pixel [x0, y0, x1, y1] with x1, y1 exclusive (a one-pixel mask at (3, 
 
 from __future__ import annotations
 
+import functools
+import inspect
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -132,13 +134,17 @@ def check_frames(frames: np.ndarray) -> np.ndarray:
 def predict_with_depth(detector: Detector, frames: np.ndarray, depth: np.ndarray | None) -> list[FrameDetections]:
     """``detector.predict(frames, depth)``, or ``predict(frames)`` for a detector whose predict
     takes RGB only (a user's own class written against the RGB-only protocol)."""
-    import inspect
+    return detector.predict(frames, depth=depth) if _predict_takes_depth(type(detector)) else detector.predict(frames)
 
+
+@functools.lru_cache(maxsize=None)
+def _predict_takes_depth(detector_type: type) -> bool:
+    """Whether a detector class's ``predict`` has a ``depth`` parameter (asked once per class:
+    the policy loop calls the detector at every step)."""
     try:
-        takes_depth = "depth" in inspect.signature(detector.predict).parameters
-    except (TypeError, ValueError):
-        takes_depth = False
-    return detector.predict(frames, depth=depth) if takes_depth else detector.predict(frames)
+        return "depth" in inspect.signature(detector_type.predict).parameters
+    except (AttributeError, TypeError, ValueError):
+        return False
 
 
 def check_depth(depth: np.ndarray | None, frames: np.ndarray) -> np.ndarray | None:

@@ -67,6 +67,11 @@ def instance_ids_from_masks(masks: np.ndarray, height: int, width: int) -> np.nd
     return ids
 
 
+def _depth_or_none(depth: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """A sample's depth as float16 metres, or all "no reading" when it has none."""
+    return np.zeros(shape, np.float16) if depth is None else np.asarray(depth, np.float16)
+
+
 @dataclass
 class TrainingSet:
     """Images, depth and dense targets held in memory (160x120: ~120 kB per image)."""
@@ -98,8 +103,7 @@ class TrainingSet:
             images.append(np.asarray(s.rgb, np.uint8))
             semantic.append(sem)
             boundary.append(bnd)
-            d = getattr(s, "depth", None)
-            depth.append(np.zeros(sem.shape, np.float16) if d is None else np.asarray(d, np.float16))
+            depth.append(_depth_or_none(getattr(s, "depth", None), sem.shape))
         if not images:
             raise ValueError("no training samples")
         return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth))
@@ -138,7 +142,7 @@ class TrainingSet:
             images.append(np.asarray(rgb, np.uint8))
             semantic.append(sem)
             boundary.append(bnd)
-            depth.append(np.zeros((h, w), np.float16) if d is None else np.asarray(d, np.float16))
+            depth.append(_depth_or_none(d, (h, w)))
         if not images:
             raise ValueError("no labeled frames")
         return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth))
@@ -256,14 +260,12 @@ def mosaic(
 
 
 def random_erase(
-    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, p: float, generator: torch.Generator,
-    depth: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, ...]:
+    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, p: float, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """With probability ``p`` per image, paint 1-3 rectangles (flat, striped or checked) as background
-    (a flat occluder: its depth, when given, is one value nearer than the median of what it covers)."""
+    (a flat occluder: its depth is one value nearer than the median of what it covers)."""
     b, _, h, w = img.shape
-    img, sem, bnd = img.clone(), sem.clone(), bnd.clone()
-    depth = None if depth is None else depth.clone()
+    img, sem, bnd, depth = img.clone(), sem.clone(), bnd.clone(), depth.clone()
     r = torch.rand(b, 3, 9, generator=generator).tolist()  # all random numbers drawn up front
     yy = torch.arange(h, device=img.device).view(h, 1)
     xx = torch.arange(w, device=img.device).view(1, w)
@@ -285,10 +287,9 @@ def random_erase(
             img[i, :, y0 : y0 + rh, x0 : x0 + rw] = patch
             sem[i, y0 : y0 + rh, x0 : x0 + rw] = 0
             bnd[i, y0 : y0 + rh, x0 : x0 + rw] = 0
-            if depth is not None:
-                covered = depth[i, y0 : y0 + rh, x0 : x0 + rw]
-                depth[i, y0 : y0 + rh, x0 : x0 + rw] = torch.where(covered > 0, covered.median() * (0.5 + 0.4 * u[6]), covered)
-    return (img, sem, bnd) if depth is None else (img, sem, bnd, depth)
+            covered = depth[i, y0 : y0 + rh, x0 : x0 + rw]
+            depth[i, y0 : y0 + rh, x0 : x0 + rw] = torch.where(covered > 0, covered.median() * (0.5 + 0.4 * u[6]), covered)
+    return img, sem, bnd, depth
 
 
 def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Generator) -> TrainingBatch:
@@ -332,7 +333,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
 
     # random erasing: patterned rectangles that occlude objects and count as background
     if config.erase > 0:
-        img, sem, bnd, depth = random_erase(img, sem, bnd, config.erase, generator, depth)
+        img, sem, bnd, depth = random_erase(img, sem, bnd, depth, config.erase, generator)
 
     # depth dropout: some images without depth, so RGB alone still works
     if config.depth_dropout > 0:
