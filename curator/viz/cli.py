@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from curator.cli import _fail, _State, app, console, out
+from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, is_loopback
 
 
 @app.command("inspect")
@@ -19,9 +20,9 @@ def inspect_command(
     spawn: Annotated[bool, typer.Option("--spawn", help="Open a local Rerun viewer instead of saving.")] = False,
     serve: Annotated[bool, typer.Option("--serve", help="Serve the recording over gRPC + web viewer until Ctrl-C.")] = False,
     host: Annotated[str, typer.Option("--host", help="Address --spawn/--serve listen on. Default 127.0.0.1 (this machine "
-                                      "only); another address opens the frames to that network, unauthenticated.")] = "127.0.0.1",
-    port: Annotated[int, typer.Option("--port", help="gRPC port of --spawn/--serve.", min=1, max=65535)] = 9876,
-    web_port: Annotated[int, typer.Option("--web-port", help="Web viewer port of --serve.", min=1, max=65535)] = 9090,
+                                      "only); another address opens the frames to that network, unauthenticated.")] = LOOPBACK,
+    port: Annotated[int, typer.Option("--port", help="gRPC port of --spawn/--serve.", min=1, max=65535)] = GRPC_PORT,
+    web_port: Annotated[int, typer.Option("--web-port", help="Web viewer port of --serve.", min=1, max=65535)] = WEB_PORT,
     replay: Annotated[bool, typer.Option("--replay/--no-replay", help="Replay episodes for the per-voxel disagreement view "
                                          "when the score stage's saved map lacks it (--no-replay: faster, that view empty).")] = True,
 ) -> None:
@@ -32,8 +33,6 @@ def inspect_command(
     if sum([save is not None, spawn, serve]) > 1:
         _fail("choose one of --save, --spawn and --serve", code=2)
     mode = "spawn" if spawn else "serve" if serve else "save"
-    from curator.viz.serve import is_loopback
-
     if mode != "save" and not is_loopback(host):
         console.print(f"[yellow]warning:[/] --host {host}: the viewer accepts connections from that network, with no "
                       "authentication; anyone who reaches it sees the run's camera frames", soft_wrap=True)
