@@ -210,12 +210,12 @@ def _size(n: int) -> str:
 
 @app.command()
 def bench(
-    name: Annotated[str, typer.Argument(help="Benchmark name (file benchmarks/bench_NAME.py).")],
+    name: Annotated[str, typer.Argument(help="Benchmark name (a module of curator.benchmarks; a wrong name lists them).")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on the last line.")] = False,
     quick: Annotated[bool, typer.Option("--quick", help="A smaller, faster variant (for smoke tests).")] = False,
 ) -> None:
     """Run a speed/memory benchmark and print its figures."""
-    from curator.bench import available, run_benchmark
+    from curator.benchmarks import available, run_benchmark
 
     if name not in available():
         _fail(f"unknown benchmark {name!r}; available: {', '.join(available()) or 'none'}")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from curator.store.schemas import TABLES, TableSchema
+from curator.store.schemas import BUILTIN_TABLES, TableSchema
 
 SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
 
@@ -25,12 +25,10 @@ def table_schema_json(table: TableSchema) -> dict:
 
 def expected_files() -> dict[str, str]:
     from curator.pipeline.config import pipeline_json_schema
-    from curator.pipeline.registry import load_stages
 
-    load_stages()  # stage modules register their own tables (loss curves, policy curves)
     files = {"pipeline.schema.json": json.dumps(pipeline_json_schema(), indent=2, sort_keys=True) + "\n"}
-    for name, table in sorted(TABLES.items()):
-        files[f"{name}.schema.json"] = json.dumps(table_schema_json(table), indent=2) + "\n"
+    for table in sorted(BUILTIN_TABLES, key=lambda t: t.name):
+        files[f"{table.name}.schema.json"] = json.dumps(table_schema_json(table), indent=2) + "\n"
     return files
 
 

@@ -9,6 +9,10 @@ import pytest
 # Rendering and torch both want the two cores; keep torch from oversubscribing them in tests.
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
+from support.example_stages import register  # noqa: E402 - loads torch, so after OMP_NUM_THREADS
+
+register()  # the engine tests' example stage types (make_rows, transform_rows) and their table
+
 
 @pytest.fixture
 def one_torch_thread():

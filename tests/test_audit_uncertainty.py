@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from curator.labeling.testing import run_stage_fn, synthetic_frames, write_stage
+from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from curator.perception.rle import box_from_mask, mask_to_rle
 from curator.pipeline.runner import StageFailed
 from curator.scoring.audit import attribute

@@ -6,7 +6,7 @@ import pyarrow as pa
 
 from curator import benchmark
 from curator.pipeline import load_pipeline
-from curator.pipeline.testing import write_table_stage
+from support.pipelines import write_table_stage
 from curator.store.schemas import METRICS
 
 

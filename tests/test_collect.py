@@ -14,7 +14,7 @@ import pytest
 from curator.pipeline.config import load_pipeline
 from curator.pipeline.manifest import read_manifest
 from curator.pipeline.runner import plan, run_pipeline as run_planned
-from curator.pipeline.testing import read_table, run_pipeline
+from support.pipelines import read_table, run_pipeline
 from curator.sim.house import load_house
 from curator.store.codecs import decode_depth, decode_ids, decode_rgb
 

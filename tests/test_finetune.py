@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from curator.labeling.frames import FrameKey
-from curator.labeling.testing import run_stage_fn, synthetic_frames, write_stage
+from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from curator.perception.builtin import BuiltinDetector
 from curator.perception.model import DenseDetectorNet
 from curator.pipeline.runner import StageFailed
-from curator.pipeline.testing import read_table
+from support.pipelines import read_table
 from curator.sim.catalog import CATALOG_VERSION
 from curator.training.finetune import EpochRecord, FinetuneConfig, History, holdout_split
 

@@ -11,7 +11,7 @@ import yaml
 from curator.pipeline import load_pipeline
 from curator.pipeline.registry import load_stages
 from curator.pipeline.runner import plan
-from curator.pipeline.testing import load_dict, read_table, run_pipeline
+from support.pipelines import load_dict, read_table, run_pipeline
 
 DEMO = Path(__file__).resolve().parents[1] / "pipelines" / "demo.yaml"
 

@@ -8,9 +8,9 @@ import pytest
 
 from curator.labeling.coco_import import CocoImportError, FrameInfo, import_coco
 from curator.labeling.frames import frame_stem, key_of
-from curator.labeling.testing import run_stage_fn, synthetic_frames, write_stage
+from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from curator.pipeline.runner import StageFailed
-from curator.pipeline.testing import read_table
+from support.pipelines import read_table
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from curator.pipeline.manifest import read_manifest
 from curator.pipeline.runner import plan
-from curator.pipeline.testing import load_dict, run_pipeline
+from support.pipelines import load_dict, run_pipeline
 
 
 def test_collect_rerun_live_writes_live_rrd_without_changing_the_key(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 
 import curator.perception.train as train_mod
 from curator.perception import load_detector
-from curator.pipeline.testing import run_pipeline
+from support.pipelines import run_pipeline
 
 PARAMS = {"images": 32, "val_images": 8, "epochs": 2, "batch_size": 16}
 

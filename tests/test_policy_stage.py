@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from curator.pipeline import PipelineError
-from curator.pipeline.testing import load_dict, read_table, run_pipeline
+from support.pipelines import load_dict, read_table, run_pipeline
 from curator.policy.rewards import REWARD_NAMES, RewardConfig
 from curator.policy.rollout import LoopConfig, RandomGoals
 from curator.policy.train import CHECKPOINT_FILE, LearnedGoals, TrainConfig, load_policy, train

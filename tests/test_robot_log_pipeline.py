@@ -10,7 +10,7 @@ import yaml
 
 from curator.pipeline import load_pipeline
 from curator.pipeline.registry import load_stages
-from curator.pipeline.testing import read_table, run_pipeline
+from support.pipelines import read_table, run_pipeline
 from curator.sources.synthetic import SyntheticLogSpec, write_rosbag
 
 PIPELINE = Path(__file__).resolve().parents[1] / "pipelines" / "robot_log.yaml"
@@ -68,7 +68,7 @@ def test_robot_log_pipeline_end_to_end(tmp_path):
 
 def test_recorded_source_without_its_block_fails_validation(tmp_path):
     from curator.pipeline import PipelineError
-    from curator.pipeline.testing import load_dict
+    from support.pipelines import load_dict
 
     _spec()
     spec = {"stages": [{"name": "collect", "type": "collect", "params": {"source": "rosbag"}}]}

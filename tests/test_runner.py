@@ -15,7 +15,7 @@ import pytest
 from curator.pipeline import load_pipeline
 from curator.pipeline.manifest import read_lock, read_manifest
 from curator.pipeline.runner import plan, run_pipeline
-from curator.pipeline.testing import load_dict, read_table
+from support.pipelines import load_dict, read_table
 
 SPEC = {
     "seed": 7,
@@ -111,7 +111,9 @@ stages:
 
 
 def _cli(args, cwd):
-    return subprocess.Popen([sys.executable, "-m", "curator.cli", *args], cwd=cwd,
+    """``curator ARGS`` in a child process, with the example stages registered (tests/support)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__file__).parent), os.environ.get("PYTHONPATH")]))}
+    return subprocess.Popen([sys.executable, "-m", "support.curator_cli", *args], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 

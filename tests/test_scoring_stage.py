@@ -11,7 +11,7 @@ from curator.categories import CATEGORY_IDS, NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.mapping import encode_mask
 from curator.pipeline import StageContext, StageParams, stage
-from curator.pipeline.testing import read_table, run_pipeline
+from support.pipelines import read_table, run_pipeline
 from curator.store.codecs import encode_depth, encode_rgb
 
 W, H = 16, 12

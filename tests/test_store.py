@@ -8,8 +8,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from curator.store import codecs
-from curator.store.schemas import ROWS, TableSchema
+from curator.store.schemas import TableSchema
 from curator.store.tables import SchemaMismatchError, SchemaVersionError, ShardWriter, TableReader
+from support.example_stages import ROWS
 
 
 def _rows(n, start=0):

@@ -1,6 +1,6 @@
 """`curator inspect`: a recording saved from a small run, read back with Rerun's own reader.
 
-The run is synthetic (curator.viz.testing: a room, two objects, exact depth, scores from the
+The run is synthetic (tests/support/viz_run.py: a room, two objects, exact depth, scores from the
 score stage's own function), so these tests need none of the other stages to exist.
 """
 
@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from curator.categories import CATEGORIES, CATEGORY_COLORS
 from curator.cli import app
-from curator.pipeline.testing import read_table
+from support.pipelines import read_table
 from curator.scoring.episode import ScoreSettings, make_map, score_episode
 from curator.viz import paths
 from curator.viz.map_data import episode_map, replay_map
@@ -24,10 +24,10 @@ from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
 from curator.viz.recording import inspect_run, sidecar_path
 from curator.viz.run_data import find_stages, list_episodes, load_episode
-from curator.viz.testing import MAP_PARAMS, write_synthetic_run
+from support.viz_run import MAP_PARAMS, write_synthetic_run
 
 FRAMES = 12
-SCENES = {0: "scene-000", 1: "scene-001"}  # curator.viz.testing: episode e is in scene e % 2
+SCENES = {0: "scene-000", 1: "scene-001"}  # support.viz_run: episode e is in scene e % 2
 
 
 def _flat(text: str) -> str:

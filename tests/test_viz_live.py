@@ -7,12 +7,12 @@ from types import SimpleNamespace
 import pyarrow.compute as pc
 import pytest
 
-from curator.pipeline.testing import read_table
+from support.pipelines import read_table
 from curator.scoring.episode import ScoreSettings, make_map, score_episode
 from curator.viz.live import LIVE_RRD, live_recorder
 from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
-from curator.viz.testing import MAP_PARAMS, write_synthetic_run
+from support.viz_run import MAP_PARAMS, write_synthetic_run
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from curator.cli import app
 from curator.pipeline.registry import load_stages
-from curator.pipeline.testing import read_table, run_pipeline
+from support.pipelines import read_table, run_pipeline
 from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
 

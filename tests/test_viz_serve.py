@@ -9,7 +9,7 @@ import pytest
 
 from curator.viz.recording import inspect_run
 from curator.viz.serve import is_loopback
-from curator.viz.testing import write_synthetic_run
+from support.viz_run import write_synthetic_run
 
 
 def _free_port() -> int:

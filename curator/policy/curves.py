@@ -1,4 +1,5 @@
-"""Training curves of the exploration policy: the ``policy_curves`` table and its plot."""
+"""Training curves of the exploration policy: rows of the ``policy_curves`` table (declared in
+curator.store.schemas) and their plot."""
 
 from __future__ import annotations
 
@@ -7,50 +8,13 @@ from pathlib import Path
 import pyarrow as pa
 
 from curator.policy.rewards import TERMS
-from curator.store.schemas import TableSchema, register_table
-
-_FLOAT_COLUMNS = (
-    "episode_return",
-    "explored_m2",
-    *(f"{k}_per_episode" for k in TERMS),
-    "loss",
-    "pg_loss",
-    "v_loss",
-    "entropy",
-    "approx_kl",
-    "clipfrac",
-    "explained_variance",
-    "steps_per_s",
-    "wall_s",
-)
-
-POLICY_CURVES: TableSchema = register_table(
-    TableSchema(
-        name="policy_curves",
-        version=1,
-        doc=(
-            "One row per PPO update of a train_policy stage. episode_return: mean over the update's "
-            "episodes and envs of the trained reward (before reward_coef); explored_m2: explored area "
-            "at the end of the episodes; <term>_per_episode: episode sums of every reward term "
-            "(r_d nats, r_u frames with u > delta, coverage_m2 m^2, inconsistency cells) whichever "
-            "reward is trained; then PPO statistics (means over minibatches) and speed."
-        ),
-        schema=pa.schema(
-            [
-                pa.field("update", pa.int32(), nullable=False),
-                pa.field("env_steps", pa.int64(), nullable=False),
-                *(pa.field(c, pa.float64(), nullable=False) for c in _FLOAT_COLUMNS),
-            ],
-            metadata={"curator.table": "policy_curves", "curator.version": "1"},
-        ),
-    )
-)
+from curator.store.schemas import POLICY_CURVE_FLOAT_COLUMNS, POLICY_CURVES
 
 
 def curve_table(rows: list[dict[str, float]]) -> pa.Table:
     """Curve rows (from :func:`curator.policy.train.train`) as a ``policy_curves`` table."""
     cols = {"update": pa.array([int(r["update"]) for r in rows], pa.int32()), "env_steps": pa.array([int(r["env_steps"]) for r in rows], pa.int64())}
-    for c in _FLOAT_COLUMNS:
+    for c in POLICY_CURVE_FLOAT_COLUMNS:
         cols[c] = pa.array([float(r.get(c, float("nan"))) for r in rows], pa.float64())
     return pa.Table.from_pydict(cols, schema=POLICY_CURVES.schema)
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.training.finetune import LOSS_CURVE  # noqa: F401 - registers the loss_curve table
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 
@@ -93,6 +92,8 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     from curator.perception.builtin import BuiltinDetector
     from curator.perception.loading import load_detector
     from curator.sim.catalog import CATALOG_VERSION
+    from curator.store.schemas import LOSS_CURVE
+    from curator.store.tables import TableReader
     from curator.training.finetune import (
         FinetuneConfig, FinetuneRun, concat, holdout_split, labeled_set, plot_loss_curve, pretraining_data, subset,
     )
@@ -136,10 +137,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
                 out.write("loss_curve", rows)
     best = run.finish()
 
-    curve = ctx.stage_dir / "loss_curve"
-    import pyarrow.parquet as pq
-
-    rows = [r for p in sorted(curve.glob("part-*.parquet")) for r in pq.read_table(p).to_pylist()] if curve.exists() else []
+    rows = TableReader(ctx.stage_dir, LOSS_CURVE).read().to_pylist()
     plot_loss_curve(rows, ctx.stage_dir / "loss_curve.png", f"{ctx.stage_name}: {train_frames} labeled frames" + (f" + {replay_images} replayed" if replay_images else ""),
                     best.epoch if best else None)
     epochs_run = len(run.history.epochs)

@@ -79,12 +79,9 @@ def label(ctx: StageContext, params: LabelParams) -> dict:
 
 def _count(ctx: StageContext) -> tuple[int, int]:
     """(objects, frames labeled empty) in the labels written so far."""
-    import pyarrow.parquet as pq
+    from curator.store.schemas import LABELS
+    from curator.store.tables import TableReader
 
-    objects = empty = 0
-    for rec in ctx.done_units.values():
-        for s in rec["shards"].get("labels", []):
-            cats = pq.read_table(ctx.stage_dir / s["file"], columns=["category_id"]).column("category_id").to_numpy()
-            objects += int((cats != 0).sum())
-            empty += int((cats == 0).sum())
-    return objects, empty
+    shards = [s["file"] for rec in ctx.done_units.values() for s in rec["shards"].get("labels", [])]
+    cats = TableReader(ctx.stage_dir, LABELS, shards).read(["category_id"]).column("category_id").to_numpy()
+    return int((cats != 0).sum()), int((cats == 0).sum())

@@ -33,7 +33,6 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.policy.curves import POLICY_CURVES  # noqa: F401 - registers the policy_curves table
 from curator.policy.rewards import RewardName
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")

@@ -38,12 +38,13 @@ class TableSchema:
     doc: str
 
 
-def _table(name: str, version: int, doc: str, fields: list[pa.Field]) -> TableSchema:
+def table_schema(name: str, version: int, doc: str, fields: list[pa.Field]) -> TableSchema:
+    """A versioned table schema; the name and version also go into the Arrow metadata of every shard."""
     schema = pa.schema(fields, metadata={"curator.table": name, "curator.version": str(version)})
     return TableSchema(name=name, version=version, schema=schema, doc=doc)
 
 
-FRAMES = _table(
+FRAMES = table_schema(
     "frames",
     1,
     "One row per observation. rgb: PNG/JPEG bytes (rgb_format); depth: 16-bit PNG, millimetres "
@@ -72,7 +73,7 @@ FRAMES = _table(
     ],
 )
 
-INSTANCES = _table(
+INSTANCES = table_schema(
     "instances",
     1,
     "Ground-truth object instances of simulated scenes: one row per instance, axis-aligned 3D box "
@@ -87,7 +88,7 @@ INSTANCES = _table(
     ],
 )
 
-DETECTIONS = _table(
+DETECTIONS = table_schema(
     "detections",
     1,
     "One row per predicted instance. probs: full class distribution over C+1 (background first), "
@@ -104,7 +105,7 @@ DETECTIONS = _table(
     ],
 )
 
-SCORES = _table(
+SCORES = table_schema(
     "scores",
     1,
     "One row per frame: uncertainty measures aggregated over the frame's objects (max / mean / "
@@ -129,7 +130,7 @@ SCORES = _table(
     ],
 )
 
-SELECTIONS = _table(
+SELECTIONS = table_schema(
     "selections",
     1,
     "One row per chosen frame: the rule that chose it, the score it was ranked by and its rank "
@@ -142,7 +143,7 @@ SELECTIONS = _table(
     ],
 )
 
-LABELS = _table(
+LABELS = table_schema(
     "labels",
     1,
     "Ground-truth instances of labeled frames: one row per object (from the simulator oracle or "
@@ -159,7 +160,7 @@ LABELS = _table(
     ],
 )
 
-METRICS = _table(
+METRICS = table_schema(
     "metrics",
     1,
     "AP50 (0-100) per category and averaged ('average'), for bbox and segm, per evaluated model.",
@@ -172,24 +173,63 @@ METRICS = _table(
     ],
 )
 
-ROWS = _table(
-    "rows",
+LOSS_CURVE = table_schema(
+    "loss_curve",
     1,
-    "Generic test table of the engine's example stages (curator.stages.examples).",
+    "Training curve of a fine-tune: one 'train' row per optimisation step (the step's loss) and one "
+    "'holdout' row per epoch (mean loss over the held-out labeled frames, no augmentation).",
     [
-        pa.field("index", pa.int64(), nullable=False),
-        pa.field("value", pa.float64(), nullable=False),
-        pa.field("text", pa.string(), nullable=False),
+        pa.field("split", pa.string(), nullable=False),
+        pa.field("epoch", pa.int32(), nullable=False),
+        pa.field("step", pa.int64(), nullable=False),
+        pa.field("loss", pa.float64(), nullable=False),
     ],
 )
 
-TABLES: dict[str, TableSchema] = {
-    t.name: t for t in (FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, METRICS, ROWS)
-}
+POLICY_CURVE_FLOAT_COLUMNS = (
+    "episode_return",
+    "explored_m2",
+    # one per reward term of curator.policy.rewards (TERMS)
+    "r_d_per_episode",
+    "r_u_per_episode",
+    "coverage_m2_per_episode",
+    "inconsistency_per_episode",
+    "loss",
+    "pg_loss",
+    "v_loss",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    "explained_variance",
+    "steps_per_s",
+    "wall_s",
+)
+
+POLICY_CURVES = table_schema(
+    "policy_curves",
+    1,
+    "One row per PPO update of a train_policy stage. episode_return: mean over the update's "
+    "episodes and envs of the trained reward (before reward_coef); explored_m2: explored area "
+    "at the end of the episodes; <term>_per_episode: episode sums of every reward term "
+    "(r_d nats, r_u frames with u > delta, coverage_m2 m^2, inconsistency cells) whichever "
+    "reward is trained; then PPO statistics (means over minibatches) and speed.",
+    [
+        pa.field("update", pa.int32(), nullable=False),
+        pa.field("env_steps", pa.int64(), nullable=False),
+        *(pa.field(c, pa.float64(), nullable=False) for c in POLICY_CURVE_FLOAT_COLUMNS),
+    ],
+)
+
+BUILTIN_TABLES: tuple[TableSchema, ...] = (
+    FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, METRICS, LOSS_CURVE, POLICY_CURVES,
+)
+"""Every table curator's own stages write (``schemas/<table>.schema.json`` are made from these)."""
+
+TABLES: dict[str, TableSchema] = {t.name: t for t in BUILTIN_TABLES}
 
 
 def register_table(table: TableSchema) -> TableSchema:
-    """Add a table schema (used by stages that own extra tables, e.g. training curves)."""
+    """Add the table of a stage type defined outside curator (the tests' example stages)."""
     existing = TABLES.get(table.name)
     if existing is not None and existing != table:
         raise ValueError(f"table {table.name!r} is already registered with another schema")

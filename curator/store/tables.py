@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -126,16 +126,10 @@ class ShardWriter:
         self._pending, self._pending_bytes = [], 0
         rel = f"{self.table.name}/part-{self.unit_pos:05d}-{len(self.shards):03d}.parquet"
         path = self.stage_dir / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(TMP_PREFIX + path.name)
-        with open(tmp, "wb") as f:
-            # Dictionary-encode only strings: image bytes never repeat in real data.
-            strings = [fl.name for fl in data.schema if pa.types.is_string(fl.type)]
-            pq.write_table(data, f, compression="zstd", use_dictionary=strings)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        fsync_dir(path.parent)
+        # Dictionary-encode only strings: image bytes never repeat in real data.
+        strings = [fl.name for fl in data.schema if pa.types.is_string(fl.type)]
+        with atomic_path(path) as tmp:
+            pq.write_table(data, tmp, compression="zstd", use_dictionary=strings)
         self.shards.append(ShardInfo(file=rel, rows=data.num_rows, bytes=path.stat().st_size))
 
 
@@ -205,8 +199,3 @@ class TableReader:
     def to_pandas(self, columns: Sequence[str] | None = None):
         return self.read(columns).to_pandas()
 
-
-def iter_rows(batches: Iterable[pa.RecordBatch]) -> Iterator[dict[str, Any]]:
-    """Row dicts from record batches (convenience for small per-row work)."""
-    for batch in batches:
-        yield from batch.to_pylist()

@@ -51,7 +51,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
 import torch
 
 from curator.labeling.frames import FrameKey, iter_frames, key_of
@@ -59,26 +58,7 @@ from curator.perception.model import DenseDetectorNet
 from curator.perception.rle import rle_to_mask
 from curator.perception.train import AugmentConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
 from curator.store.codecs import decode_depth, decode_rgb
-from curator.store.schemas import TableSchema, register_table
 from curator.store.tables import TableReader, atomic_path, atomic_write_bytes
-
-LOSS_CURVE: TableSchema = register_table(
-    TableSchema(
-        name="loss_curve",
-        version=1,
-        schema=pa.schema(
-            [
-                pa.field("split", pa.string(), nullable=False),
-                pa.field("epoch", pa.int32(), nullable=False),
-                pa.field("step", pa.int64(), nullable=False),
-                pa.field("loss", pa.float64(), nullable=False),
-            ],
-            metadata={"curator.table": "loss_curve", "curator.version": "1"},
-        ),
-        doc="Training curve of a fine-tune: one 'train' row per optimisation step (the step's loss) and one "
-        "'holdout' row per epoch (mean loss over the held-out labeled frames, no augmentation).",
-    )
-)
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"

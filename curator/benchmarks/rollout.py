@@ -29,11 +29,11 @@ only wins when other jobs contend for the cores). ``curator bench rollout --json
 
 from __future__ import annotations
 
-import resource
 import time
 
 import torch
 
+from curator.benchmarks import peak_rss_mb
 from curator.device import resolve_precision
 
 WIDTH = HEIGHT = 128
@@ -171,7 +171,7 @@ def run(quick: bool = False) -> dict:
         for n in (4,) if quick else (4, 8):
             out[f"ppo_update_s_20x{n}_4epochs_8minibatches"] = round(_ppo_update(n), 3)
         out["torch_threads"] = threads
-        out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+        out["peak_rss_mb"] = round(peak_rss_mb(), 1)
         return out
     finally:
         torch.set_num_threads(threads)

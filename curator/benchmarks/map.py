@@ -14,11 +14,11 @@ least confidence of the frame's instances.
 from __future__ import annotations
 
 import math
-import resource
 import time
 
 import torch
 
+from curator.benchmarks import peak_rss_mb
 from curator.categories import NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.mapping import SemanticVoxelMap, dense_from_instances, map_memory_bytes
@@ -117,7 +117,7 @@ def run(quick: bool = False) -> dict:
     """Frames/s (env-frames per second, best of 3 passes) for 1 and 8 envs at 160x120, peak memory, map size."""
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     steps = 10 if quick else 30
-    baseline_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    baseline_rss = peak_rss_mb()
     one = time_env_count(1, steps, device)
     eight = time_env_count(8, steps, device)
     threads = torch.get_num_threads()
@@ -139,7 +139,7 @@ def run(quick: bool = False) -> dict:
         "map_mb_per_env_24x24x3_float32": round(mem["total"] / 1e6, 1),
         "map_mb_per_env_24x24x3_float16": round(mem16["total"] / 1e6, 1),
         "paper_dense_mb_per_env_24x24x3": round(mem["paper_dense_float32"] / 1e6, 1),
-        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "peak_rss_mb": round(peak_rss_mb(), 1),
         "rss_before_maps_mb": round(baseline_rss, 1),  # torch itself; the rest is maps + cached frames
     }
     if device.type == "cuda":

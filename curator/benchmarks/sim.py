@@ -16,10 +16,11 @@ with Mesa llvmpipe in CI); ``load_avg_1min`` says how busy it was.
 from __future__ import annotations
 
 import os
-import resource
 import time
 
 import numpy as np
+
+from curator.benchmarks import peak_rss_mb
 
 SIZES = [(128, 128, 16), (160, 120, 16), (640, 480, 4)]
 
@@ -90,7 +91,7 @@ def run(quick: bool = False) -> dict:
     for _ in catalog_samples(n, seed=0):
         pass
     result["catalog_images_per_s_160x120"] = round(n / (time.perf_counter() - t0), 1)
-    result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+    result["peak_rss_mb"] = round(peak_rss_mb(), 1)
     return result
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from curator.bench import peak_rss_mb
+from curator.benchmarks import peak_rss_mb
 
 WIDTH, HEIGHT = 160, 120
 
@@ -235,7 +235,8 @@ def run(quick: bool = False) -> dict:
     from curator.device import bf16_is_fast, resolve_precision
     from curator.perception import BuiltinDetector
     from curator.perception.train import TrainingSet
-    from curator.pipeline.testing import run_pipeline
+    from curator.pipeline import validate_pipeline
+    from curator.pipeline.runner import plan, run_pipeline
     from curator.stages.pretrain import PretrainParams
 
     requested = os.environ.get("CURATOR_BENCH_PRECISION", "auto")
@@ -247,8 +248,12 @@ def run(quick: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
-        pipeline = {"seed": 0, "settings": {"precision": requested}, "stages": [{"name": "pretrain", "type": "pretrain", "params": pretrain_params}]}
-        summary = run_pipeline(pipeline, tmp)[0].summary
+        pipeline = validate_pipeline({"workdir": str(tmp / "work"), "seed": 0, "settings": {"precision": requested},
+                                      "stages": [{"name": "pretrain", "type": "pretrain", "params": pretrain_params}]})
+        result = run_pipeline(pipeline, plan(pipeline))[0]
+        if result.status == "failed":
+            raise RuntimeError(result.error)
+        summary = result.summary
         out.update(pretrain_s=round(time.perf_counter() - t0, 1), pretrain_images=params.images, pretrain_epochs=params.epochs,
                    catalog_val_ap50_bbox=summary.get("catalog_val_ap50_bbox"))
         model_dir = tmp / "work" / "pretrain"

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from curator.bench import peak_rss_mb
+from curator.benchmarks import peak_rss_mb
 from curator.store import codecs
 from curator.store.schemas import FRAMES
 from curator.store.tables import ShardWriter, TableReader

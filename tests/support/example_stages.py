@@ -1,5 +1,6 @@
-"""Two small real stage types that prove the engine (used by its tests, handy for trying the CLI):
-``make_rows`` writes N rows, ``transform_rows`` scales them. Neither has any other purpose."""
+"""Two small real stage types that prove the engine in its tests: ``make_rows`` writes N rows of the
+``rows`` table, ``transform_rows`` scales them. :func:`register` adds them and the table to
+curator's registries (tests/conftest.py calls it; ``python -m support.curator_cli`` too)."""
 
 from __future__ import annotations
 
@@ -7,9 +8,22 @@ import math
 import time
 
 import numpy as np
+import pyarrow as pa
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageParams, stage
+from curator.store.schemas import register_table, table_schema
+
+ROWS = table_schema(
+    "rows",
+    1,
+    "Generic test table of the engine's example stages.",
+    [
+        pa.field("index", pa.int64(), nullable=False),
+        pa.field("value", pa.float64(), nullable=False),
+        pa.field("text", pa.string(), nullable=False),
+    ],
+)
 
 
 class MakeRowsParams(StageParams):
@@ -19,7 +33,6 @@ class MakeRowsParams(StageParams):
     fail_at_unit: int | None = Field(None, description="Raise an error when reaching this unit (tests of failures).")
 
 
-@stage("make_rows", params=MakeRowsParams, outputs=("rows",), version="1")
 def make_rows(ctx: StageContext, params: MakeRowsParams) -> dict:
     """Example stage: write `rows` seeded random rows split over `units` resumable units."""
     per_unit = math.ceil(params.rows / params.units) if params.rows else 0
@@ -45,14 +58,12 @@ class TransformRowsParams(StageParams):
 
 def transform_batch(batch, scale: float, offset: float):
     """Per-batch pure function (rows in -> rows out), runnable by a distributed engine too."""
-    import pyarrow as pa
     import pyarrow.compute as pc
 
     values = pc.add(pc.multiply(batch.column("value"), scale), offset)
     return pa.record_batch([batch.column("index"), values, batch.column("text")], names=["index", "value", "text"])
 
 
-@stage("transform_rows", params=TransformRowsParams, outputs=("rows",), version="1", needs=("rows",))
 def transform_rows(ctx: StageContext, params: TransformRowsParams) -> dict:
     """Example stage: value * scale + offset for every row of the input `rows` table."""
     n = 0
@@ -62,3 +73,10 @@ def transform_rows(ctx: StageContext, params: TransformRowsParams) -> dict:
                 out.write("rows", transform_batch(batch, params.scale, params.offset))
                 n += batch.num_rows
     return {"rows": n}
+
+
+def register() -> None:
+    """Add the ``rows`` table and the two stage types to curator's registries (idempotent)."""
+    register_table(ROWS)
+    stage("make_rows", params=MakeRowsParams, outputs=("rows",), version="1")(make_rows)
+    stage("transform_rows", params=TransformRowsParams, outputs=("rows",), version="1", needs=("rows",))(transform_rows)
