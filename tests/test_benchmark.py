@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-from curator import benchmark
+from curator import pipeline_files
 from curator.pipeline import load_pipeline
 from support.pipelines import write_table_stage
 from curator.store.schemas import METRICS
 
 
 def test_generated_benchmark_pipelines_are_fresh_and_valid():
-    presets = {"benchmark.yaml": benchmark.SMALL, "benchmark_paper.yaml": benchmark.PAPER}
-    for path, text in benchmark.files().items():
-        assert path.exists() and path.read_text() == text, f"{path} is stale: run python -m curator.benchmark"
+    presets = {"benchmark.yaml": pipeline_files.SMALL, "benchmark_paper.yaml": pipeline_files.PAPER}
+    for path, text in pipeline_files.files().items():
+        assert path.exists() and path.read_text() == text, f"{path} is stale: run python -m curator.pipeline_files"
         if path.name not in presets:  # exploration.yaml: tests/test_compare_exploration.py
             continue
         preset = presets[path.name]

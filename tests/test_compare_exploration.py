@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from curator import benchmark
+from curator import pipeline_files
 from curator.pipeline import StageInputError, load_pipeline
 from curator.pipeline.config import Settings
 from curator.pipeline.context import InputStage, StageContext
@@ -70,8 +70,8 @@ def test_a_policy_naming_a_missing_stage_is_a_clear_error(tmp_path):
 
 
 def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_houses():
-    path = benchmark.PIPELINES / "exploration.yaml"
-    assert path.read_text() == benchmark.render_exploration(), "stale: run python -m curator.benchmark"
+    path = pipeline_files.PIPELINES / "exploration.yaml"
+    assert path.read_text() == pipeline_files.render_exploration(), "stale: run python -m curator.pipeline_files"
     p = load_pipeline(path)
     by_name = {s.name: s for s in p.stages}
     assert by_name["compare"].type.name == "compare_exploration" and by_name["audit"].type.name == "audit_uncertainty"
@@ -80,10 +80,10 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
             assert s.params.scene_set == "train"
         if s.type.name == "collect":
             assert s.params.scene_set == "test" and s.params.policy == "learned"
-    assert by_name["policy_eits_s0"].params.delta == benchmark.EXPLORATION.delta
-    budgets = benchmark.EXPLORATION.budgets
+    assert by_name["policy_eits_s0"].params.delta == pipeline_files.EXPLORATION.delta
+    budgets = pipeline_files.EXPLORATION.budgets
     names = ["policy_eits_s{}"] + [f"policy_eits_s{{}}_{b // 1000}k" for b in budgets[1:]]
-    for seed in benchmark.EXPLORATION.seeds:
+    for seed in pipeline_files.EXPLORATION.seeds:
         # each budget continues the previous one's run of the same seed, with only env_steps changed
         for k in range(1, len(budgets)):
             short, long = by_name[names[k - 1].format(seed)], by_name[names[k].format(seed)]
@@ -93,7 +93,7 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
     policies = by_name["compare"].params.policies
     assert len(policies) == 1 + len(budgets)  # Random (trains nothing) + EITS at each budget
     tag = f"_{budgets[-1] // 1000}k"
-    assert policies[f"EITS ({budgets[-1] // 1000}k steps)"] == [f"score_eits_s{s}{tag}" for s in benchmark.EXPLORATION.seeds]
+    assert policies[f"EITS ({budgets[-1] // 1000}k steps)"] == [f"score_eits_s{s}{tag}" for s in pipeline_files.EXPLORATION.seeds]
     assert by_name["audit"].inputs == ["collect_random_s0", "detect_random_s0"]
 
 

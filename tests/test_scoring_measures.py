@@ -20,7 +20,6 @@ from curator.scoring.measures import (
     margin,
     margin_uncertainty,
     second_max,
-    uncertainty_reward,
     with_background,
 )
 
@@ -106,8 +105,7 @@ def test_frame_aggregation_and_empty_frames():
     assert aggregate(torch.tensor([]), 0.1) == (0.0, 0.0, 0)
 
 
-def test_uncertainty_reward_and_batched_u_max():
-    assert uncertainty_reward(torch.tensor([0.05, 0.1, 0.3])).tolist() == [0.0, 0.0, 1.0]
+def test_batched_u_max():
     envs = [
         torch.tensor([[0.2, 0.5, 0.3, 0, 0, 0, 0], [0.1, 0.0, 0.0, 0.9, 0.0, 0, 0]]),
         torch.zeros(0, 7),

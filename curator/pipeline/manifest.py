@@ -16,7 +16,7 @@ from typing import Any
 from curator import __version__
 from curator.pipeline.config import Pipeline, Stage
 from curator.store.schemas import get_table
-from curator.store.tables import ShardInfo, atomic_write_bytes
+from curator.store.tables import atomic_write_bytes
 
 MANIFEST = "manifest.json"
 PROGRESS = "_progress.jsonl"
@@ -147,10 +147,6 @@ def outputs_complete(stage_dir: Path, manifest: Manifest) -> str | None:
         if not (stage_dir / f).exists():
             return f"file {f} is missing"
     return None
-
-
-def shard_dicts(shards: list[ShardInfo]) -> list[dict[str, Any]]:
-    return [asdict(s) for s in shards]
 
 
 def read_lock(workdir: Path) -> dict[str, str]:

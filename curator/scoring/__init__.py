@@ -14,7 +14,6 @@ from curator.scoring.measures import (
     margin,
     margin_uncertainty,
     second_max,
-    uncertainty_reward,
     with_background,
 )
 
@@ -32,6 +31,5 @@ __all__ = [
     "margin",
     "margin_uncertainty",
     "second_max",
-    "uncertainty_reward",
     "with_background",
 ]

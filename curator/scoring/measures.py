@@ -140,11 +140,6 @@ def aggregate(values: torch.Tensor, threshold: float) -> tuple[float, float, int
     return float(values.max()), float(values.mean()), int((values > threshold).sum())
 
 
-def uncertainty_reward(u_max: torch.Tensor, delta: float = 0.1) -> torch.Tensor:
-    """Paper Eq. 3: ``r_u = 1`` if ``u > delta`` else 0 (float, same shape as ``u_max``)."""
-    return (u_max > delta).to(torch.float32)
-
-
 def batch_u_max(instance_probs: list[torch.Tensor]) -> torch.Tensor:
     """Per-env largest u over that env's objects: a list of ``(N_b, C+1)`` -> ``(B,)``.
 
