@@ -6,11 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from curator.perception.rle import box_from_mask, mask_to_rle
 from curator.pipeline.runner import StageFailed
 from curator.scoring.audit import attribute
 from curator.store.codecs import decode_ids
+from support.labeling import run_stage_fn, synthetic_frames, write_stage
 
 
 def test_attribute_by_the_majority_of_the_mask():

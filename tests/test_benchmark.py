@@ -6,8 +6,8 @@ import pyarrow as pa
 
 from curator import pipeline_files
 from curator.pipeline import load_pipeline
-from support.pipelines import write_table_stage
 from curator.store.schemas import METRICS
+from support.pipelines import write_table_stage
 
 
 def test_generated_benchmark_pipelines_are_fresh_and_valid():

@@ -14,9 +14,9 @@ import pytest
 from curator.pipeline.config import load_pipeline
 from curator.pipeline.manifest import read_manifest
 from curator.pipeline.runner import plan, run_pipeline as run_planned
-from support.pipelines import read_table, run_pipeline
 from curator.sim.house import load_house
 from curator.store.codecs import decode_depth, decode_ids, decode_rgb
+from support.pipelines import read_table, run_pipeline
 
 SPEC = {
     "seed": 5,

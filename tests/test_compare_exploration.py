@@ -9,9 +9,9 @@ from curator.pipeline import StageInputError, load_pipeline
 from curator.pipeline.config import Settings
 from curator.pipeline.context import InputStage, StageContext
 from curator.pipeline.manifest import read_manifest
-from support.pipelines import write_table_stage
 from curator.stages import compare_exploration as cmp
 from curator.store.schemas import SCORES
+from support.pipelines import write_table_stage
 
 
 def _score_row(scene: str, episode: int, frame: int, u: float, gain: float) -> dict:

@@ -13,9 +13,9 @@ from curator.categories import NUM_CLASSES_WITH_BG
 from curator.perception import BuiltinDetector, DenseDetectorNet
 from curator.perception.rle import box_from_mask, rle_to_mask
 from curator.pipeline import StageContext, StageParams, stage
-from support.pipelines import read_table, run_pipeline
 from curator.store.codecs import encode_depth, encode_rgb
 from curator.store.schemas import DETECTIONS
+from support.pipelines import read_table, run_pipeline
 
 H, W = 60, 80
 

@@ -8,14 +8,14 @@ import pytest
 import torch
 
 from curator.categories import CATEGORIES
-from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from curator.perception.builtin import BuiltinDetector
 from curator.perception.model import DenseDetectorNet
 from curator.perception.postprocess import PostprocessConfig
 from curator.pipeline.runner import StageFailed
-from support.pipelines import read_table
 from curator.stages.evaluate import format_report
 from curator.training.evaluation import AP50Result
+from support.labeling import run_stage_fn, synthetic_frames, write_stage
+from support.pipelines import read_table
 
 
 @pytest.fixture(scope="module")

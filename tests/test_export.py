@@ -13,10 +13,10 @@ from pycocotools.coco import COCO
 from curator.categories import CATEGORIES
 from curator.labeling.coco import segmentation_of
 from curator.labeling.frames import frame_stem, key_of
-from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from curator.perception.rle import rle_to_mask
-from support.pipelines import read_table
 from curator.store.codecs import decode_rgb
+from support.labeling import run_stage_fn, synthetic_frames, write_stage
+from support.pipelines import read_table
 
 
 def _coco(path) -> COCO:

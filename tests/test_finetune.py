@@ -9,13 +9,13 @@ import pytest
 import torch
 
 from curator.labeling.frames import FrameKey
-from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from curator.perception.builtin import BuiltinDetector
 from curator.perception.model import DenseDetectorNet
 from curator.pipeline.runner import StageFailed
-from support.pipelines import read_table
 from curator.sim.catalog import CATALOG_VERSION
 from curator.training.finetune import EpochRecord, FinetuneConfig, History, holdout_split
+from support.labeling import run_stage_fn, synthetic_frames, write_stage
+from support.pipelines import read_table
 
 PARAMS = {"epochs": 25, "batch_size": 4, "lr": 3e-3, "warmup_steps": 2, "holdout_fraction": 0.2, "patience": 6,
           "replay": 0.0}  # the synthetic start model has no catalog to replay (tested below)

@@ -8,11 +8,11 @@ import pytest
 import torch
 
 from curator.pipeline import PipelineError
-from support.pipelines import load_dict, read_table, run_pipeline
 from curator.policy.rewards import REWARD_NAMES, RewardConfig
 from curator.policy.rollout import LoopConfig, RandomGoals
 from curator.policy.train import CHECKPOINT_FILE, LearnedGoals, TrainConfig, load_policy, train
 from curator.policy.ppo import PPOConfig
+from support.pipelines import load_dict, read_table, run_pipeline
 
 TINY = {"env_steps": 100, "num_envs": 2, "width": 48, "height": 48, "episode_steps": 50, "num_steps": 2, "num_minibatches": 2,
         "scenes": 2, "learning_rate": 1e-3}
@@ -56,6 +56,13 @@ def test_reward_weights_and_ablations():
     assert RewardConfig(name="coverage").weights()["coverage_m2"] == 1
     assert RewardConfig(name="semantic_curiosity").weights()["inconsistency"] == 1
     assert not any(RewardConfig(name="random").weights().values())
+
+
+def test_every_reward_term_has_its_policy_curves_column():
+    from curator.policy.rewards import TERMS
+    from curator.store.schemas import POLICY_CURVES
+
+    assert {f"{k}_per_episode" for k in TERMS} <= set(POLICY_CURVES.schema.names)
 
 
 def test_uncertainty_reward_counts_frames_with_a_confused_object():

@@ -10,8 +10,8 @@ import yaml
 
 from curator.pipeline import load_pipeline
 from curator.pipeline.registry import load_stages
-from support.pipelines import read_table, run_pipeline
 from curator.sources.synthetic import SyntheticLogSpec, write_rosbag
+from support.pipelines import read_table, run_pipeline
 
 PIPELINE = Path(__file__).resolve().parents[1] / "pipelines" / "robot_log.yaml"
 

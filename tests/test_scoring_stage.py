@@ -11,8 +11,8 @@ from curator.categories import CATEGORY_IDS, NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.mapping import encode_mask
 from curator.pipeline import StageContext, StageParams, stage
-from support.pipelines import read_table, run_pipeline
 from curator.store.codecs import encode_depth, encode_rgb
+from support.pipelines import read_table, run_pipeline
 
 W, H = 16, 12
 K = intrinsics_from_hfov(W, H, 60.0)

@@ -16,7 +16,6 @@ from typer.testing import CliRunner
 
 from curator.categories import CATEGORIES, CATEGORY_COLORS
 from curator.cli import app
-from support.pipelines import read_table
 from curator.scoring.episode import ScoreSettings, make_map, score_episode
 from curator.viz import paths
 from curator.viz.map_data import episode_map, replay_map
@@ -24,6 +23,7 @@ from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
 from curator.viz.recording import inspect_run, sidecar_path
 from curator.viz.run_data import find_stages, list_episodes, load_episode
+from support.pipelines import read_table
 from support.viz_run import MAP_PARAMS, write_synthetic_run
 
 FRAMES = 12

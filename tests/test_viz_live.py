@@ -7,11 +7,11 @@ from types import SimpleNamespace
 import pyarrow.compute as pc
 import pytest
 
-from support.pipelines import read_table
 from curator.scoring.episode import ScoreSettings, make_map, score_episode
 from curator.viz.live import LIVE_RRD, live_recorder
 from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
+from support.pipelines import read_table
 from support.viz_run import MAP_PARAMS, write_synthetic_run
 
 

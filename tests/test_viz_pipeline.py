@@ -7,9 +7,9 @@ from typer.testing import CliRunner
 
 from curator.cli import app
 from curator.pipeline.registry import load_stages
-from support.pipelines import read_table, run_pipeline
 from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
+from support.pipelines import read_table, run_pipeline
 
 STEPS = 8
 

@@ -24,6 +24,7 @@ from curator.sources.align import SourceStats
 from curator.sources.errors import SourceError
 from curator.sources.rosbag import RosbagSourceParams, iter_rosbag_episode, rosbag_episodes
 from curator.sources.tum import TumSourceParams, iter_tum_episode, tum_episodes
+from curator.store.tables import atomic_write_bytes
 
 WRITE_BATCH_ROWS = 64
 STATS_DIR = "source-stats"
@@ -63,7 +64,7 @@ def collect_recordings(ctx: Any, source: str, params: RosbagSourceParams | TumSo
                     batch = []
             if batch:
                 out.write("frames", batch)
-        (stats_dir / f"{unit}.json").write_text(json.dumps(stats.per_recording))
+        atomic_write_bytes(stats_dir / f"{unit}.json", json.dumps(stats.per_recording).encode())
     total = _merge_stats(stats_dir, units)
     summary = {"source": source, **total.as_dict(), "per_recording": total.per_recording}
     if total.kept == 0 and total.recordings == len(units):
