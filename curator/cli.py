@@ -1,4 +1,4 @@
-"""The `curator` command line: run, validate, stages, status, inspect, bench, schemas."""
+"""The `curator` command line: run, validate, stages, status, verify, inspect, bench, schemas."""
 
 from __future__ import annotations
 
@@ -173,31 +173,89 @@ def stages(
 @app.command()
 def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exists=True, file_okay=False)],
            pipeline_file: Annotated[Optional[Path], typer.Option("--pipeline", "-p", help="Compare against this pipeline file (shows stale stages).")] = None) -> None:
-    """What is done, stale or missing in a workdir; rows and sizes per stage."""
-    from curator.pipeline.manifest import outputs_complete, read_manifest
+    """What is done, stale or missing in a workdir, and which files no longer match their manifest."""
+    from curator.pipeline.commit import rerun_dir
+    from curator.pipeline.digests import digest_cache
+    from curator.pipeline.manifest import changed_outputs, read_manifest
     from curator.pipeline.runner import plan
 
     t = Table(title=f"status of {workdir}")
     for col in ("stage", "type", "state", "rows", "size", "finished"):
         t.add_column(col)
-    if pipeline_file is not None:
-        pipeline = _load(pipeline_file, [], workdir)
-        for it in plan(pipeline):
-            m = read_manifest(workdir / it.stage.name)
-            state = "done" if it.action == "skip" else ("missing" if m is None else f"stale: {it.reason}")
-            t.add_row(it.stage.name, it.stage.type.name, state, _fmt_rows({k: m.rows(k) for k in m.tables}) if m else "-",
-                      _size(m.total_bytes()) if m else "-", m.finished_at if m else "")
-    else:
-        for d in sorted(p for p in workdir.iterdir() if p.is_dir()):
+    changed: list[str] = []
+    with digest_cache(workdir):
+        if pipeline_file is not None:
+            pipeline = _load(pipeline_file, [], workdir)
+            rows = [(it.stage.name, it.stage.type.name, "done" if it.action == "skip" else
+                     ("missing" if read_manifest(workdir / it.stage.name) is None else f"stale: {it.reason}")) for it in plan(pipeline)]
+        else:
+            rows = [(d.name, m.type if m else "?", _manifest_state(workdir, d, m)) for d in _stage_dirs(workdir) for m in [read_manifest(d)]]
+        for name, stage_type, state in rows:
+            d = workdir / name
             m = read_manifest(d)
-            if m is None:
-                state = "incomplete" if any(d.iterdir()) else "empty"
-                t.add_row(d.name, "?", state, "-", "-", "")
-                continue
-            missing = outputs_complete(d, m)
-            t.add_row(d.name, m.type, "done" if missing is None else f"broken: {missing}",
-                      _fmt_rows({k: m.rows(k) for k in m.tables}), _size(m.total_bytes()), m.finished_at)
+            bad = changed_outputs(d, m) if m is not None and not m.outdated() else []
+            changed += bad
+            if bad and state == "done":
+                state = f"modified: {len(bad)} file(s) differ from the manifest"
+            if rerun_dir(d).exists():
+                state += f" (an unfinished rerun waits in {rerun_dir(d).name}; the next run resumes it)"
+            t.add_row(name, stage_type, state, _fmt_rows({k: m.rows(k) for k in m.tables}) if m else "-",
+                      _size(m.total_bytes()) if m else "-", m.finished_at if m else "")
     out.print(t)
+    for line in changed:
+        out.print(f"  changed on disk: {line}", highlight=False, markup=False, soft_wrap=True)
+    if changed:
+        out.print("  rerun the stages concerned (curator run FILE --force STAGE); `curator verify` checks every file", highlight=False)
+
+
+def _stage_dirs(workdir: Path) -> list[Path]:
+    """The stage folders of a workdir (hidden build folders of reruns left out)."""
+    return sorted(p for p in workdir.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def _manifest_state(workdir: Path, d: Path, m) -> str:
+    """A stage folder's state from the manifests alone: done, stale (older format, or an input
+    stage's output changed since it ran), incomplete or empty."""
+    from curator.pipeline.manifest import outputs_complete, read_manifest
+
+    if m is None:
+        return "incomplete" if any(d.iterdir()) else "empty"
+    if (why := m.outdated()) is not None:
+        return f"stale: {why}"
+    for name, digest in m.input_digests.items():
+        up = read_manifest(workdir / name)
+        if up is None or up.output_digest != digest:
+            return f"stale: input {name!r} changed since this stage ran"
+    missing = outputs_complete(d, m)
+    return "done" if missing is None else f"broken: {missing}"
+
+
+@app.command()
+def verify(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exists=True, file_okay=False)]) -> None:
+    """Check every output file against its manifest's SHA-256; exit 1 naming each bad file.
+
+    Every file of every finished stage is re-read (no digest cache), so this is the check to run
+    after copying or restoring a workdir."""
+    from curator.pipeline.digests import sha256_file
+    from curator.pipeline.manifest import changed_outputs, read_manifest
+
+    problems: list[str] = []
+    checked = stages = 0
+    for d in _stage_dirs(workdir):
+        m = read_manifest(d)
+        if m is None:
+            continue
+        stages += 1
+        if (why := m.outdated()) is not None:
+            problems.append(f"{d / 'manifest.json'}: {why} (no digests to check)")
+            continue
+        problems += changed_outputs(d, m, digest=sha256_file)
+        checked += len(m.digests())
+    if problems:
+        for line in problems:
+            console.print(f"[red]mismatch:[/] {_escape(line)}", highlight=False, soft_wrap=True)  # paths stay whole
+        _fail(f"{len(problems)} problem(s) in {workdir}; rerun the stages concerned (curator run FILE --force STAGE)")
+    out.print(f"{workdir}: {checked} file(s) of {stages} stage(s) match their manifests")
 
 
 def _size(n: int) -> str:

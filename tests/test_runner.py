@@ -90,6 +90,7 @@ def test_missing_shard_makes_stage_rerun(tmp_path):
 def test_failure_keeps_earlier_outputs_and_names_stage(tmp_path):
     res, p = _run(tmp_path)
     before = (p.workdir / "make" / "manifest.json").read_text()
+    other_before = (p.workdir / "other" / "manifest.json").read_text()
     spec = json.loads(json.dumps(SPEC))
     spec["stages"][2]["params"] = {"rows": 5, "units": 2, "fail_at_unit": 1}
     p2 = load_dict(spec, tmp_path)
@@ -97,7 +98,9 @@ def test_failure_keeps_earlier_outputs_and_names_stage(tmp_path):
     assert res["other"].status == "failed"
     assert "stage 'other' (make_rows) failed" in res["other"].error and "fail at unit 1" in res["other"].error
     assert (p.workdir / "make" / "manifest.json").read_text() == before
-    assert read_manifest(p.workdir / "other") is None  # no half-written stage looks finished
+    # the failed rerun left the previous output and manifest of 'other' as they were
+    assert "previous output kept" in res["other"].error
+    assert (p.workdir / "other" / "manifest.json").read_text() == other_before
 
 
 KILL_SPEC = """

@@ -18,6 +18,7 @@ import torch
 
 from curator.device import resolve_device, resolve_precision
 from curator.pipeline.config import Settings
+from curator.pipeline.digests import sha256_file
 from curator.pipeline.manifest import PROGRESS, Manifest
 from curator.store.schemas import get_table
 from curator.store.tables import DEFAULT_SHARD_BYTES, TMP_PREFIX, ShardInfo, ShardWriter, TableReader, fsync_dir
@@ -41,6 +42,21 @@ class InputStage:
             raise StageInputError(f"input stage {self.name!r} has no table {table!r} (it has {sorted(self.manifest.tables)})")
         return TableReader(self.dir, get_table(table), self.manifest.shard_files(table))
 
+    def artifact(self, name: str) -> Path:
+        """The file this stage declared as output ``name`` (``model``, ``policy``) in its manifest.
+
+        A manifest that declares no outputs at all (written by hand, e.g. a test's stage folder)
+        gives the stage folder, which the model and policy loaders also accept.
+        """
+        if name in self.manifest.artifacts:
+            return self.dir / self.manifest.artifacts[name]
+        if not self.manifest.artifacts:
+            return self.dir
+        raise StageInputError(
+            f"input stage {self.name!r} ({self.manifest.type}) declares no output {name!r} "
+            f"(it declares {sorted(self.manifest.artifacts)}); give this stage an input that writes one"
+        )
+
 
 class UnitOutput:
     """Writers for one unit of work; rows become visible only when the unit commits."""
@@ -57,10 +73,15 @@ class UnitOutput:
             w = self._writers[table] = ShardWriter(self.ctx.stage_dir, get_table(table), self.pos, self.ctx.shard_bytes)
         w.write(rows)
 
-    def commit(self) -> dict[str, list[ShardInfo]]:
+    def commit(self) -> dict[str, list[dict[str, Any]]]:
+        """Flush every shard; each shard's record carries its SHA-256 (read back once, warm)."""
         for w in self._writers.values():
             w.flush()
-        return {t: w.shards for t, w in self._writers.items()}
+        return {t: [_with_digest(self.ctx.stage_dir, s) for s in w.shards] for t, w in self._writers.items()}
+
+
+def _with_digest(stage_dir: Path, shard: ShardInfo) -> dict[str, Any]:
+    return {**shard.__dict__, "sha256": sha256_file(stage_dir / shard.file)}
 
 
 @dataclass
@@ -78,6 +99,7 @@ class StageContext:
     shard_bytes: int = DEFAULT_SHARD_BYTES
     done_units: dict[str, dict[str, Any]] = field(default_factory=dict)
     unit_order: list[str] = field(default_factory=list)
+    declared: dict[str, str] = field(default_factory=dict)  # output name -> file relative to stage_dir
     _device: torch.device | None = None
 
     # ---- environment -------------------------------------------------------------------
@@ -194,7 +216,7 @@ class StageContext:
         out = UnitOutput(self, unit, pos)
         yield out
         shards = out.commit()
-        record = {"unit": unit, "pos": pos, "shards": {t: [s.__dict__ for s in ss] for t, ss in shards.items()}}
+        record = {"unit": unit, "pos": pos, "shards": shards}
         with open(self.stage_dir / PROGRESS, "a") as f:
             f.write(json.dumps(record) + "\n")
             f.flush()
@@ -214,6 +236,16 @@ class StageContext:
 
     def unit_done(self, unit: str) -> bool:
         return unit in self.done_units
+
+    def declare_output(self, name: str, path: str | Path) -> None:
+        """Declare a file this stage wrote as its output ``name`` (a model's weights, a policy):
+        the manifest lists it with its digest and downstream stages find it by name
+        (``InputStage.artifact``), not by folder convention."""
+        rel = Path(path)
+        rel = rel.relative_to(self.stage_dir) if rel.is_absolute() else rel
+        if not (self.stage_dir / rel).is_file():
+            raise FileNotFoundError(f"stage {self.stage_name!r} declares output {name!r} as {self.stage_dir / rel}, which does not exist")
+        self.declared[name] = str(rel)
 
 
 def _declared(s: InputStage) -> tuple[str, ...]:

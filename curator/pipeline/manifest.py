@@ -3,18 +3,25 @@
 ``<workdir>/<stage>/manifest.json`` is written last (atomically), so its presence means the
 stage finished. ``_progress.jsonl`` beside it records finished units while a stage runs, so a
 killed stage resumes from them. ``<workdir>/curator.lock`` lists each completed stage's key.
+
+Lineage is by content: a manifest lists the SHA-256 of every file its stage wrote (each shard's
+``sha256``, ``file_digests`` for the other files) and one ``output_digest`` over all of them; a
+stage's cache key covers its inputs' output digests and the content of the outside files it
+reads (``file_fingerprint``), so it changes exactly when what the stage reads changes.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from curator import __version__
 from curator.pipeline.config import Pipeline, Stage
+from curator.pipeline.digests import file_digest
 from curator.store.schemas import get_table
 from curator.store.tables import atomic_write_bytes
 
@@ -22,24 +29,41 @@ MANIFEST = "manifest.json"
 PROGRESS = "_progress.jsonl"
 STATE = "_state.json"
 LOCK = "curator.lock"
-MANIFEST_FORMAT = 1
+MANIFEST_FORMAT = 2  # 2: content digests of outputs, inputs' output digests, declared outputs
 
 
 def file_fingerprint(paths: Any) -> str:
-    """Size and modification time of each existing file (or every file under a folder)."""
-    from pathlib import Path as _P
+    """Content (SHA-256) of each existing file, or of every file under a folder, as one hash.
 
+    Digests come from the current ``digest_cache`` (curator.pipeline.digests), so an unchanged
+    file is read once, not at every plan.
+    """
     parts = []
     for p in sorted(str(x) for x in paths):
-        path = _P(p)
+        path = Path(p)
         files = sorted(f for f in path.rglob("*") if f.is_file()) if path.is_dir() else [path]
         for f in files:
-            if f.exists():
-                st = f.stat()
-                parts.append(f"{f}:{st.st_size}:{st.st_mtime_ns}")
-            else:
-                parts.append(f"{f}:missing")
+            parts.append(f"{f}:{file_digest(f)}" if f.is_file() else f"{f}:missing")
     return hashlib.sha256("|".join(parts).encode()).hexdigest()[:16]
+
+
+def path_params_fingerprint(*names: str) -> Callable[[Any], str]:
+    """A stage ``fingerprint`` hashing the content of the files named by params ``names``
+    (each a path, a folder or None), e.g. ``path_params_fingerprint("checkpoint")``."""
+
+    def fingerprint(params: Any) -> str:
+        paths = [v for n in names for v in _as_paths(getattr(params, n, None))]
+        return file_fingerprint(paths) if paths else ""
+
+    return fingerprint
+
+
+def _as_paths(value: Any) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, dict):
+        return [str(v) for v in value.values()]
+    return [str(value)]
 
 
 def canonical_json(obj: Any) -> str:
@@ -67,9 +91,15 @@ def keyed_params_json(stage: Stage) -> dict[str, Any]:
     return params
 
 
-def cache_key(stage: Stage, input_keys: dict[str, str], pipeline: Pipeline) -> str:
+def external_fingerprint(stage: Stage) -> str:
+    """The content of files outside the workdir the stage reads ('' when there are none)."""
+    return stage.type.fingerprint(stage.params) if stage.type.fingerprint is not None else ""
+
+
+def cache_key(stage: Stage, input_digests: dict[str, str], pipeline: Pipeline, external: str | None = None) -> str:
     """Hash of what determines a stage's outputs: type, code version, canonical params, input
-    stages' keys, table schema versions, the seed and the settings that shape data.
+    stages' output digests, table schema versions, the seed, the settings that shape data and
+    the content of outside files (``external``, computed here when not given).
 
     The device is left out on purpose: moving a run from CPU to GPU keeps its cache.
     """
@@ -80,13 +110,14 @@ def cache_key(stage: Stage, input_keys: dict[str, str], pipeline: Pipeline) -> s
         "type": stage.type.name,
         "code_version": stage.type.version,
         "params": keyed_params_json(stage),
-        "inputs": dict(sorted(input_keys.items())),
+        "inputs": dict(sorted(input_digests.items())),
         "schemas": {t: get_table(t).version for t in stage.type.outputs},
         "seed": stage.seed(pipeline.seed),
         "settings": settings,
     }
-    if stage.type.fingerprint is not None:
-        payload["external"] = stage.type.fingerprint(stage.params)
+    external = external_fingerprint(stage) if external is None else external
+    if external:
+        payload["external"] = external
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:16]
 
 
@@ -108,6 +139,11 @@ class Manifest:
     seconds: float
     format: int = MANIFEST_FORMAT
     extra: dict[str, Any] = field(default_factory=dict)
+    input_digests: dict[str, str] = field(default_factory=dict)  # input stage -> its output digest
+    file_digests: dict[str, str] = field(default_factory=dict)  # each of ``files`` -> SHA-256
+    artifacts: dict[str, str] = field(default_factory=dict)  # declared output (model, policy) -> file
+    external: str = ""  # content fingerprint of the outside files the stage read
+    output_digest: str = ""  # one hash over every output file's digest
 
     def rows(self, table: str) -> int:
         return int(self.tables.get(table, {}).get("rows", 0))
@@ -118,15 +154,35 @@ class Manifest:
     def total_bytes(self) -> int:
         return sum(s["bytes"] for t in self.tables.values() for s in t.get("shards", []))
 
+    def digests(self) -> dict[str, str | None]:
+        """Every output file (shards, then other files) -> its recorded SHA-256 (None if unrecorded)."""
+        out: dict[str, str | None] = {s["file"]: s.get("sha256") for t in self.tables.values() for s in t.get("shards", [])}
+        out.update({f: self.file_digests.get(f) for f in self.files})
+        return out
+
+    def outdated(self) -> str | None:
+        """Why this manifest's format cannot be trusted by this curator (None when current)."""
+        if self.format != MANIFEST_FORMAT:
+            return f"manifest format {self.format}, this curator writes {MANIFEST_FORMAT} (content digests): stale, rerun"
+        return None
+
+
+def combined_digest(digests: dict[str, str]) -> str:
+    """One SHA-256 over (relative path, digest) pairs: a stage's output digest."""
+    return hashlib.sha256(canonical_json(dict(sorted(digests.items()))).encode()).hexdigest()
+
 
 def read_manifest(stage_dir: Path) -> Manifest | None:
+    """The stage folder's manifest; None when absent or unreadable. Unknown keys (a newer
+    format) are dropped, so such a manifest reads as outdated rather than failing."""
     path = stage_dir / MANIFEST
     if not path.exists():
         return None
     try:
         data = json.loads(path.read_text())
-        return Manifest(**data)
-    except (json.JSONDecodeError, TypeError):
+        known = {f.name for f in fields(Manifest)}
+        return Manifest(**{k: v for k, v in data.items() if k in known})
+    except (json.JSONDecodeError, TypeError, AttributeError, OSError):
         return None
 
 
@@ -149,6 +205,21 @@ def outputs_complete(stage_dir: Path, manifest: Manifest) -> str | None:
     return None
 
 
+def changed_outputs(stage_dir: Path, manifest: Manifest, digest: Callable[[Path], str] = file_digest) -> list[str]:
+    """Each output file on disk that no longer matches the manifest: 'FILE: missing / changed
+    (sha256 a -> b) / no digest recorded'. ``digest`` reads a file's SHA-256 (cached by default)."""
+    problems = []
+    for rel, want in manifest.digests().items():
+        path = stage_dir / rel
+        if not path.is_file():
+            problems.append(f"{path}: missing")
+        elif want is None:
+            problems.append(f"{path}: no digest recorded (rerun the stage)")
+        elif (got := digest(path)) != want:
+            problems.append(f"{path}: content changed (sha256 {want[:12]} in the manifest, {got[:12]} on disk)")
+    return problems
+
+
 def read_lock(workdir: Path) -> dict[str, str]:
     path = workdir / LOCK
     if not path.exists():
@@ -169,6 +240,9 @@ def write_lock(workdir: Path, keys: dict[str, str]) -> None:
 __all__ = [
     "Manifest",
     "cache_key",
+    "changed_outputs",
+    "combined_digest",
+    "file_fingerprint",
     "read_manifest",
     "write_manifest",
     "outputs_complete",

@@ -5,9 +5,14 @@ Whether a stage runs is decided by a few named rules (see :func:`plan`), in this
 1. ``--to STAGE`` leaves out every stage that STAGE does not depend on;
 2. ``--force [STAGE]`` and ``--from STAGE`` rerun the named stage(s) and everything downstream;
 3. no manifest -> run (or resume, when an interrupted attempt with the same key left units);
-4. the manifest's cache key differs (params, inputs, code version, seed) -> run;
+4. the manifest is of an older format, or its cache key differs (params, inputs' output
+   digests, outside files' content, code version, seed) -> run (or resume an interrupted rerun);
 5. a listed shard or file is missing -> run;
-6. otherwise the stage is cached and skipped.
+6. an input stage runs -> run;
+7. otherwise the stage is cached and skipped.
+
+A rerun builds beside the previous output and replaces it only once finished
+(curator.pipeline.commit), so a failed rerun keeps the previous output and manifest.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import fcntl
 import json
 import logging
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -24,6 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from curator import __version__
+from curator.pipeline.commit import build_dir, drop_abandoned_rerun, finish_interrupted_swap, rerun_dir, swap_in
 from curator.pipeline.config import Pipeline, Stage
 from curator.pipeline.context import (
     InputStage,
@@ -38,6 +44,8 @@ from curator.pipeline.manifest import (
     STATE,
     Manifest,
     cache_key,
+    combined_digest,
+    external_fingerprint,
     outputs_complete,
     read_lock,
     read_manifest,
@@ -46,6 +54,7 @@ from curator.pipeline.manifest import (
     write_manifest,
 )
 from curator.store.schemas import get_table
+from curator.pipeline.digests import digest_cache, sha256_file
 from curator.store.tables import atomic_write_bytes
 
 log = logging.getLogger("curator")
@@ -75,9 +84,15 @@ class StageResult:
 
 
 class StageFailed(RuntimeError):
-    def __init__(self, stage: str, stage_type: str, error: BaseException):
-        self.stage, self.stage_type, self.error = stage, stage_type, error
-        super().__init__(f"stage {stage!r} ({stage_type}) failed: {type(error).__name__}: {error}")
+    """A stage raised; ``kept`` is the previous output left in place when it was a rerun."""
+
+    def __init__(self, stage: str, stage_type: str, error: BaseException, kept: Path | None = None, build: Path | None = None):
+        self.stage, self.stage_type, self.error, self.kept = stage, stage_type, error, kept
+        message = f"stage {stage!r} ({stage_type}) failed: {type(error).__name__}: {error}"
+        if kept is not None:
+            message += (f"\nprevious output kept: {kept} and its manifest are unchanged; this attempt's finished units "
+                        f"are in {build} and resume on the next run with the same params")
+        super().__init__(message)
 
 
 class RunLockedError(RuntimeError):
@@ -91,19 +106,53 @@ def _read_state(stage_dir: Path) -> str | None:
         return None
 
 
-def _changed_reason(stage: Stage, manifest: Manifest, input_keys: dict[str, str], key: str) -> str:
+def _resumable(build: Path, key: str) -> int:
+    """Units finished by an interrupted attempt with this cache key in ``build`` (0: none)."""
+    return len(load_progress(build)) if _read_state(build) == key else 0
+
+
+PENDING = "pending:"  # stands for the output digest of an input stage that runs first
+
+
+def _changed_reason(stage: Stage, manifest: Manifest, input_keys: dict[str, str], input_digests: dict[str, str],
+                    external: str, key: str) -> str:
+    """Why a stage's cache key differs from its manifest's, in words."""
+    params = stage_params_json(stage)
     if manifest.code_version != stage.type.version:
         return f"code version changed ({manifest.code_version} -> {stage.type.version})"
-    if manifest.params != stage_params_json(stage):
-        changed = sorted(
-            k for k in set(manifest.params) | set(stage_params_json(stage))
-            if manifest.params.get(k) != stage_params_json(stage).get(k)
-        )
+    if manifest.params != params:
+        changed = sorted(k for k in set(manifest.params) | set(params) if manifest.params.get(k) != params.get(k))
         return f"params changed: {', '.join(changed)}"
-    changed_inputs = [n for n, k in input_keys.items() if manifest.input_keys.get(n) != k]
-    if changed_inputs or set(manifest.input_keys) != set(input_keys):
-        return f"inputs changed: {', '.join(changed_inputs or sorted(set(manifest.input_keys) ^ set(input_keys)))}"
+    if set(manifest.input_keys) != set(input_keys):
+        return f"inputs changed: {', '.join(sorted(set(manifest.input_keys) ^ set(input_keys)))}"
+    pending = [n for n, d in input_digests.items() if d.startswith(PENDING)]
+    if pending:
+        return f"upstream {', '.join(pending)} reruns"
+    changed = [n for n, d in input_digests.items() if manifest.input_digests.get(n) != d]
+    if changed:
+        return f"inputs changed (output content): {', '.join(changed)}"
+    if manifest.external != external:
+        return "outside files it reads changed (content)"
     return f"cache key changed ({manifest.cache_key} -> {key}: seed, settings or schema version)"
+
+
+def _decide(manifest: Manifest | None, stage_dir: Path, key: str, why_changed: Callable[[], str],
+            upstream_runs: list[str]) -> tuple[Action, str]:
+    """Rules 3-7 of the module docstring for one selected, not forced stage."""
+    if manifest is None:
+        if n := _resumable(stage_dir, key):
+            return "resume", f"resuming an interrupted run ({n} unit(s) done)"
+        return "run", "no previous output"
+    stale = manifest.outdated() or (why_changed() if manifest.cache_key != key else None)
+    if stale:
+        if n := _resumable(rerun_dir(stage_dir), key):
+            return "resume", f"resuming an interrupted rerun ({n} unit(s) done; previous output kept until it finishes)"
+        return "run", stale
+    if (missing := outputs_complete(stage_dir, manifest)) is not None:
+        return "run", f"outputs incomplete: {missing}"
+    if upstream_runs:
+        return "run", f"upstream {', '.join(upstream_runs)} reruns"
+    return "skip", "cached"
 
 
 def plan(
@@ -129,35 +178,32 @@ def plan(
             forced.setdefault(d, f"--from {from_stage}")
 
     keys: dict[str, str] = {}
+    outputs: dict[str, str] = {}  # output digest of each stage that does not run
     items: list[PlanItem] = []
     running: set[str] = set()
-    for st in pipeline.stages:
-        input_keys = {i: keys[i] for i in st.inputs}
-        key = keys[st.name] = cache_key(st, input_keys, pipeline)
-        if st.name not in selected:
-            items.append(PlanItem(st, key, input_keys, "excluded", f"not needed for --to {to_stage}"))
-            continue
-        stage_dir = pipeline.workdir / st.name
-        manifest = read_manifest(stage_dir)
-        upstream_runs = [i for i in st.inputs if i in running]
-        if st.name in forced:
-            action, reason = "run", forced[st.name]
-        elif manifest is None:
-            if _read_state(stage_dir) == key and load_progress(stage_dir):
-                action, reason = "resume", f"resuming an interrupted run ({len(load_progress(stage_dir))} unit(s) done)"
+    with digest_cache(pipeline.workdir):
+        for st in pipeline.stages:
+            input_keys = {i: keys[i] for i in st.inputs}
+            input_digests = {i: outputs.get(i) or f"{PENDING}{keys[i]}" for i in st.inputs}
+            external = external_fingerprint(st)
+            key = keys[st.name] = cache_key(st, input_digests, pipeline, external)
+            stage_dir = pipeline.workdir / st.name
+            manifest = read_manifest(stage_dir)
+            if st.name not in selected:
+                action, reason = "excluded", f"not needed for --to {to_stage}"
+            elif st.name in forced:
+                action, reason = "run", forced[st.name]
             else:
-                action, reason = "run", "no previous output"
-        elif manifest.cache_key != key:
-            action, reason = "run", _changed_reason(st, manifest, input_keys, key)
-        elif (missing := outputs_complete(stage_dir, manifest)) is not None:
-            action, reason = "run", f"outputs incomplete: {missing}"
-        elif upstream_runs:
-            action, reason = "run", f"upstream {', '.join(upstream_runs)} reruns"
-        else:
-            action, reason = "skip", "cached"
-        if action in ("run", "resume"):
-            running.add(st.name)
-        items.append(PlanItem(st, key, input_keys, action, reason))
+                action, reason = _decide(
+                    manifest, stage_dir, key,
+                    lambda: _changed_reason(st, manifest, input_keys, input_digests, external, key),
+                    [i for i in st.inputs if i in running],
+                )
+            if action in ("run", "resume"):
+                running.add(st.name)
+            elif manifest is not None and manifest.output_digest and not manifest.outdated():
+                outputs[st.name] = manifest.output_digest
+            items.append(PlanItem(st, key, input_keys, action, reason))
     return items
 
 
@@ -196,10 +242,7 @@ def _stage_files(stage_dir: Path, tables: Iterable[str]) -> list[str]:
     return out
 
 
-def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> StageResult:
-    """Run one planned stage; on success its manifest is written last."""
-    st = item.stage
-    stage_dir = pipeline.workdir / st.name
+def _load_inputs(st: Stage, pipeline: Pipeline) -> dict[str, InputStage]:
     inputs: dict[str, InputStage] = {}
     for name in st.inputs:
         m = read_manifest(pipeline.workdir / name)
@@ -208,76 +251,106 @@ def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> S
                 f"input stage {name!r} has no finished output in {pipeline.workdir}; run it first (drop --to)"
             ))
         inputs[name] = InputStage(name=name, dir=pipeline.workdir / name, manifest=m)
+    return inputs
 
-    done: dict[str, dict[str, Any]] = {}
-    if item.action == "resume" and _read_state(stage_dir) == item.key:
-        done = load_progress(stage_dir)
-        remove_orphan_shards(stage_dir, done)
-        (stage_dir / MANIFEST).unlink(missing_ok=True)
-    else:
-        reset_stage_dir(stage_dir)
-        atomic_write_bytes(stage_dir / STATE, json.dumps({"cache_key": item.key}).encode())
-    lock = read_lock(pipeline.workdir)
-    if lock.pop(st.name, None) is not None:
-        write_lock(pipeline.workdir, lock)
 
-    ctx = StageContext(
-        stage_name=st.name,
-        stage_type=st.type.name,
-        stage_dir=stage_dir,
-        workdir=pipeline.workdir,
-        seed=st.seed(pipeline.seed),
-        settings=pipeline.settings,
-        cache_key=item.key,
-        outputs=st.type.outputs,
-        inputs=inputs,
-        progress_bar=progress_bar,
-        done_units=done,
-    )
-    started, t0 = _now(), time.perf_counter()
-    try:
-        summary = dict(st.type.fn(ctx, st.params) or {})
-    except Exception as e:  # noqa: BLE001 - reported with the stage's name, earlier outputs untouched
-        raise StageFailed(st.name, st.type.name, e) from e
-    seconds = time.perf_counter() - t0
-    extra = summary.pop("_manifest_extra", {})
+def _prepare_build(build: Path, key: str, resume: bool) -> dict[str, dict[str, Any]]:
+    """Units an interrupted attempt finished in ``build`` (resume), or an empty ``build``."""
+    if resume and _read_state(build) == key:
+        done = load_progress(build)
+        remove_orphan_shards(build, done)
+        (build / MANIFEST).unlink(missing_ok=True)
+        return done
+    reset_stage_dir(build)
+    atomic_write_bytes(build / STATE, json.dumps({"cache_key": key}).encode())
+    return {}
 
+
+def _relocated(obj: Any, build: Path, final: Path) -> Any:
+    """``obj`` (JSON-able) with paths into the build folder pointing at the final folder."""
+    text = json.dumps(obj, default=str)
+    if build != final:
+        for b, f in ((build.resolve(), final.resolve()), (build, final)):
+            text = text.replace(json.dumps(str(b))[1:-1], json.dumps(str(f))[1:-1])
+    return json.loads(text)
+
+
+def _output_tables(st: Stage, ctx: StageContext) -> dict[str, dict[str, Any]]:
+    """Each output table's rows and shards (with digests) from the units the stage committed."""
     records = sorted(ctx.done_units.values(), key=lambda r: (r["pos"], r["unit"]))
     tables: dict[str, dict[str, Any]] = {}
     for table in st.type.outputs:
-        shards = [s for r in records for s in r["shards"].get(table, [])]
+        shards = [s if s.get("sha256") else {**s, "sha256": sha256_file(ctx.stage_dir / s["file"])}
+                  for r in records for s in r["shards"].get(table, [])]
         tables[table] = {"rows": sum(s["rows"] for s in shards), "shards": shards}
-    manifest = Manifest(
-        stage=st.name,
-        type=st.type.name,
-        params=stage_params_json(st),
-        cache_key=item.key,
-        input_keys=item.input_keys,
-        code_version=st.type.version,
-        curator_version=__version__,
-        schema_versions={t: get_table(t).version for t in st.type.outputs},
-        tables=tables,
-        files=_stage_files(stage_dir, st.type.outputs),
-        summary=_jsonable(summary),
-        started_at=started,
-        finished_at=_now(),
-        seconds=round(seconds, 3),
-        extra=_jsonable(extra),
-    )
-    write_manifest(stage_dir, manifest)
-    (stage_dir / PROGRESS).unlink(missing_ok=True)
-    (stage_dir / STATE).unlink(missing_ok=True)
+    return tables
+
+
+def _update_lock(pipeline: Pipeline, name: str, key: str | None) -> None:
+    """Record (or, with key None, drop) a stage's key in curator.lock, in pipeline order."""
     lock = read_lock(pipeline.workdir)
-    lock[st.name] = item.key
+    if key is None:
+        if lock.pop(name, None) is not None:
+            write_lock(pipeline.workdir, lock)
+        return
+    lock[name] = key
     order = [s.name for s in pipeline.stages]
     write_lock(pipeline.workdir, dict(sorted(lock.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order))))
+
+
+def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> StageResult:
+    """Run one planned stage; on success its manifest is written last and, for a rerun, the
+    finished build replaces the previous output (which a failure leaves in place)."""
+    st = item.stage
+    final = pipeline.workdir / st.name
+    inputs = _load_inputs(st, pipeline)
+    with digest_cache(pipeline.workdir):
+        external = external_fingerprint(st)
+    input_digests = {n: i.manifest.output_digest for n, i in inputs.items()}
+    key = cache_key(st, input_digests, pipeline, external)
+    finish_interrupted_swap(final)
+    build = build_dir(final)
+    kept = final if build != final else None
+    try:
+        done = _prepare_build(build, key, item.action == "resume")
+        if kept is None:
+            _update_lock(pipeline, st.name, None)
+        ctx = StageContext(
+            stage_name=st.name, stage_type=st.type.name, stage_dir=build, workdir=pipeline.workdir,
+            seed=st.seed(pipeline.seed), settings=pipeline.settings, cache_key=key, outputs=st.type.outputs,
+            inputs=inputs, progress_bar=progress_bar, done_units=done,
+        )
+        started, t0 = _now(), time.perf_counter()
+        summary = dict(st.type.fn(ctx, st.params) or {})
+        seconds = time.perf_counter() - t0
+        extra = summary.pop("_manifest_extra", {})
+        tables = _output_tables(st, ctx)
+        files = _stage_files(build, st.type.outputs)
+        file_digests = {f: sha256_file(build / f) for f in files}
+        shard_digests = {s["file"]: s["sha256"] for t in tables.values() for s in t["shards"]}
+        manifest = Manifest(
+            stage=st.name, type=st.type.name, params=stage_params_json(st), cache_key=key,
+            input_keys={n: i.manifest.cache_key for n, i in inputs.items()}, code_version=st.type.version,
+            curator_version=__version__, schema_versions={t: get_table(t).version for t in st.type.outputs},
+            tables=tables, files=files, summary=_relocated(summary, build, final), started_at=started,
+            finished_at=_now(), seconds=round(seconds, 3), extra=_relocated(extra, build, final),
+            input_digests=input_digests, file_digests=file_digests, artifacts=dict(ctx.declared), external=external,
+            output_digest=combined_digest({**shard_digests, **file_digests}),
+        )
+        write_manifest(build, manifest)
+        (build / PROGRESS).unlink(missing_ok=True)
+        (build / STATE).unlink(missing_ok=True)
+        swap_in(build, final)
+    except Exception as e:  # noqa: BLE001 - reported with the stage's name; earlier and previous outputs untouched
+        raise StageFailed(st.name, st.type.name, e, kept=kept, build=build) from e
+    _update_lock(pipeline, st.name, key)
     return StageResult(
         name=st.name,
         type=st.type.name,
         status="resumed" if item.action == "resume" else "ran",
         seconds=seconds,
         rows={t: v["rows"] for t, v in tables.items()},
-        dir=stage_dir,
+        dir=final,
         summary=manifest.summary,
     )
 
@@ -294,7 +367,7 @@ def run_pipeline(
 ) -> list[StageResult]:
     """Run the planned stages in order; stop at the first failure (earlier outputs stay)."""
     results: list[StageResult] = []
-    with workdir_lock(pipeline.workdir):
+    with workdir_lock(pipeline.workdir), digest_cache(pipeline.workdir):
         failed = False
         for item in items:
             st = item.stage
@@ -306,6 +379,7 @@ def run_pipeline(
                 results.append(StageResult(st.name, st.type.name, "excluded", dir=d))
                 continue
             if item.action == "skip":
+                drop_abandoned_rerun(d)
                 m = read_manifest(d)
                 results.append(StageResult(st.name, st.type.name, "cached", rows={t: m.rows(t) for t in m.tables} if m else {}, dir=d,
                                            summary=m.summary if m else {}))

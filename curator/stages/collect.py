@@ -65,7 +65,8 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
         source = ctx.input_of_types("train_policy")
         if source is None:
             raise ValueError(f"stage {ctx.stage_name!r}: policy 'learned' needs a train_policy stage among its inputs")
-        policy_kwargs = (("policy_dir", str(source.dir)), ("device", str(ctx.device)), ("precision", ctx.precision), ("deterministic", params.goals == "argmax"))
+        policy = source.artifact("policy")  # the declared policy file; its folder holds the detector it was trained with
+        policy_kwargs = (("policy_dir", str(policy.parent if policy.is_file() else policy)), ("device", str(ctx.device)), ("precision", ctx.precision), ("deterministic", params.goals == "argmax"))
     width = params.width or ctx.settings.image_width
     height = params.height or ctx.settings.image_height
     scenes = scene_ids(params.scene_set, params.scenes, params.first_scene)
@@ -116,8 +117,8 @@ def _collect_sim_episode(ctx: StageContext, params: CollectParams, unit: str, wh
 
 
 def _recording_fingerprint(params: CollectParams) -> str:
-    """Recorded sources read files outside the workdir: their sizes and mtimes enter the cache key,
-    so replacing a recording at the same path reruns collect (globs are expanded first)."""
+    """Recorded sources read files outside the workdir: their content (SHA-256) enters the cache
+    key, so replacing a recording at the same path reruns collect (globs are expanded first)."""
     import glob
 
     from curator.pipeline.manifest import file_fingerprint

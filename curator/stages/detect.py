@@ -1,13 +1,10 @@
 """``detect``: run a detector over the ``frames`` table and write the ``detections`` table.
 
 The model comes from the ``checkpoint`` param (a stage folder, a .safetensors file or a
-torchvision .pt state dict) or, when that is not set, from the one input stage of type
-``pretrain`` or ``finetune``. One unit of work per episode, so a killed run resumes at the first
-episode it had not finished. The real work is curator.perception.detect.detect_batch.
-
-Caching note: the cache key covers the params and the input stages, not the *content* of a file
-named by ``checkpoint``; after replacing that file, rerun with ``--force`` (each row's model_id,
-a hash of the weights, tells the two apart).
+torchvision .pt state dict; its content enters the cache key, so replacing the file reruns the
+stage) or, when that is not set, from the declared ``model`` output of the one input stage of
+type ``pretrain`` or ``finetune``. One unit of work per episode, so a killed run resumes at the
+first episode it had not finished. The real work is curator.perception.detect.detect_batch.
 """
 
 from __future__ import annotations
@@ -18,6 +15,7 @@ import pyarrow as pa
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline.manifest import path_params_fingerprint
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 
@@ -43,14 +41,15 @@ def _model_path(ctx: StageContext, params: DetectParams):
         raise StageInputError(
             f"stage {ctx.stage_name!r} needs a model: set params.checkpoint or add a pretrain/finetune stage to its inputs"
         )
-    return source.dir
+    return source.artifact("model")
 
 
 def _episode_key(scene_id: str, episode_index: int) -> str:
     return f"{scene_id}/episode-{episode_index:05d}"
 
 
-@stage("detect", params=DetectParams, outputs=("detections",), version="3", needs=("frames",))
+@stage("detect", params=DetectParams, outputs=("detections",), version="3", needs=("frames",),
+       fingerprint=path_params_fingerprint("checkpoint"))
 def detect(ctx: StageContext, params: DetectParams) -> dict:
     """Run the detector over every frame: boxes, masks (RLE), scores and full class distributions."""
     from curator.perception.detect import FRAME_COLUMNS, detect_batch

@@ -4,9 +4,10 @@ labeled evaluation set - the paper's Table I.
 Inputs: the evaluation set as a ``labels`` table (e.g. a label stage with ``sample_frames`` over a
 collect stage on the ``test`` houses: frames drawn at random across episodes, fixed by the seed,
 so every method is scored on the same frames) plus the ``frames`` table it refers to; the models
-as input stages of type pretrain / finetune (each stage folder holds one), and/or files named in
-``checkpoints``. Frames labeled empty count as images with no object (false positives there
-cost precision). Metrics come from curator.training.evaluation (pycocotools COCOeval at IoU 0.5).
+as input stages of type pretrain / finetune (each declares its output ``model``), and/or files
+named in ``checkpoints`` (their content enters the cache key). Frames labeled empty count as
+images with no object (false positives there cost precision). Metrics come from
+curator.training.evaluation (pycocotools COCOeval at IoU 0.5).
 
 Writes the ``metrics`` table and ``report.txt``; the summary's ``report`` (printed by
 ``curator run``) is the text table: rows = models, columns = the six categories and the average,
@@ -20,6 +21,7 @@ import math
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline.manifest import path_params_fingerprint
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 
@@ -88,7 +90,8 @@ def predict_frames(detector, rgbs: list, batch_size: int, depths: list | None = 
     return out
 
 
-@stage("evaluate", params=EvaluateParams, outputs=("metrics",), version="4", needs=("frames", "labels"))
+@stage("evaluate", params=EvaluateParams, outputs=("metrics",), version="4", needs=("frames", "labels"),
+       fingerprint=path_params_fingerprint("checkpoints"))
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
     from curator.labeling.frames import iter_frames, key_of
@@ -101,7 +104,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     for inp in ctx.inputs.values():
         if inp.manifest.type in MODEL_STAGE_TYPES:
             name = params.names.get(inp.name, inp.name)
-            models[name] = (inp.name, inp.dir)
+            models[name] = (inp.name, inp.artifact("model"))
             s = inp.manifest.summary
             if inp.manifest.type == "finetune" and "labeled_frames" in s:
                 replayed = f" + {s['replay_images']} replayed pre-training images" if s.get("replay_images") else ""

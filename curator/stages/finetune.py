@@ -8,7 +8,8 @@ curator.perception.train: fixed learning rate, seeded data order and augmentatio
 images (``replay``); optionally the tail of each episode's labeled frames held out for early
 stopping, the best epoch kept.
 
-Stage folder (a model folder like pretrain's, so detect / evaluate / another finetune load it)::
+Stage folder (the weights are its declared output ``model``, which detect / evaluate / another
+finetune load)::
 
     finetune/
         model.safetensors, model_card.json     the fine-tuned weights (best held-out epoch)
@@ -24,6 +25,7 @@ from __future__ import annotations
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline.manifest import path_params_fingerprint
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 
@@ -62,7 +64,7 @@ def _model_path(ctx: StageContext, params: FinetuneParams):
         raise StageInputError(
             f"stage {ctx.stage_name!r} needs a starting model: set params.checkpoint or add a pretrain/finetune stage to its inputs"
         )
-    return source.dir
+    return source.artifact("model")
 
 
 def _replay(ctx: StageContext, params: FinetuneParams, pretraining: dict | None, train):
@@ -84,12 +86,13 @@ def _replay(ctx: StageContext, params: FinetuneParams, pretraining: dict | None,
     return replay_set(pretraining, count, width, height, params.boundary_radius)
 
 
-@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="3", needs=("frames", "labels"))
+@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="3", needs=("frames", "labels"),
+       fingerprint=path_params_fingerprint("checkpoint"))
 def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     """Fine-tune the detector on labeled frames (fixed lr, seeded, held-out early stopping, resumable)."""
     import torch
 
-    from curator.perception.builtin import BuiltinDetector
+    from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
     from curator.perception.loading import load_detector
     from curator.sim.catalog import CATALOG_VERSION
     from curator.store.schemas import LOSS_CURVE
@@ -166,4 +169,5 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
         seed=ctx.seed,
         metrics=metrics,
     )
+    ctx.declare_output("model", WEIGHTS_FILE)
     return {"model_id": detector.model_id, "parent_model_id": parent_id, "labeled_frames": len(labeled.keys), **metrics}

@@ -5,10 +5,9 @@ gave them); every problem in the file is reported at once, with the annotation /
 category id and what is wrong, and nothing is imported until the file is clean (see
 curator.labeling.coco_import for the checks).
 
-Caching note: the cache key covers the params (the file's *path*), not its content. When the
-annotators send a corrected file, save it under a new name (e.g. ``annotations_v2.json``) and
-point ``annotations`` at it, or rerun with ``--force STAGE``; the summary records the file's
-SHA-256 so the two can be told apart.
+The file's content (SHA-256) enters the cache key: when the annotators send a corrected file,
+saving it over the old one reruns the stage and everything downstream; the summary records the
+digest too.
 """
 
 from __future__ import annotations
@@ -20,6 +19,7 @@ from typing import Literal
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline.manifest import path_params_fingerprint
 
 
 class ImportParams(StageParams):
@@ -35,7 +35,8 @@ class ImportParams(StageParams):
     label_source: str = Field("coco", description="Value of the labels table's label_source column (e.g. 'cvat', 'vendor-x').")
 
 
-@stage("import", params=ImportParams, outputs=("labels",), version="1", needs=("frames",))
+@stage("import", params=ImportParams, outputs=("labels",), version="1", needs=("frames",),
+       fingerprint=path_params_fingerprint("annotations"))
 def import_labels(ctx: StageContext, params: ImportParams) -> dict:
     """Import a COCO file from annotators as labels, matched to frames by file name; every problem reported at once."""
     from curator.labeling.coco_import import FrameInfo, import_coco

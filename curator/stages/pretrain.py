@@ -115,7 +115,7 @@ def save_loss_plot(losses: list[float], path: Path, title: str) -> None:
 @stage("pretrain", params=PretrainParams, outputs=(), version="3")
 def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in)."""
-    from curator.perception.builtin import BuiltinDetector
+    from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
     from curator.perception.model import DenseDetectorNet
     from curator.perception.train import TrainConfig, Trainer, TrainingSet, augment_config
     from curator.sim.catalog import CATALOG_VERSION
@@ -184,6 +184,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
         seed=seed,
         metrics=metrics,
     )
+    ctx.declare_output("model", WEIGHTS_FILE)
     save_loss_plot(result.step_losses, ctx.stage_dir / "loss_curve.png", "pretrain (catalog)")
     cache.unlink(missing_ok=True)
     return {"model_id": detector.model_id, "steps": result.steps, **{k: round(v, 4) for k, v in metrics.items()}}

@@ -147,6 +147,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     cfg = _train_config(ctx, params)
     if params.reward == "random":  # nothing to learn: the file says "random goals"
         save_policy(ctx.stage_dir / POLICY_FILE, GlobalPolicyNet(cfg.network), cfg)
+        ctx.declare_output("policy", POLICY_FILE)
         ctx.write("policy_curves", curve_table([]))
         return {"reward": "random", "updates": 0, "env_steps": 0}
 
@@ -160,8 +161,9 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
             )
         from curator.perception.loading import load_detector
 
-        detector = load_detector(source.dir, device=ctx.device, precision=ctx.precision)
-        _copy_detector(source.dir, ctx.stage_dir / "detector")
+        model = source.artifact("model")
+        detector = load_detector(model, device=ctx.device, precision=ctx.precision)
+        _copy_detector(model.parent if model.is_file() else model, ctx.stage_dir / "detector")
 
     previous = ctx.input_of_types("train_policy")
     if previous is not None:
@@ -194,6 +196,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         torch.set_num_threads(threads)
     ctx.write("policy_curves", curve_table(rows))
     plot_curves(rows, ctx.stage_dir / PLOT_FILE, f"{ctx.stage_name}: reward {params.reward}")
+    ctx.declare_output("policy", POLICY_FILE)
     last = rows[-1]
     return {
         "reward": params.reward,
