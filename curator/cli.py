@@ -198,7 +198,7 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
             if bad and state == "done":
                 state = f"modified: {len(bad)} file(s) differ from the manifest"
             if rerun_dir(d).exists():
-                state += f" (an unfinished rerun waits in {rerun_dir(d).name}; the next run resumes it)"
+                state += f" (an unfinished rerun waits in {rerun_dir(d).name}; a run with its params resumes it)"
             t.add_row(name, stage_type, state, _fmt_rows({k: m.rows(k) for k in m.tables}) if m else "-",
                       _size(m.total_bytes()) if m else "-", m.finished_at if m else "")
     out.print(t)
