@@ -53,6 +53,11 @@ from curator.scoring.measures import KL_EPS, map_disagreement, second_max
 
 DEFAULT_LAMBDA = 0.3
 """The paper's EMA weight on the old map (Sec. Implementation details)."""
+MAP_SIZE_M = 24.0
+"""Default side of the square map in x and y, metres, centred on the episode's start: every
+simulated house fits with room to spare wherever the agent starts."""
+VOXEL_M = 0.10
+"""Default voxel edge (and 2D map cell), metres."""
 
 
 @dataclass(frozen=True)
@@ -64,9 +69,9 @@ class MapGrid:
     in the middle of the lowest voxel layer and voxel centres sit at 0, voxel, 2*voxel, ...
     """
 
-    size_m: float = 24.0
+    size_m: float = MAP_SIZE_M
     height_m: float = 3.0
-    voxel_m: float = 0.10
+    voxel_m: float = VOXEL_M
     z_min_m: float | None = None
 
     @property
@@ -166,9 +171,9 @@ class SemanticVoxelMap:
     def __init__(
         self,
         num_envs: int,
-        size_m: float = 24.0,
+        size_m: float = MAP_SIZE_M,
         height_m: float = 3.0,
-        voxel_m: float = 0.10,
+        voxel_m: float = VOXEL_M,
         device: torch.device | str = "cpu",
         *,
         num_classes: int = NUM_CLASSES,

@@ -28,48 +28,42 @@ Conventions: tensors are ``(T, N)`` (time, environment); ``dones[t] = 1`` means 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
 from typing import Protocol
 
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 
-@dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyper-parameters (paper defaults)."""
+class PPOSettings(BaseModel):
+    """The PPO hyper-parameters a pipeline sets (paper defaults); the ``train_policy`` stage's
+    params embed them, so each is declared, bounded and described here only."""
 
-    num_steps: int = 20
-    """Rollout horizon in global steps per environment between updates."""
-    num_minibatches: int = 8
-    """The rollout batch (num_steps x num_envs) is split into this many minibatches."""
-    update_epochs: int = 4
-    """Passes over the rollout batch per update."""
-    learning_rate: float = 2.5e-5
-    """Adam learning rate."""
-    adam_eps: float = 1e-5
-    """Adam epsilon (CleanRL / SemExp)."""
-    gamma: float = 0.99
-    """Discount per global step."""
-    gae_lambda: float = 0.95
-    """GAE lambda."""
-    clip_coef: float = 0.2
-    """Surrogate clipping range (also used to clip the value update)."""
-    clip_vloss: bool = True
-    """Clip the value loss around the old values, as PPO's reference implementation does."""
-    ent_coef: float = 0.001
-    """Entropy bonus coefficient."""
-    vf_coef: float = 0.5
-    """Value loss coefficient."""
-    max_grad_norm: float = 0.5
-    """Global gradient-norm clipping."""
-    norm_adv: bool = True
-    """Normalise advantages per minibatch."""
-    reward_coef: float = 0.02
-    """Rewards are multiplied by this before entering the buffer (applied by the rollout)."""
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    num_steps: int = Field(20, ge=1, description="Rollout horizon in global steps (a multiple of episode_steps / local_steps).")
+    num_minibatches: int = Field(8, ge=1, description="Minibatches per epoch.")
+    update_epochs: int = Field(4, ge=1, description="Epochs per update.")
+    learning_rate: float = Field(2.5e-5, gt=0, description="Adam learning rate.")
+    gamma: float = Field(0.99, gt=0, le=1, description="Discount per global step.")
+    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
+    clip_coef: float = Field(0.2, gt=0, description="PPO clipping range.")
+    ent_coef: float = Field(0.001, ge=0, description="Entropy coefficient.")
+    vf_coef: float = Field(0.5, ge=0, description="Value loss coefficient.")
+    reward_coef: float = Field(0.02, gt=0, description="Rewards are scaled by this.")
+
+
+class PPOConfig(PPOSettings):
+    """PPO hyper-parameters: :class:`PPOSettings` plus the optimiser details that stay at the
+    reference implementation's values (not pipeline params)."""
+
+    adam_eps: float = Field(1e-5, gt=0, description="Adam epsilon (CleanRL / SemExp).")
+    clip_vloss: bool = Field(True, description="Clip the value loss around the old values, as PPO's reference implementation does.")
+    max_grad_norm: float = Field(0.5, gt=0, description="Global gradient-norm clipping.")
+    norm_adv: bool = Field(True, description="Normalise advantages per minibatch.")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return self.model_dump()
 
 
 class ActorCritic(Protocol):

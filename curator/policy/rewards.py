@@ -40,26 +40,33 @@ TERMS = ("r_d", "r_u", "coverage_m2", "inconsistency")
 """Reward terms measured at every step (whichever reward is trained)."""
 
 
-class RewardConfig(BaseModel):
-    """Which reward trains the policy, and its weights."""
+class RewardWeights(BaseModel):
+    """The reward's weights and options; the ``train_policy`` stage's params embed these fields
+    (its ``reward`` key is :attr:`RewardConfig.name`)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    name: RewardName = Field("eits", description="eits | eits_no_rd | eits_no_ru | coverage | semantic_curiosity | random.")
     w_d: float = Field(1.0, ge=0, description="EITS weight of the disagreement reward r_d.")
     w_u: float = Field(1.0, ge=0, description="EITS weight of the uncertainty reward r_u.")
-    delta: float = Field(0.1, gt=0, lt=1, description="r_u = 1 when some object's u = second-max category probability > delta.")
-    disagreement: Literal["sum", "mean"] = Field(
-        "sum", description="r_d as the KL summed over the voxels seen before and now, or their mean."
-    )
-    balance: bool = Field(
-        True, description="eits: divide r_d and r_u by their running means before weighting (their raw scales differ ~30x)."
-    )
+    delta: float = Field(0.1, gt=0, lt=1, description="r_u = 1 when some object's second-largest class probability exceeds delta.")
+    disagreement: Literal["sum", "mean"] = Field("sum", description="r_d: KL summed over the voxels seen before and now, or averaged.")
+    balance: bool = Field(True, description="eits: divide r_d and r_u by their running means before weighting (raw scales differ ~30x).")
+
+
+def check_reward(name: str, w_d: float, w_u: float) -> None:
+    """Reject an ``eits`` reward whose two weights are zero: nothing would be trained."""
+    if name == "eits" and w_d == 0 and w_u == 0:
+        raise ValueError("eits with w_d = w_u = 0 has no reward; use reward 'random' instead")
+
+
+class RewardConfig(RewardWeights):
+    """Which reward trains the policy, and its weights."""
+
+    name: RewardName = Field("eits", description="eits | eits_no_rd | eits_no_ru | coverage | semantic_curiosity | random.")
 
     @model_validator(mode="after")
     def _some_weight(self) -> RewardConfig:
-        if self.name == "eits" and self.w_d == 0 and self.w_u == 0:
-            raise ValueError("eits with w_d = w_u = 0 has no reward; use reward 'random' instead")
+        check_reward(self.name, self.w_d, self.w_u)
         return self
 
     @property

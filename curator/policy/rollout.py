@@ -26,14 +26,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 
 from curator.categories import NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world
-from curator.mapping import SemanticVoxelMap, dense_from_instances
+from curator.mapping import MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, dense_from_instances
 from curator.perception.interface import predict_with_depth
 from curator.policy.network import NetworkConfig, goal_cells, policy_observation
 from curator.policy.planner import FMMPlanner, PlannerConfig
@@ -43,26 +44,29 @@ CAMERA_HEIGHT_M = 0.88
 """Height of the simulated camera above the floor (curator.sim.agent.AgentConfig)."""
 
 
-@dataclass(frozen=True)
-class LoopConfig:
-    """How the agent maps and moves (lengths in metres)."""
+class LoopSettings(BaseModel):
+    """How the agent maps and paces its goals (lengths in metres); the ``train_policy`` stage's
+    params embed these fields, so each is declared, bounded and described here only."""
 
-    local_steps: int = 25
-    """Local (planner) steps per global step: the long-term goal is re-chosen this often."""
-    episode_steps: int = 500
-    """Local steps per episode (the paper's 500)."""
-    map_size_m: float = 24.0
-    """Side of the square map centred on the episode's start."""
-    map_height_m: float = 1.8
-    """Vertical extent of the 3D map (floor to just below door lintels)."""
-    voxel_m: float = 0.1
-    """Voxel / 2D cell size."""
-    camera_height_m: float = CAMERA_HEIGHT_M
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    episode_steps: int = Field(500, ge=25, le=500, description="Local steps per episode (the paper's 500).")
+    local_steps: int = Field(25, ge=1, description="Local steps per long-term goal (global step).")
+    map_size_m: float = Field(MAP_SIZE_M, gt=0, description="Side of the agent's square map, centred on its start.")
+    map_height_m: float = Field(1.8, gt=0, description="Vertical extent of the 3D map (below door lintels and ceilings).")
+    voxel_m: float = Field(VOXEL_M, gt=0, description="Voxel size.")
 
     @property
     def global_steps(self) -> int:
+        """Long-term goals per episode."""
         return self.episode_steps // self.local_steps
+
+
+class LoopConfig(LoopSettings):
+    """:class:`LoopSettings` plus the body and planner details the simulator fixes (not pipeline params)."""
+
+    camera_height_m: float = Field(CAMERA_HEIGHT_M, gt=0, description="Camera height above the floor.")
+    planner: PlannerConfig = Field(default_factory=PlannerConfig, description="The local planner's knobs.")
 
 
 GoalPolicy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
@@ -70,7 +74,12 @@ GoalPolicy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 
 
 class RandomGoals:
-    """The ``random`` baseline: long-term goals drawn uniformly from the goal grid."""
+    """The ``random`` baseline: long-term goals drawn uniformly from the goal grid.
+
+    The paper's Random exploration method: goals on the agent's own map, never the ground truth
+    (``collect``'s ``random_goal`` walker, :class:`curator.sim.policies.RandomGoalPolicy`, draws
+    navigable goals from the house's true map instead; both drive with the same planner).
+    """
 
     def __init__(self, num_actions: int, generator: torch.Generator | None = None):
         self.num_actions = num_actions

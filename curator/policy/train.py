@@ -241,7 +241,8 @@ def updates_done(out_dir: Path) -> int:
 
 def _config_dict(cfg: TrainConfig) -> dict:
     d = asdict(cfg)
-    d["reward"] = cfg.reward.model_dump()
+    for part in ("ppo", "loop", "reward"):  # pydantic configs: asdict copies them as objects
+        d[part] = getattr(cfg, part).model_dump()
     d["scenes"] = list(cfg.scenes)
     d["network"]["channels"] = list(cfg.network.channels)
     return d
@@ -274,7 +275,7 @@ def save_policy(path: Path, net: GlobalPolicyNet, cfg: TrainConfig) -> Path:
             "format": POLICY_FORMAT,
             "format_version": POLICY_VERSION,
             "network": asdict(cfg.network),
-            "loop": {**asdict(cfg.loop), "planner": asdict(cfg.loop.planner)},
+            "loop": cfg.loop.model_dump(),
             "reward": cfg.reward.model_dump(),
             "kind": "random" if not cfg.reward.trains else "learned",
             "state_dict": net.state_dict(),

@@ -9,15 +9,15 @@ inspection). The online policy uses the same pieces (:func:`object_measures`,
 from __future__ import annotations
 
 from collections import defaultdict
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 
 from curator.geometry import camera_to_world
-from curator.mapping import DEFAULT_LAMBDA, SemanticVoxelMap, StepMeasures, decode_masks, dense_from_instances
+from curator.mapping import DEFAULT_LAMBDA, MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, StepMeasures, decode_masks, dense_from_instances
 from curator.scoring.measures import (
     aggregate,
     category_probs,
@@ -37,17 +37,21 @@ DRIVER_TOL = 1e-6
 """Objects within this of u_max are all listed as drivers."""
 
 
-@dataclass(frozen=True)
-class ScoreSettings:
-    """Map and threshold settings of a scoring run (the ``score`` stage's params)."""
+class ScoreSettings(BaseModel):
+    """Map and threshold settings of a scoring run; the ``score`` stage's params embed them, so
+    each is declared, bounded and described here only."""
 
-    voxel_m: float = 0.10
-    map_size_m: float = 24.0
-    map_height_m: float = 3.0
-    ema_lambda: float = DEFAULT_LAMBDA
-    max_depth_m: float = 10.0
-    u_threshold: float = 0.1
-    entropy_threshold: float = 0.4
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    voxel_m: float = Field(VOXEL_M, gt=0, description="Voxel edge in metres (24 x 24 x 3 m at 0.10 m: 45 MB per map).")
+    map_size_m: float = Field(MAP_SIZE_M, gt=0, description="Map extent in x and y, metres, centred on the episode's first pose.")
+    map_height_m: float = Field(3.0, gt=0, description="Map extent in z from the floor, metres.")
+    ema_lambda: float = Field(
+        DEFAULT_LAMBDA, ge=0, lt=1, description="EMA weight on the old map: M_t = l*M_{t-1} + (1-l)*m_t (paper: 0.3)."
+    )
+    max_depth_m: float = Field(10.0, gt=0, description="Depth readings beyond this are ignored.")
+    u_threshold: float = Field(0.1, ge=0, le=1, description="delta: objects with u > delta count in u_count (paper: 0.1).")
+    entropy_threshold: float = Field(0.4, ge=0, description="Objects with entropy (nats) above this count in entropy_count (paper: 0.4).")
 
 
 def object_measures(probs: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -28,20 +28,16 @@ from curator.pipeline import StageContext, StageParams, stage
 from curator.scoring.episode import DETECTION_COLUMNS, FRAME_COLUMNS, ScoreSettings, make_map, score_episode
 
 
-class ScoreParams(StageParams):
-    voxel_m: float = Field(0.10, gt=0, description="Voxel edge in metres (24 x 24 x 3 m at 0.10 m: 45 MB per map).")
-    map_size_m: float = Field(24.0, gt=0, description="Map extent in x and y, metres, centred on the episode's first pose.")
-    map_height_m: float = Field(3.0, gt=0, description="Map extent in z from the floor, metres.")
-    ema_lambda: float = Field(0.3, ge=0, lt=1, description="EMA weight on the old map: M_t = l*M_{t-1} + (1-l)*m_t (paper: 0.3).")
-    max_depth_m: float = Field(10.0, gt=0, description="Depth readings beyond this are ignored.")
-    u_threshold: float = Field(0.1, ge=0, le=1, description="delta: objects with u > delta count in u_count (paper: 0.1).")
-    entropy_threshold: float = Field(0.4, ge=0, description="Objects with entropy (nats) above this count in entropy_count (paper: 0.4).")
+class ScoreParams(StageParams, ScoreSettings):
+    # ScoreSettings' fields (map and thresholds) are the params; these say what else to write
+
     save_maps: bool = Field(True, description="Write each episode's final map as a small npz in the stage folder.")
     rerun_live: bool = Field(False, description="Also log scores and each episode's map to <stage>/live.rrd while scoring.",
                              json_schema_extra={"cache": False})
 
     def settings(self) -> ScoreSettings:
-        return ScoreSettings(**self.model_dump(exclude={"save_maps", "rerun_live"}))
+        """The library settings these params hold."""
+        return ScoreSettings(**self.model_dump(include=set(ScoreSettings.model_fields)))
 
 
 def episode_unit(scene_id: str, episode_index: int) -> str:

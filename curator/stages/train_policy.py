@@ -30,22 +30,21 @@ import shutil
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.policy.rewards import RewardName
+from curator.policy.ppo import PPOSettings
+from curator.policy.rewards import RewardConfig, RewardName, RewardWeights, check_reward
+from curator.policy.rollout import LoopSettings
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 SEMANTIC_REWARDS = ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity")
 
 
-class TrainPolicyParams(StageParams):
-    reward: RewardName = Field("eits", description="eits | eits_no_rd | eits_no_ru | coverage | semantic_curiosity | random.")
-    w_d: float = Field(1.0, ge=0, description="EITS weight of the disagreement reward r_d.")
-    w_u: float = Field(1.0, ge=0, description="EITS weight of the uncertainty reward r_u.")
-    delta: float = Field(0.1, gt=0, lt=1, description="r_u = 1 when some object's second-largest class probability exceeds delta.")
-    disagreement: Literal["sum", "mean"] = Field("sum", description="r_d: KL summed over the voxels seen before and now, or averaged.")
-    balance: bool = Field(True, description="eits: divide r_d and r_u by their running means before weighting (raw scales differ ~30x).")
+class TrainPolicyParams(StageParams, RewardWeights, PPOSettings, LoopSettings):
+    # The reward weights, PPO hyper-parameters (the paper's values) and map/episode settings are
+    # the library configs' fields (RewardWeights, PPOSettings, LoopSettings); the rest is the stage's.
+    reward: RewardName = Field("eits", description=RewardConfig.model_fields["name"].description)
     env_steps: int = Field(500_000, ge=1, description="Training budget in environment steps (all envs together), rounded up to whole updates.")
     scene_set: Literal["train", "val", "test"] = Field("train", description="Houses to train on.")
     scenes: int = Field(16, ge=1, description="Number of houses, from index first_scene; envs cycle through them.")
@@ -53,23 +52,6 @@ class TrainPolicyParams(StageParams):
     num_envs: int = Field(4, ge=1, le=64, description="Environments stepped together.")
     width: int | None = Field(128, ge=16, le=640, description="Camera width (None: settings.image_width).")
     height: int | None = Field(128, ge=16, le=480, description="Camera height (None: settings.image_height).")
-    episode_steps: int = Field(500, ge=25, le=500, description="Local steps per episode (the paper's 500).")
-    local_steps: int = Field(25, ge=1, description="Local steps per long-term goal (global step).")
-    # PPO (the paper's values)
-    learning_rate: float = Field(2.5e-5, gt=0, description="Adam learning rate.")
-    num_steps: int = Field(20, ge=1, description="Rollout horizon in global steps (a multiple of episode_steps / local_steps).")
-    num_minibatches: int = Field(8, ge=1, description="Minibatches per epoch.")
-    update_epochs: int = Field(4, ge=1, description="Epochs per update.")
-    clip_coef: float = Field(0.2, gt=0, description="PPO clipping range.")
-    ent_coef: float = Field(0.001, ge=0, description="Entropy coefficient.")
-    vf_coef: float = Field(0.5, ge=0, description="Value loss coefficient.")
-    reward_coef: float = Field(0.02, gt=0, description="Rewards are scaled by this.")
-    gamma: float = Field(0.99, gt=0, le=1, description="Discount per global step.")
-    gae_lambda: float = Field(0.95, ge=0, le=1, description="GAE lambda.")
-    # map and network
-    map_size_m: float = Field(24.0, gt=0, description="Side of the agent's square map, centred on its start.")
-    map_height_m: float = Field(1.8, gt=0, description="Vertical extent of the 3D map (below door lintels and ceilings).")
-    voxel_m: float = Field(0.1, gt=0, description="Voxel size.")
     goal_grid: int = Field(15, ge=2, description="Long-term goals form a goal_grid x goal_grid grid over the map.")
     uncertainty_channel: bool = Field(
         True, description="Give the policy the map's per-column uncertainty u (max over height of each voxel's second-largest "
@@ -91,8 +73,7 @@ class TrainPolicyParams(StageParams):
     def _check(self):
         if self.reward in SEMANTIC_REWARDS and self.use_detector == "never":
             raise ValueError(f"reward {self.reward!r} needs the detector; use_detector cannot be 'never'")
-        if self.reward == "eits" and self.w_d == 0 and self.w_u == 0:
-            raise ValueError("eits with w_d = w_u = 0 has no reward; use reward 'random'")
+        check_reward(self.reward, self.w_d, self.w_u)
         per_episode = self.episode_steps // self.local_steps
         if self.episode_steps % self.local_steps or self.num_steps % per_episode:
             raise ValueError(
@@ -102,10 +83,14 @@ class TrainPolicyParams(StageParams):
         return self
 
 
+def _fields_of(params: TrainPolicyParams, config: type[BaseModel]) -> dict:
+    """The params that are ``config``'s fields, by name."""
+    return params.model_dump(include=set(config.model_fields))
+
+
 def _train_config(ctx: StageContext, params: TrainPolicyParams):
     from curator.policy.network import NetworkConfig
     from curator.policy.ppo import PPOConfig
-    from curator.policy.rewards import RewardConfig
     from curator.policy.rollout import LoopConfig
     from curator.policy.train import TrainConfig
     from curator.sim.house import scene_ids
@@ -117,20 +102,11 @@ def _train_config(ctx: StageContext, params: TrainPolicyParams):
         seed=ctx.seed,
         width=params.width or ctx.settings.image_width,
         height=params.height or ctx.settings.image_height,
-        ppo=PPOConfig(
-            num_steps=params.num_steps, num_minibatches=params.num_minibatches, update_epochs=params.update_epochs,
-            learning_rate=params.learning_rate, clip_coef=params.clip_coef, ent_coef=params.ent_coef, vf_coef=params.vf_coef,
-            reward_coef=params.reward_coef, gamma=params.gamma, gae_lambda=params.gae_lambda,
-        ),
+        ppo=PPOConfig(**_fields_of(params, PPOSettings)),
         network=NetworkConfig(map_size=4 * params.goal_grid, goal_grid=params.goal_grid, uncertainty_channel=params.uncertainty_channel,
                               goal_inputs=params.goal_inputs),  # two 2x pools
-        loop=LoopConfig(
-            local_steps=params.local_steps, episode_steps=params.episode_steps, map_size_m=params.map_size_m,
-            map_height_m=params.map_height_m, voxel_m=params.voxel_m,
-        ),
-        reward=RewardConfig(
-            name=params.reward, w_d=params.w_d, w_u=params.w_u, delta=params.delta, disagreement=params.disagreement, balance=params.balance
-        ),
+        loop=LoopConfig(**_fields_of(params, LoopSettings)),
+        reward=RewardConfig(name=params.reward, **_fields_of(params, RewardWeights)),
     )
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import re
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 import numpy as np
 import torch
@@ -71,8 +71,7 @@ class MapView:
 def score_settings(stages: RunStages) -> ScoreSettings:
     """The score stage's map settings (its params), defaults where it has none."""
     params = stages.score.manifest.params if stages.score is not None else {}
-    known = {f.name for f in fields(ScoreSettings)}
-    return ScoreSettings(**{k: v for k, v in params.items() if k in known})
+    return ScoreSettings(**{k: v for k, v in params.items() if k in ScoreSettings.model_fields})
 
 
 def find_map_file(stages: RunStages, scene_id: str, episode: int) -> Path | None:
