@@ -37,6 +37,11 @@ Neural SLAM / SemExp's deterministic local policy, per agent, in numpy:
    connected components of the traversable map (4-connected, as Fast Marching propagates), so
    either case costs a single solve.
 
+The exploration agent (:mod:`curator.policy.rollout`) runs it on its predicted map; the
+``random_goal`` collect policy (:class:`curator.sim.policies.RandomGoalPolicy`) runs it on a
+house's ground-truth navigable map (no inflation: ``body_radius_m = 0``). Every Fast Marching
+solve goes through :func:`travel_times`.
+
 Grid conventions: ``obstacle[ix, iy]`` with axis 0 along world +x (east) and axis 1 along +y
 (north), as :class:`curator.mapping.SemanticVoxelMap` stores its 2D maps; positions are float
 cell coordinates (cell ``(i, j)`` spans ``[i, i+1) x [j, j+1)``); yaw as in
@@ -53,9 +58,11 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
-FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
-"""The agent's three discrete actions (the paper's move forward / turn left / turn right)."""
-ACTION_NAMES = ("move_forward", "turn_left", "turn_right")
+from curator.sim.agent import MOVE_FORWARD as FORWARD
+from curator.sim.agent import TURN_LEFT, TURN_RIGHT
+
+# The planner's actions are the simulated agent's action ids (the paper's move forward / turn
+# left / turn right): what ``step`` returns goes to the environment as it is.
 
 
 @dataclass(frozen=True)
@@ -116,6 +123,20 @@ class PlannerStep:
     """Geodesic distance left to the goal in metres (inf when there is no path)."""
     stg: tuple[float, float]
     """The short-term goal, float cell coordinates."""
+
+
+def travel_times(traversable: np.ndarray, sources: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
+    """Fast Marching travel time, in cells at unit speed, between ``sources`` (bool, non-empty)
+    and every ``traversable`` cell connected to them: 0 on the sources, inf where unreachable.
+    ``speed`` (per cell; 1 everywhere when None) turns distances into times.
+
+    The one Fast Marching solve of curator: the planner's distance-to-goal field, and geodesic
+    distances from the agent where goals are drawn (:class:`curator.sim.policies.RandomGoalPolicy`).
+    """
+    phi = np.ma.MaskedArray(np.where(sources, 0.0, 1.0), mask=~traversable)
+    dist = skfmm.travel_time(phi, np.ones(phi.shape) if speed is None else speed, dx=1.0)
+    dist = np.ma.filled(dist, np.inf) if isinstance(dist, np.ma.MaskedArray) else np.asarray(dist)
+    return np.where(sources, 0.0, dist)
 
 
 def _disk(radius_cells: float) -> np.ndarray:
@@ -373,13 +394,10 @@ class FMMPlanner:
                      traversable=traversable, max_ratio=1.5 / cfg.wall_speed)
         if not g.any():
             return plan
-        phi = np.ma.MaskedArray(np.where(g, 0.0, 1.0), mask=~traversable)
         clearance = cv2.distanceTransform(traversable.astype(np.uint8), cv2.DIST_L2, 3)
         speed = np.where(clearance <= cfg.cells(cfg.wall_band_m), cfg.wall_speed, 1.0)
         self.solves += 1
-        dist = skfmm.travel_time(phi, speed, dx=1.0)
-        dist = np.ma.filled(dist, np.inf) if isinstance(dist, np.ma.MaskedArray) else np.asarray(dist)
-        plan.dist = np.where(g, 0.0, dist)
+        plan.dist = travel_times(traversable, g, speed)
         if np.isfinite(plan.distance_at(ax, ay)):
             plan.path = plan.descent_path(ax, ay)
         return plan

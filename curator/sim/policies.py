@@ -7,14 +7,12 @@ A policy sees one env's observation and ground-truth info (unbatched) and return
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
-import skfmm
 
-from curator.geometry import wrap_angle
+from curator.policy.planner import FMMPlanner, PlannerConfig, travel_times
 from curator.sim.agent import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from curator.sim.topdown import TopDownMap
 
@@ -53,73 +51,65 @@ class RandomPolicy:
 
 
 class RandomGoalPolicy:
-    """Walks to random navigable goals along geodesic shortest paths on the ground-truth grid.
+    """Walks to random navigable goals along geodesic shortest paths on the ground-truth map.
 
-    Distances to the goal come from Fast Marching (scikit-fmm) over the navigable cells; at each
-    step the agent turns towards the neighbouring heading that lowers the distance most, or moves.
+    A goal is a navigable cell drawn uniformly among those at least ``min_goal_distance`` metres
+    away along the floor. The exploration policy's local planner
+    (:class:`curator.policy.planner.FMMPlanner`) drives there, given the house's true obstacles
+    instead of predicted ones: navigable cells already keep the body clear of obstacles, so the
+    planner inflates nothing. A new goal is drawn within ``reach`` metres of the goal, when the
+    goal turns out unreachable, and after three bumps on the way.
     """
 
-    def __init__(self, min_goal_distance: float = 2.0, reach: float = 0.35, step: float = 0.25, turn_deg: float = 30.0):
-        self.min_goal_distance, self.reach, self.step = min_goal_distance, reach, step
-        self.turn = math.radians(turn_deg)
+    def __init__(self, min_goal_distance: float = 2.0, reach: float = 0.35, turn_deg: float = 30.0):
+        self.min_goal_distance, self.reach, self.turn_deg = min_goal_distance, reach, turn_deg
         self.rng = np.random.default_rng(0)
         self.map: TopDownMap | None = None
-        self.dist: np.ndarray | None = None
+        self.planner: FMMPlanner | None = None
+        self._free = np.zeros((0, 0), bool)  # navigable cells on the planner's grid (axis 0 along x)
+        self._blocked = self._free
         self._bumps = 0
 
     def reset(self, topdown: TopDownMap, rng: np.random.Generator) -> None:
-        self.map, self.rng, self.dist, self._bumps = topdown, rng, None, 0
+        self.map, self.rng, self._bumps = topdown, rng, 0
+        self._free = np.ascontiguousarray(topdown.navigable.T)
+        self._blocked = ~self._free
+        self.planner = FMMPlanner(PlannerConfig(
+            resolution_m=topdown.cell, body_radius_m=0.0, goal_radius_m=self.reach, heading_tolerance_deg=self.turn_deg / 2,
+        ))
 
-    def _new_goal(self, x: float, y: float) -> None:
-        """A random reachable cell at least ``min_goal_distance`` away (geodesically)."""
+    def _cell(self, x: float, y: float) -> tuple[float, float]:
+        """Float planner cell of world (x, y)."""
         assert self.map is not None
-        m = self.map
-        from_here = self._distance_field(x, y)
+        return (x - self.map.origin[0]) / self.map.cell, (y - self.map.origin[1]) / self.map.cell
+
+    def _new_goal(self, ax: float, ay: float) -> None:
+        """A random reachable cell at least ``min_goal_distance`` away (geodesically)."""
+        assert self.map is not None and self.planner is not None
+        here = np.zeros_like(self._free)
+        here[min(max(int(ax), 0), here.shape[0] - 1), min(max(int(ay), 0), here.shape[1] - 1)] = True
+        from_here = travel_times(self._free | here, here) * self.map.cell
         ii, jj = np.nonzero(np.isfinite(from_here) & (from_here >= self.min_goal_distance))
         if len(ii) == 0:  # a tiny region: any reachable cell
             ii, jj = np.nonzero(np.isfinite(from_here))
         k = int(self.rng.integers(len(ii)))
-        gx, gy = m.cell_to_world(ii[k], jj[k])
-        self.dist, self._bumps = self._distance_field(float(gx), float(gy)), 0
-
-    def _distance_field(self, gx: float, gy: float) -> np.ndarray:
-        m = self.map
-        assert m is not None
-        phi = np.ones(m.shape)
-        i, j = m.world_to_cell(gx, gy)
-        phi[int(i), int(j)] = -1.0
-        d = skfmm.distance(np.ma.MaskedArray(phi, ~m.navigable), dx=m.cell)
-        return np.ma.filled(d.astype(float), np.inf)
-
-    def _lookup(self, dist: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-        m = self.map
-        assert m is not None
-        i, j = m.world_to_cell(xs, ys)
-        h, w = m.shape
-        ok = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-        out = np.full(len(xs), np.inf)
-        out[ok] = dist[i[ok], j[ok]]
-        return out
+        self.planner.set_goal((ii[k] + 0.5, jj[k] + 0.5))
+        self._bumps = 0
 
     def act(self, obs: dict[str, Any], info: dict[str, Any]) -> int:
+        if self.planner is None:
+            raise RuntimeError("RandomGoalPolicy.act called before reset")
         x, y, yaw = (float(v) for v in info["true_pose"])
+        ax, ay = self._cell(x, y)
         if info.get("collided"):
             self._bumps += 1
-        if self.dist is None or self._bumps >= 3:
-            self._new_goal(x, y)
-        assert self.dist is not None
-        here = self._lookup(self.dist, np.array([x]), np.array([y]))[0]
-        if not np.isfinite(here) or here < self.reach:
-            self._new_goal(x, y)
-        # best of 12 headings one step ahead (sampled at 1/2 and 1 step so walls are respected)
-        heads = yaw + np.arange(-6, 6) * self.turn
-        ends = np.stack([self._lookup(self.dist, x + f * self.step * np.cos(heads), y + f * self.step * np.sin(heads)) for f in (0.5, 1.0)])
-        cost = np.max(ends, axis=0)
-        best = heads[int(np.argmin(cost))]
-        err = wrap_angle(best - yaw)
-        if abs(err) < self.turn / 2 and np.isfinite(cost.min()):
-            return MOVE_FORWARD
-        return TURN_LEFT if err > 0 else TURN_RIGHT
+        if self.planner.goal is None or self._bumps >= 3:
+            self._new_goal(ax, ay)
+        step = self.planner.step(self._blocked, (ax, ay), yaw)
+        if step.reached or not step.reachable:
+            self._new_goal(ax, ay)
+            step = self.planner.step(self._blocked, (ax, ay), yaw)
+        return step.action
 
 
 def _learned_policy(**kwargs: Any) -> Policy:
