@@ -131,36 +131,63 @@ def import_coco(
         raise ValueError(f"box_only must be one of {BOX_ONLY_MODES}, got {box_only!r}")
     where = str(coco) if isinstance(coco, (str, Path)) else "COCO file"
     data = read_coco_file(coco) if isinstance(coco, (str, Path)) else coco
+    _check_sections(data, where)
     problems: list[str] = []
-    if not isinstance(data, Mapping):
-        raise CocoImportError(where, ["the file must hold a JSON object with images, annotations and categories"])
-    for section in ("images", "annotations", "categories"):
-        if not isinstance(data.get(section), list):
-            problems.append(f"top level: {section!r} must be a list (got {type(data.get(section)).__name__})")
+    categories = _read_categories(data["categories"], problems)
+    image_frames = _match_images(data["images"], frames, Path(images_dir) if images_dir is not None else None, problems)
+    known_images = {im.get("id") for im in data["images"] if isinstance(im, Mapping) and _is_int(im.get("id"))}
+    per_image = _read_annotations(data["annotations"], known_images, image_frames, categories, box_only, problems)
     if problems:
         raise CocoImportError(where, problems)
-    images_dir = Path(images_dir) if images_dir is not None else None
+    return _result(image_frames, per_image, source)
 
-    # categories: file id -> curator id (None: a category curator does not know)
+
+def _check_sections(data: Any, where: str) -> None:
+    """The file must be an object with ``images``, ``annotations`` and ``categories`` lists."""
+    if not isinstance(data, Mapping):
+        raise CocoImportError(where, ["the file must hold a JSON object with images, annotations and categories"])
+    problems = [
+        f"top level: {section!r} must be a list (got {type(data.get(section)).__name__})"
+        for section in ("images", "annotations", "categories")
+        if not isinstance(data.get(section), list)
+    ]
+    if problems:
+        raise CocoImportError(where, problems)
+
+
+@dataclass
+class _Categories:
+    """The file's categories: file id -> curator id (None: a category curator does not know), and names."""
+
+    curator_id: dict[int, int | None]
+    names: dict[int, str]
+
+
+def _read_categories(categories: list[Any], problems: list[str]) -> _Categories:
+    """Map the file's category ids to curator's through the names (ids may differ)."""
     lookup = _category_lookup()
-    cat_map: dict[int, int | None] = {}
-    cat_names: dict[int, str] = {}
-    for i, cat in enumerate(data["categories"]):
+    out = _Categories({}, {})
+    for i, cat in enumerate(categories):
         cid = cat.get("id") if isinstance(cat, Mapping) else None
         if not _is_int(cid):
             problems.append(f"categories[{i}]: id must be an integer (got {_fmt(cid)})")
             continue
-        if cid in cat_map:
+        if cid in out.curator_id:
             problems.append(f"category id {cid}: listed twice")
             continue
         name = cat.get("name")
-        cat_names[cid] = str(name)
-        cat_map[cid] = lookup.get(str(name).strip().lower()) if isinstance(name, str) else None
+        out.names[cid] = str(name)
+        out.curator_id[cid] = lookup.get(str(name).strip().lower()) if isinstance(name, str) else None
+    return out
 
-    # images: file id -> frame
+
+def _match_images(
+    images: list[Any], frames: Mapping[str, FrameInfo], images_dir: Path | None, problems: list[str]
+) -> dict[int, FrameInfo]:
+    """File image id -> the frame it shows, for the images without a problem."""
     image_frames: dict[int, FrameInfo] = {}
     frame_owner: dict[FrameKey, int] = {}
-    for i, im in enumerate(data["images"]):
+    for i, im in enumerate(images):
         if not isinstance(im, Mapping):
             problems.append(f"images[{i}]: must be an object")
             continue
@@ -183,34 +210,46 @@ def import_coco(
                 f"<scene_id>_e0003_f0042.png; was the file renamed?)"
             )
             continue
-        ok = True
-        if info.key in frame_owner:
-            problems.append(f"{label} ({fname!r}): same frame as image id {frame_owner[info.key]}")
-            ok = False
-        if (im.get("width"), im.get("height")) != (info.width, info.height):
-            problems.append(
-                f"{label} ({fname!r}): size {im.get('width')}x{im.get('height')} differs from the frame's {info.width}x{info.height}"
-            )
-            ok = False
-        for field, want in (("scene_id", info.key.scene_id), ("episode_index", info.key.episode_index),
-                            ("frame_index", info.key.frame_index)):
-            if field in im and im[field] != want:
-                problems.append(f"{label} ({fname!r}): {field} {_fmt(im[field])} disagrees with the file name ({_fmt(want)})")
-                ok = False
-        if images_dir is not None:
-            base = fname.replace("\\", "/").rsplit("/", 1)[-1]
-            if not (images_dir / base).is_file() and not (images_dir / fname).is_file():
-                problems.append(f"{label} ({fname!r}): no such file in {images_dir}")
-                ok = False
-        if ok:
+        found = _image_problems(f"{label} ({fname!r})", im, fname, info, frame_owner, images_dir)
+        problems += found
+        if not found:
             image_frames[iid] = info
             frame_owner[info.key] = iid
+    return image_frames
 
-    # annotations
-    known_images = {im.get("id") for im in data["images"] if isinstance(im, Mapping) and _is_int(im.get("id"))}
+
+def _image_problems(
+    label: str, im: Mapping[str, Any], fname: str, info: FrameInfo, frame_owner: dict[FrameKey, int], images_dir: Path | None
+) -> list[str]:
+    """What is wrong with an image that matched ``info`` by name: frame taken, size, key fields, file."""
+    problems = []
+    if info.key in frame_owner:
+        problems.append(f"{label}: same frame as image id {frame_owner[info.key]}")
+    if (im.get("width"), im.get("height")) != (info.width, info.height):
+        problems.append(f"{label}: size {im.get('width')}x{im.get('height')} differs from the frame's {info.width}x{info.height}")
+    for field, want in (("scene_id", info.key.scene_id), ("episode_index", info.key.episode_index),
+                        ("frame_index", info.key.frame_index)):
+        if field in im and im[field] != want:
+            problems.append(f"{label}: {field} {_fmt(im[field])} disagrees with the file name ({_fmt(want)})")
+    if images_dir is not None:
+        base = fname.replace("\\", "/").rsplit("/", 1)[-1]
+        if not (images_dir / base).is_file() and not (images_dir / fname).is_file():
+            problems.append(f"{label}: no such file in {images_dir}")
+    return problems
+
+
+_Objects = dict[int, list[tuple[int, np.ndarray, int]]]
+"""File image id -> its objects as (annotation id, mask, curator category id)."""
+
+
+def _read_annotations(
+    annotations: list[Any], known_images: set[Any], image_frames: dict[int, FrameInfo], categories: _Categories,
+    box_only: str, problems: list[str],
+) -> _Objects:
+    """Check every annotation; the masks of the good ones, per image."""
     seen_ids: set[int] = set()
-    per_image: dict[int, list[tuple[int, np.ndarray, int]]] = {}
-    for i, ann in enumerate(data["annotations"]):
+    per_image: _Objects = {}
+    for i, ann in enumerate(annotations):
         if not isinstance(ann, Mapping):
             problems.append(f"annotations[{i}]: must be an object")
             continue
@@ -226,89 +265,112 @@ def import_coco(
         if not _is_int(iid) or iid not in known_images:
             problems.append(f"{label}: image_id {_fmt(iid)} is not an image of the file")
             continue
-        info = image_frames.get(iid)
         label += f" (image {iid})"
-        cid = ann.get("category_id")
-        cat = None
-        if not _is_int(cid) or cid not in cat_map:
-            problems.append(f"{label}: category_id {_fmt(cid)} is not a category of the file")
-        elif cat_map[cid] is None:
-            problems.append(
-                f"{label}: category {cid} ({cat_names[cid]!r}) is not a curator category ({', '.join(CATEGORIES)})"
-            )
-        else:
-            cat = cat_map[cid]
+        cat = _annotation_category(label, ann.get("category_id"), categories, problems)
         if not _is_int(ann.get("iscrowd", 0)) or ann.get("iscrowd", 0) not in (0, 1):
             problems.append(f"{label}: iscrowd must be 0 or 1 (got {_fmt(ann.get('iscrowd'))})")
+        info = image_frames.get(iid)
         if info is None:
             continue  # the image itself has a problem; box and shape cannot be checked against it
-        w, h = info.width, info.height
-        bbox = ann.get("bbox")
-        box_ok = False
-        if bbox is None:
-            pass  # boxes are recomputed from masks; a missing bbox is fine when there is a segmentation
-        elif not (isinstance(bbox, list) and len(bbox) == 4 and all(_is_num(v) for v in bbox)):
-            problems.append(f"{label}: bbox must be 4 finite numbers [x, y, w, h] (got {_fmt(bbox)})")
-        else:
-            x, y, bw, bh = (float(v) for v in bbox)
-            if bw <= 0 or bh <= 0:
-                problems.append(f"{label}: bbox {_fmt(bbox)} has width or height <= 0")
-            elif x < -EDGE_TOLERANCE or y < -EDGE_TOLERANCE or x + bw > w + EDGE_TOLERANCE or y + bh > h + EDGE_TOLERANCE:
-                problems.append(f"{label}: bbox {_fmt(bbox)} extends outside the {w}x{h} image")
-            else:
-                box_ok = True
-        seg = ann.get("segmentation")
-        mask = None
-        if seg is None or (isinstance(seg, list) and len(seg) == 0):
-            if box_only == "error":
-                problems.append(f"{label}: no segmentation (draw a polygon or mask, or import with box_only: fill / ignore)")
-            elif box_only == "fill" and box_ok:
-                x, y, bw, bh = (float(v) for v in bbox)
-                mask = np.zeros((h, w), bool)
-                mask[max(0, round(y)) : min(h, round(y + bh)), max(0, round(x)) : min(w, round(x + bw))] = True
-            elif box_only == "fill" and bbox is None:
-                problems.append(f"{label}: neither a segmentation nor a bbox")
-        elif isinstance(seg, list):
-            shape_ok = True
-            for j, poly in enumerate(seg):
-                if not isinstance(poly, list) or not all(_is_num(v) for v in poly):
-                    problems.append(f"{label}: polygon {j} must be a list of finite numbers")
-                    shape_ok = False
-                elif len(poly) % 2 or len(poly) < 6:
-                    problems.append(f"{label}: polygon {j} has {len(poly)} coordinates; a polygon needs an even number >= 6 (x, y pairs, 3+ points)")
-                    shape_ok = False
-                else:
-                    xs, ys = np.asarray(poly[0::2], float), np.asarray(poly[1::2], float)
-                    if (xs.min() < -EDGE_TOLERANCE or ys.min() < -EDGE_TOLERANCE or xs.max() > w + EDGE_TOLERANCE
-                            or ys.max() > h + EDGE_TOLERANCE):
-                        problems.append(f"{label}: polygon {j} has points outside the {w}x{h} image")
-                        shape_ok = False
-            if shape_ok:
-                mask = segmentation_to_mask(seg, h, w)
-        elif isinstance(seg, Mapping):
-            size, counts = seg.get("size"), seg.get("counts")
-            if not (isinstance(size, list) and all(_is_int(v) for v in size)):
-                problems.append(f"{label}: RLE size must be a list [height, width] of integers (got {_fmt(size)})")
-            elif size != [h, w]:
-                problems.append(f"{label}: RLE size {_fmt(size)} differs from the image's [height, width] [{h}, {w}]")
-            elif not isinstance(counts, (str, list)):
-                problems.append(f"{label}: RLE counts must be a string or a list of integers")
-            else:
-                try:
-                    mask = segmentation_to_mask(seg, h, w)
-                except Exception as e:  # noqa: BLE001 - pycocotools raises bare exceptions on bad RLE
-                    problems.append(f"{label}: unreadable RLE ({e})")
-        else:
-            problems.append(f"{label}: segmentation must be a list of polygons or an RLE object (got {_fmt(seg)})")
-        if mask is not None and not mask.any():
-            problems.append(f"{label}: segmentation covers no pixel")
-            mask = None
+        mask = _annotation_mask(label, ann, info.width, info.height, box_only, problems)
         if mask is not None and cat is not None and _is_int(aid):
             per_image.setdefault(iid, []).append((aid, mask, cat))
+    return per_image
 
-    if problems:
-        raise CocoImportError(where, problems)
 
+def _annotation_category(label: str, cid: Any, categories: _Categories, problems: list[str]) -> int | None:
+    """Curator's category id of an annotation's ``category_id`` (None, with a problem, when there is none)."""
+    if not _is_int(cid) or cid not in categories.curator_id:
+        problems.append(f"{label}: category_id {_fmt(cid)} is not a category of the file")
+        return None
+    if categories.curator_id[cid] is None:
+        problems.append(f"{label}: category {cid} ({categories.names[cid]!r}) is not a curator category ({', '.join(CATEGORIES)})")
+    return categories.curator_id[cid]
+
+
+def _bbox_ok(label: str, bbox: Any, w: int, h: int, problems: list[str]) -> bool:
+    """Whether ``bbox`` is a usable [x, y, w, h] inside the image (a missing one is no problem)."""
+    if bbox is None:
+        return False  # boxes are recomputed from masks; a missing bbox is fine when there is a segmentation
+    if not (isinstance(bbox, list) and len(bbox) == 4 and all(_is_num(v) for v in bbox)):
+        problems.append(f"{label}: bbox must be 4 finite numbers [x, y, w, h] (got {_fmt(bbox)})")
+        return False
+    x, y, bw, bh = (float(v) for v in bbox)
+    if bw <= 0 or bh <= 0:
+        problems.append(f"{label}: bbox {_fmt(bbox)} has width or height <= 0")
+        return False
+    if x < -EDGE_TOLERANCE or y < -EDGE_TOLERANCE or x + bw > w + EDGE_TOLERANCE or y + bh > h + EDGE_TOLERANCE:
+        problems.append(f"{label}: bbox {_fmt(bbox)} extends outside the {w}x{h} image")
+        return False
+    return True
+
+
+def _annotation_mask(label: str, ann: Mapping[str, Any], w: int, h: int, box_only: str, problems: list[str]) -> np.ndarray | None:
+    """The annotation's mask from its segmentation (or its box, with ``box_only='fill'``); None
+    when it has none or a problem."""
+    bbox = ann.get("bbox")
+    box_ok = _bbox_ok(label, bbox, w, h, problems)
+    seg = ann.get("segmentation")
+    mask = None
+    if seg is None or (isinstance(seg, list) and len(seg) == 0):
+        if box_only == "error":
+            problems.append(f"{label}: no segmentation (draw a polygon or mask, or import with box_only: fill / ignore)")
+        elif box_only == "fill" and box_ok:
+            x, y, bw, bh = (float(v) for v in bbox)
+            mask = np.zeros((h, w), bool)
+            mask[max(0, round(y)) : min(h, round(y + bh)), max(0, round(x)) : min(w, round(x + bw))] = True
+        elif box_only == "fill" and bbox is None:
+            problems.append(f"{label}: neither a segmentation nor a bbox")
+    elif isinstance(seg, list):
+        mask = _polygons_mask(label, seg, w, h, problems)
+    elif isinstance(seg, Mapping):
+        mask = _rle_mask(label, seg, w, h, problems)
+    else:
+        problems.append(f"{label}: segmentation must be a list of polygons or an RLE object (got {_fmt(seg)})")
+    if mask is not None and not mask.any():
+        problems.append(f"{label}: segmentation covers no pixel")
+        return None
+    return mask
+
+
+def _polygons_mask(label: str, seg: list[Any], w: int, h: int, problems: list[str]) -> np.ndarray | None:
+    """The mask of a polygon list, when every polygon is well formed and inside the image."""
+    shape_ok = True
+    for j, poly in enumerate(seg):
+        if not isinstance(poly, list) or not all(_is_num(v) for v in poly):
+            problems.append(f"{label}: polygon {j} must be a list of finite numbers")
+            shape_ok = False
+        elif len(poly) % 2 or len(poly) < 6:
+            problems.append(f"{label}: polygon {j} has {len(poly)} coordinates; a polygon needs an even number >= 6 (x, y pairs, 3+ points)")
+            shape_ok = False
+        else:
+            xs, ys = np.asarray(poly[0::2], float), np.asarray(poly[1::2], float)
+            if (xs.min() < -EDGE_TOLERANCE or ys.min() < -EDGE_TOLERANCE or xs.max() > w + EDGE_TOLERANCE
+                    or ys.max() > h + EDGE_TOLERANCE):
+                problems.append(f"{label}: polygon {j} has points outside the {w}x{h} image")
+                shape_ok = False
+    return segmentation_to_mask(seg, h, w) if shape_ok else None
+
+
+def _rle_mask(label: str, seg: Mapping[str, Any], w: int, h: int, problems: list[str]) -> np.ndarray | None:
+    """The mask of a COCO RLE whose size is the image's."""
+    size, counts = seg.get("size"), seg.get("counts")
+    if not (isinstance(size, list) and all(_is_int(v) for v in size)):
+        problems.append(f"{label}: RLE size must be a list [height, width] of integers (got {_fmt(size)})")
+    elif size != [h, w]:
+        problems.append(f"{label}: RLE size {_fmt(size)} differs from the image's [height, width] [{h}, {w}]")
+    elif not isinstance(counts, (str, list)):
+        problems.append(f"{label}: RLE counts must be a string or a list of integers")
+    else:
+        try:
+            return segmentation_to_mask(seg, h, w)
+        except Exception as e:  # noqa: BLE001 - pycocotools raises bare exceptions on bad RLE
+            problems.append(f"{label}: unreadable RLE ({e})")
+    return None
+
+
+def _result(image_frames: dict[int, FrameInfo], per_image: _Objects, source: str) -> ImportResult:
+    """``labels`` rows of every listed image, in frame order (an image without objects is "labeled, empty")."""
     rows: list[dict[str, Any]] = []
     empty = 0
     for iid, info in sorted(image_frames.items(), key=lambda kv: kv[1].key):
