@@ -477,88 +477,109 @@ class RosbagReader:
             reader.close()
 
     def _decode(self, reader, conns, idx, plan: Plan, reasons: Counter) -> Iterator[dict]:
+        """Read the kept colour frames and their depth in one pass; yield rows in colour order."""
         t = self.p.topics
         color, depth = idx["color"], idx["depth"]
-        kept = plan.kept
-        if len(kept) == 0:
+        if len(plan.kept) == 0:
             return
-        want_color = {color.keys[i]: int(i) for i in kept}
-        depth_users: Counter = Counter()
-        if depth is not None:
-            for i in kept:
-                depth_users[int(plan.depth_index[i])] += 1
-        depth_key_to_idx = {depth.keys[j]: j for j in depth_users} if depth is not None else {}
-        depth_cache: dict[int, np.ndarray | None] = {}
+        want_color = {color.keys[i]: int(i) for i in plan.kept}
+        depths = _DepthFrames(plan, depth)
         pending: list[tuple[int, object, str]] = []  # colour frames waiting for their depth
         streams = {t.color: _Stream(t.color, color.msgtype)}
         if depth is not None:
             streams[t.depth] = _Stream(t.depth, depth.msgtype)
         selected = conns[t.color] + (conns[t.depth] if depth is not None else [])
         frame_index = 0
-
-        def finish(i: int, cmsg, ctype: str):
-            nonlocal frame_index
-            j = int(plan.depth_index[i])
-            d = depth_cache.get(j) if depth is not None else None
-            if depth is not None:
-                depth_users[j] -= 1
-                if depth_users[j] == 0:
-                    depth_cache.pop(j, None)
-            try:
-                rgb, rgb_bytes, rgb_fmt = self._decode_color(cmsg, ctype)
-            except BadImageError:
-                reasons["bad_image"] += 1
-                return None
-            if depth is not None and d is None:  # its depth message was corrupt
-                reasons["bad_image"] += 1
-                return None
-            h, w = rgb.shape[:2]
-            if d is None:
-                d = np.zeros((h, w), np.float32)
-            elif d.shape != (h, w):  # registered depth at another resolution
-                d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
-            K = self._intrinsics(idx["infos"], color.times[i], (w, h))
-            rgb, d, K, resized = resize_frame(rgb, d, K, self.p.image_size)
-            if resized:
-                rgb_bytes, rgb_fmt = encode_rgb(rgb, "png"), "png"
-            row = frame_row(
-                source=SOURCE_NAME,
-                episode=self.episode,
-                frame_index=frame_index,
-                timestamp=color.times[i],
-                T_world_cam=plan.poses[i],
-                K=K,
-                rgb=rgb_bytes,
-                rgb_format=rgb_fmt,
-                depth_png=encode_depth(d),
-            )
-            frame_index += 1
-            return row
-
         for conn, bag_ns, raw in _messages(reader, self.path, selected):
             key = streams[conn.topic].key(bag_ns)
             if conn.topic == t.color:
                 i = want_color.get(key)
                 if i is None:
                     continue
-                msg = _deserialize(reader, self.path, raw, conn.msgtype, conn.topic)
-                pending.append((i, msg, conn.msgtype))
+                pending.append((i, _deserialize(reader, self.path, raw, conn.msgtype, conn.topic), conn.msgtype))
             else:
-                j = depth_key_to_idx.get(key)
+                j = depths.index_of_key.get(key)
                 if j is None:
                     continue
                 msg = _deserialize(reader, self.path, raw, conn.msgtype, conn.topic)
                 try:
-                    depth_cache[j] = self._decode_depth(msg, conn.msgtype)
+                    depths.decoded[j] = self._decode_depth(msg, conn.msgtype)
                 except BadImageError:
-                    depth_cache[j] = None
+                    depths.decoded[j] = None
             # emit, in colour order, every pending frame whose depth has been read
-            while pending and (depth is None or int(plan.depth_index[pending[0][0]]) in depth_cache):
-                row = finish(*pending.pop(0))
+            while pending and depths.ready(pending[0][0]):
+                i, cmsg, ctype = pending.pop(0)
+                row = self._frame_row(idx, plan, i, cmsg, ctype, depths.take(i), depth is not None, frame_index, reasons)
                 if row is not None:
+                    frame_index += 1
                     yield row
-        for item in pending:  # depth never arrived (cannot happen for a consistent file)
+        for _ in pending:  # depth never arrived (cannot happen for a consistent file)
             reasons["bad_image"] += 1
+
+    def _frame_row(
+        self, idx: dict, plan: Plan, i: int, cmsg, ctype: str, d: np.ndarray | None, has_depth: bool, frame_index: int,
+        reasons: Counter,
+    ) -> dict | None:
+        """The row of kept colour frame ``i`` with its depth ``d`` (None: no depth topic, or a corrupt
+        depth message); None, counted as ``bad_image``, when either image is unreadable."""
+        try:
+            rgb, rgb_bytes, rgb_fmt = self._decode_color(cmsg, ctype)
+        except BadImageError:
+            reasons["bad_image"] += 1
+            return None
+        if has_depth and d is None:  # its depth message was corrupt
+            reasons["bad_image"] += 1
+            return None
+        h, w = rgb.shape[:2]
+        if d is None:
+            d = np.zeros((h, w), np.float32)
+        elif d.shape != (h, w):  # registered depth at another resolution
+            d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
+        color = idx["color"]
+        K = self._intrinsics(idx["infos"], color.times[i], (w, h))
+        rgb, d, K, resized = resize_frame(rgb, d, K, self.p.image_size)
+        if resized:
+            rgb_bytes, rgb_fmt = encode_rgb(rgb, "png"), "png"
+        return frame_row(
+            source=SOURCE_NAME,
+            episode=self.episode,
+            frame_index=frame_index,
+            timestamp=color.times[i],
+            T_world_cam=plan.poses[i],
+            K=K,
+            rgb=rgb_bytes,
+            rgb_format=rgb_fmt,
+            depth_png=encode_depth(d),
+        )
+
+
+class _DepthFrames:
+    """The depth images the kept colour frames use, each kept decoded until its last user is written."""
+
+    def __init__(self, plan: Plan, depth: _Stream | None):
+        self.plan = plan
+        self.present = depth is not None
+        self.users: Counter = Counter()  # depth index -> kept colour frames still to write with it
+        if depth is not None:
+            for i in plan.kept:
+                self.users[int(plan.depth_index[i])] += 1
+        self.index_of_key = {depth.keys[j]: j for j in self.users} if depth is not None else {}
+        self.decoded: dict[int, np.ndarray | None] = {}  # None: a corrupt message
+
+    def ready(self, i: int) -> bool:
+        """Whether colour frame ``i``'s depth has been read (always true without a depth topic)."""
+        return not self.present or int(self.plan.depth_index[i]) in self.decoded
+
+    def take(self, i: int) -> np.ndarray | None:
+        """Colour frame ``i``'s depth (None without a depth topic); forgotten after its last user."""
+        if not self.present:
+            return None
+        j = int(self.plan.depth_index[i])
+        d = self.decoded.get(j)
+        self.users[j] -= 1
+        if self.users[j] == 0:
+            self.decoded.pop(j, None)
+        return d
 
 
 def iter_rosbag_episode(params: RosbagSourceParams, episode: Episode, stats: SourceStats | None = None) -> Iterator[dict]:
