@@ -130,7 +130,7 @@ def _recording_fingerprint(params: CollectParams) -> str:
     return file_fingerprint(paths)
 
 
-@stage("collect", params=CollectParams, outputs=("frames", "instances"), version="1",
+@stage("collect", params=CollectParams, outputs=("frames", "instances"), version="2",
        fingerprint=_recording_fingerprint)
 def collect(ctx: StageContext, params: CollectParams) -> dict:
     """Run an agent (simulator now; robot logs later) and write the frames and instances tables."""
