@@ -56,10 +56,10 @@ def finish_interrupted_swap(final: Path) -> None:
     """Complete a swap a kill interrupted between its renames (the stage folder is missing)."""
     new, old = rerun_dir(final), old_dir(final)
     if not final.exists():
-        if (new / MANIFEST).exists():
-            os.replace(new, final)
-        elif old.exists():
-            os.replace(old, final)
+        source = new if (new / MANIFEST).exists() else old if old.exists() else None
+        if source is not None:
+            os.replace(source, final)
+            fsync_dir(final.parent)
     if old.exists() and final.exists():
         shutil.rmtree(old, ignore_errors=True)
 
