@@ -92,7 +92,7 @@ def test_augment_is_seeded_and_keeps_targets_aligned():
         assert same or torch.allclose(flipped.images[i], batch.images[i].flip(-1), atol=1e-4)
         assert torch.equal(flipped.semantic[i], batch.semantic[i] if same else batch.semantic[i].flip(-1))
     # mosaics: image i's top-right quadrant is image i+1 at half size, labels alike
-    m_img, m_sem, _ = mosaic(batch.images, batch.semantic, batch.boundary, 2)
+    m_img, m_sem, _, _ = mosaic(batch.images, batch.semantic, batch.boundary, batch.depth, 2)
     h2, w2 = batch.images.shape[-2] // 2, batch.images.shape[-1] // 2
     torch.testing.assert_close(m_sem[0, :h2, w2:], batch.semantic[1, ::2, ::2])
     assert abs(float(m_img[0, :, :h2, w2:].mean() - batch.images[1].mean())) < 0.02

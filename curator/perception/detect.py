@@ -37,20 +37,32 @@ def detections_to_rows(keys: dict, detections: FrameDetections, model_id: str) -
     ]
 
 
+def predict_frames(
+    detector: Detector, rgbs: list[np.ndarray], depths: list[np.ndarray | None] | None = None, batch_size: int | None = None
+) -> list[FrameDetections]:
+    """FrameDetections for each (H, W, 3) image, in order. Images of one size are predicted
+    together, ``batch_size`` at a time (all at once when None); a batch gets depth only when every
+    frame in it has a depth image of its own size (sources may mix sizes, or lack depth)."""
+    out: list[FrameDetections | None] = [None] * len(rgbs)
+    by_size: dict[tuple, list[int]] = {}
+    for i, rgb in enumerate(rgbs):
+        by_size.setdefault(rgb.shape, []).append(i)
+    for idx in by_size.values():
+        step = batch_size or len(idx)
+        for start in range(0, len(idx), step):
+            chunk = idx[start : start + step]
+            with_depth = depths is not None and all(depths[i] is not None and depths[i].shape == rgbs[i].shape[:2] for i in chunk)
+            depth = np.stack([depths[i] for i in chunk]) if with_depth else None
+            for i, det in zip(chunk, predict_with_depth(detector, np.stack([rgbs[i] for i in chunk]), depth)):
+                out[i] = det
+    return out  # type: ignore[return-value]
+
+
 def detect_batch(detector: Detector, frames: pa.RecordBatch | pa.Table) -> pa.Table:
     """Frames rows (at least FRAME_COLUMNS) -> detections table (curator.store.schemas.DETECTIONS)."""
     data = frames.select(FRAME_COLUMNS).to_pydict()
     rgbs = [decode_rgb(b) for b in data["rgb"]]
-    depths = [decode_depth(b) for b in data["depth"]]
-    results: list[FrameDetections | None] = [None] * len(rgbs)
-    # frames of one size are predicted as one batch (sources may mix sizes)
-    sizes: dict[tuple, list[int]] = {}
-    for i, rgb in enumerate(rgbs):
-        sizes.setdefault(rgb.shape, []).append(i)
-    for idx in sizes.values():
-        batch_depth = np.stack([depths[i] for i in idx]) if all(depths[i].shape == rgbs[i].shape[:2] for i in idx) else None
-        for i, det in zip(idx, predict_with_depth(detector, np.stack([rgbs[i] for i in idx]), batch_depth)):
-            results[i] = det
+    results = predict_frames(detector, rgbs, [decode_depth(b) for b in data["depth"]])
     rows = []
     for i, det in enumerate(results):
         keys = {"scene_id": data["scene_id"][i], "episode_index": data["episode_index"][i], "frame_index": data["frame_index"][i]}

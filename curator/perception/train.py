@@ -233,11 +233,11 @@ def augment_config(level: str) -> AugmentConfig:
 
 
 def mosaic(
-    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, n: int = 2, depth: torch.Tensor | None = None
-) -> tuple[torch.Tensor, ...]:
+    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, n: int = 2
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """n x n mosaics of 1/n-size images: output i tiles inputs i, i+1, ..., i+n*n-1 (mod batch).
 
-    Returns (image, semantic, boundary) and, when ``depth`` is given, the mosaic of depth too."""
+    Returns the mosaics of (image, semantic, boundary, depth)."""
     h, w = img.shape[-2:]
     th, tw = h // n, w // n
     small = F.interpolate(img, size=(th, tw), mode="bilinear", align_corners=False, antialias=True)
@@ -253,8 +253,6 @@ def mosaic(
     m_img = tile(small, img.clone())  # sizes not divisible by n keep a strip of the original
     m_sem = tile(small_sem, torch.zeros_like(sem, dtype=torch.float32)).long()
     m_bnd = tile(small_bnd, torch.zeros_like(bnd))
-    if depth is None:
-        return m_img, m_sem, m_bnd
     small_depth = F.interpolate(depth[:, None], size=(th, tw), mode="nearest")[:, 0]
     return m_img, m_sem, m_bnd, tile(small_depth, depth.clone())
 
@@ -308,7 +306,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         use = uniform(0, 1) < config.mosaic
         n = 2 + int(torch.rand((), generator=generator) < config.mosaic3)
         if use.any():
-            m_img, m_sem, m_bnd, m_depth = mosaic(img, sem, bnd, n, depth)
+            m_img, m_sem, m_bnd, m_depth = mosaic(img, sem, bnd, depth, n)
             img = torch.where(use.view(b, 1, 1, 1), m_img, img)
             sem = torch.where(use.view(b, 1, 1), m_sem, sem)
             bnd = torch.where(use.view(b, 1, 1), m_bnd, bnd)

@@ -70,31 +70,12 @@ def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: 
     return "\n".join(lines)
 
 
-def predict_frames(detector, rgbs: list, batch_size: int, depths: list | None = None) -> list:
-    """FrameDetections for each (H, W, 3) image (+ its (H, W) depth), in order; images of one size
-    go in one batch."""
-    import numpy as np
-
-    from curator.perception.interface import predict_with_depth
-
-    out: list = [None] * len(rgbs)
-    by_size: dict = {}
-    for i, im in enumerate(rgbs):
-        by_size.setdefault(im.shape, []).append(i)
-    for idx in by_size.values():
-        for start in range(0, len(idx), batch_size):
-            chunk = idx[start : start + batch_size]
-            depth = None if depths is None else np.stack([depths[i] for i in chunk])
-            for i, det in zip(chunk, predict_with_depth(detector, np.stack([rgbs[i] for i in chunk]), depth)):
-                out[i] = det
-    return out
-
-
 @stage("evaluate", params=EvaluateParams, outputs=("metrics",), version="4", needs=("frames", "labels"),
        fingerprint=path_params_fingerprint("checkpoints"))
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
     from curator.labeling.frames import iter_frames, key_of
+    from curator.perception.detect import predict_frames
     from curator.perception.loading import load_detector
     from curator.store.codecs import decode_depth, decode_rgb
     from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections, objects_from_rows
@@ -133,7 +114,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     results = {}
     for name, (_, path) in models.items():
         detector = load_detector(path, device=ctx.device, precision=ctx.precision)
-        predictions = predict_frames(detector, rgbs, params.batch_size, depths)
+        predictions = predict_frames(detector, rgbs, depths, params.batch_size)
         images = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
         results[name] = evaluate_ap50(images, min_area=params.min_area)
         notes[name] = "; ".join(filter(None, [detector.model_id, notes.get(name)]))
