@@ -176,6 +176,8 @@ def _read_categories(categories: list[Any], problems: list[str]) -> _Categories:
             problems.append(f"category id {cid}: listed twice")
             continue
         name = cat.get("name")
+        if not isinstance(name, str):
+            problems.append(f"categories[{i}]: name must be a string (got {_fmt(name)})")
         out.names[cid] = str(name)
         out.curator_id[cid] = lookup.get(str(name).strip().lower()) if isinstance(name, str) else None
     return out

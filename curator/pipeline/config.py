@@ -13,19 +13,18 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
+from pydantic import ConfigDict, Field, ValidationError, create_model, field_validator
 
 from curator.categories import CATEGORIES
 from curator.device import Precision
 from curator.pipeline.registry import StageParams, StageType, load_stages, producers_of
+from curator.strict_model import StrictModel
 
 STAGE_NAME = r"^[A-Za-z][A-Za-z0-9_-]*$"
 
 
-class Settings(BaseModel):
+class Settings(StrictModel):
     """Settings shared by every stage."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     categories: list[str] = Field(
         default_factory=lambda: list(CATEGORIES),
@@ -50,10 +49,8 @@ class Settings(BaseModel):
         return v
 
 
-class StageSpec(BaseModel):
+class StageSpec(StrictModel):
     """One stage of a pipeline as written in the file (params validated by the stage type)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     name: str = Field(pattern=STAGE_NAME, description="Stage name; its outputs go to <workdir>/<name>/.")
     type: str = Field(description="Stage type (see `curator stages`).")
@@ -62,10 +59,8 @@ class StageSpec(BaseModel):
     seed: int | None = Field(None, description="This stage's own seed (default: the pipeline's); repeated runs of a method use it.")
 
 
-class PipelineFile(BaseModel):
+class PipelineFile(StrictModel):
     """The top level of a pipeline YAML file."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     workdir: str = Field(description="Folder for all stage outputs (relative paths are relative to the file).")
     seed: int = Field(0, description="Seed of the whole run; the same config and seed give the same tables.")

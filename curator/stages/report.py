@@ -15,16 +15,18 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from curator.categories import CATEGORIES
 from curator.pipeline import StageContext, StageParams, stage
+from curator.strict_model import StrictModel
 
 COLUMNS = [*CATEGORIES, "average"]
 
 
-class ReportTable(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+class ReportTable(StrictModel):
+    """One table of the report: its title and the methods (metrics' model names) it shows."""
+
     title: str
     methods: list[str]
     bbox_only: bool = False
@@ -34,7 +36,7 @@ class ReportParams(StageParams):
     title: str = Field("curator benchmark", description="Report heading.")
     tables: list[ReportTable] = Field(default_factory=list, description="Tables to write: a title and method display names.")
     images: dict[str, list[str]] = Field(default_factory=dict, description="Method -> its select stage per seed (labeled-frame counts).")
-    budget: int | None = Field(None, description="The label budget, for the text.")
+    budget: int | None = Field(None, ge=1, description="The label budget, for the text.")
     reference: str | None = Field(None, description="Row the others are compared with.")
     publish_dir: str | None = Field(None, description="Also copy report.md and the plots here (e.g. benchmarks/results).")
 
