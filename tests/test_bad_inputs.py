@@ -237,7 +237,8 @@ CASES: dict[str, Case] = {
     "not a mapping": _text("list.yaml", "- a\n- b\n"),
     "unknown stage type": _stage("unknown_type", {"name": "x", "type": "colect"}, "stages[5].type", "colect"),
     "unknown param": _stage("unknown_param", COLLECT | {"params": {"stpes": 3}}, "stages[5].params.stpes"),
-    "bool for a count": _stage("bool_count", COLLECT | {"params": {"steps": True}}, "stages[5].params.steps", "expected a number"),
+    "bool for a count": _stage("bool_count", COLLECT | {"params": {"steps": True}}, "stages[5].params.steps",
+                                "expected a number, got true"),
     "bool for a float": _stage("bool_float", {"name": "s", "type": "select", "inputs": ["score"], "params": {"u_threshold": False}},
                                "stages[5].params.u_threshold"),
     "bool in a list of numbers": _stage("bool_list", {"name": "a", "type": "audit_uncertainty", "inputs": ["collect", "detect"],
@@ -264,7 +265,8 @@ CASES: dict[str, Case] = {
     "corrupt recording file": _recording("corrupt", lambda p: p.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 8), {}),
     "recording that is not there": _missing_recording,
     "missing topic": _recording("no_topic", _good_bag, {"topics": {"color": "/nope/image"}}, "/nope/image"),
-    "COCO images with wrong types": _coco("coco_images", _wrong_image_types, "images[0]", "id must be an integer", "size 32x"),
+    "COCO images with wrong types": _coco("coco_images", _wrong_image_types, "images[0]", "id must be an integer",
+                                            "width and height must be integers"),
     "COCO annotations with wrong types": _coco("coco_annotations", _wrong_annotation_types, "bbox must be", "category_id 1.5",
                                                 "segmentation must be", "iscrowd must be"),
     "COCO categories with wrong types": _coco("coco_categories", _wrong_category_types, "categories[0]: id must be an integer",
@@ -281,6 +283,7 @@ CASES: dict[str, Case] = {
 def test_a_bad_input_fails_with_a_message_naming_its_place(base, name):
     args, names = CASES[name](base)
     r = invoke(args)
+    print(f"\n[{name}] " + r.output[r.output.find("error:"):][:600])  # the message, for `pytest -s`
     assert r.exit_code != 0, f"{name}: accepted\n{r.output}"
     assert r.exception is None or isinstance(r.exception, SystemExit), f"{name}: uncaught {r.exception!r}"
     assert "Traceback" not in r.output

@@ -227,7 +227,10 @@ def _image_problems(
     problems = []
     if info.key in frame_owner:
         problems.append(f"{label}: same frame as image id {frame_owner[info.key]}")
-    if (im.get("width"), im.get("height")) != (info.width, info.height):
+    size = (im.get("width"), im.get("height"))
+    if not all(_is_int(v) for v in size):
+        problems.append(f"{label}: width and height must be integers (got {_fmt(size[0])}, {_fmt(size[1])})")
+    elif size != (info.width, info.height):
         problems.append(f"{label}: size {im.get('width')}x{im.get('height')} differs from the frame's {info.width}x{info.height}")
     for field, want in (("scene_id", info.key.scene_id), ("episode_index", info.key.episode_index),
                         ("frame_index", info.key.frame_index)):

@@ -172,10 +172,10 @@ def _pydantic_problems(err: ValidationError, prefix: tuple, lines: dict[tuple, i
     problems = []
     for e in err.errors():
         loc = prefix + tuple(e["loc"])
-        msg = e["msg"]
+        msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; `curator stages` lists every param)"
-        elif "input" in e and e["type"] not in ("missing",):
+        elif "input" in e and e["type"] not in ("missing",) and "got " not in msg:
             msg = f"{msg} (got {e['input']!r})"
         problems.append(f"{_place(loc, lines)}: {msg}")
     return problems
