@@ -257,6 +257,11 @@ CASES: dict[str, Case] = {
     "tiny image": _stage("tiny", COLLECT | {"params": {"width": 8}}, "stages[5].params.width"),
     "image_size [0, 0]": _stage("image_size", {"name": "rec", "type": "collect", "params": {
         "source": "rosbag", "rosbag": {"path": "x.bag", "image_size": [0, 0]}}}, "stages[5].params.rosbag.image_size"),
+    "impossible calibration size": _stage("calib", {"name": "rec", "type": "collect", "params": {
+        "source": "tum", "tum": {"path": "x", "intrinsics": {"fx": 1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0, "width": 0, "height": 4}}}},
+        "stages[5].params.tum.intrinsics.width", "stages[5].params.tum.intrinsics.height"),
+    "negative learning rate": _stage("lr", {"name": "f", "type": "finetune", "inputs": ["collect", "label"], "params": {"lr": -1e-3}},
+                                     "stages[5].params.lr"),
     "bool for image_width": _settings("width_bool", "settings.image_width", image_width=True),
     "bool for the seed": _top("seed_bool", "seed", seed=True),
     "missing input stage": _stage("no_input", {"name": "d", "type": "detect", "inputs": ["nope"]}, "stages[5].inputs[0]", "nope"),

@@ -37,9 +37,10 @@ class IntrinsicsParams(SourceModel):
     cx: float = Field(description="Principal point x, pixels, OpenCV convention (pixel 0's centre at 0).")
     cy: float = Field(description="Principal point y, pixels, OpenCV convention.")
     width: int | None = Field(
-        None, ge=1, description="Image width these were calibrated at; scaled to the actual image. None: the image's."
+        None, ge=16, le=4096,
+        description="Image width these were calibrated at; scaled to the actual image. None: the image's.",
     )
-    height: int | None = Field(None, ge=1, description="Image height these were calibrated at. None: the image's.")
+    height: int | None = Field(None, ge=16, le=4096, description="Image height these were calibrated at. None: the image's.")
 
 
 class MinMotion(SourceModel):
