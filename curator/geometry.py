@@ -14,7 +14,8 @@ optical axis), not ray length; 0 or NaN means "no reading".
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -57,6 +58,30 @@ def camera_to_world(x: float, y: float, yaw: float, height: float, pitch: float 
     T[:3, :3] = camera_rotation(yaw, pitch)
     T[:3, 3] = (x, y, height)
     return T
+
+
+def height_above_floor(depth: np.ndarray, K: Intrinsics, T_world_cam: np.ndarray) -> np.ndarray:
+    """(H, W) z-depth -> (H, W) float32 height of each pixel's point above the floor (world z,
+    the floor at z = 0), NaN where depth has no reading. The detector reads it (the HHA idea of
+    RGB-D segmentation: furniture classes differ in the heights of their surfaces)."""
+    h, w = depth.shape
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
+    rx = (np.arange(w, dtype=np.float32) + 0.5 - K.cx) / K.fx
+    ry = (np.arange(h, dtype=np.float32) + 0.5 - K.cy) / K.fy
+    r = np.asarray(T_world_cam, dtype=np.float32)[2]  # world z of p_cam: r[:3] . p_cam + r[3]
+    return (d * (r[0] * rx[None, :] + r[1] * ry[:, None] + r[2]) + r[3]).astype(np.float32)
+
+
+def frame_pose(row: Mapping[str, Any]) -> np.ndarray:
+    """4x4 camera-to-world of a frames row: ``pose_matrix`` when known, else from x, y, z, yaw."""
+    if row.get("pose_matrix") is not None:
+        return np.asarray(row["pose_matrix"], dtype=np.float64).reshape(4, 4)
+    return camera_to_world(row["pose_x"], row["pose_y"], row["pose_yaw"], row["pose_z"])
+
+
+def frame_intrinsics(row: Mapping[str, Any], width: int, height: int) -> Intrinsics:
+    """Intrinsics of a frames row (fx, fy, cx, cy) for an image of ``width`` x ``height``."""
+    return Intrinsics(float(row["fx"]), float(row["fy"]), float(row["cx"]), float(row["cy"]), width, height)
 
 
 def yaw_from_matrix(T_world_cam: np.ndarray) -> float:

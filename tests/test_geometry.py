@@ -45,3 +45,19 @@ def test_intrinsics_and_unprojection():
 def test_wrap_angle():
     assert wrap_angle(3 * math.pi) == pytest.approx(-math.pi)
     assert wrap_angle(-math.pi / 2) == pytest.approx(-math.pi / 2)
+
+
+def test_height_above_floor_is_the_world_z_of_each_pixel():
+    from curator.geometry import height_above_floor
+
+    K = intrinsics_from_hfov(32, 24, 79.0)
+    depth = np.random.default_rng(0).uniform(0.5, 4.0, (24, 32)).astype(np.float32)
+    depth[0, 0] = 0.0  # no reading
+    for T in (camera_to_world(1.0, -2.0, 0.7, 0.88), camera_to_world(0.0, 0.0, -1.2, 1.5, pitch=-0.5)):
+        height = height_above_floor(depth, K, T)
+        world = unproject_depth(depth, K, T)
+        np.testing.assert_allclose(height[1:], world[1:, :, 2], atol=1e-5)
+        assert np.isnan(height[0, 0])
+    # a level camera 0.88 m up: its optical axis is at 0.88 m, the bottom rows are lower
+    level = height_above_floor(np.full((24, 32), 2.0, np.float32), K, camera_to_world(0, 0, 0, 0.88))
+    assert level[-1].max() < 0.88 < level[0].min()

@@ -92,7 +92,7 @@ def test_augment_is_seeded_and_keeps_targets_aligned():
         assert same or torch.allclose(flipped.images[i], batch.images[i].flip(-1), atol=1e-4)
         assert torch.equal(flipped.semantic[i], batch.semantic[i] if same else batch.semantic[i].flip(-1))
     # mosaics: image i's top-right quadrant is image i+1 at half size, labels alike
-    m_img, m_sem, _, _ = mosaic(batch.images, batch.semantic, batch.boundary, batch.depth, 2)
+    m_img, m_sem, *_ = mosaic(batch.images, batch.semantic, batch.boundary, batch.depth, batch.height, 2)
     h2, w2 = batch.images.shape[-2] // 2, batch.images.shape[-1] // 2
     torch.testing.assert_close(m_sem[0, :h2, w2:], batch.semantic[1, ::2, ::2])
     assert abs(float(m_img[0, :, :h2, w2:].mean() - batch.images[1].mean())) < 0.02
@@ -215,3 +215,45 @@ def test_bf16_training_lowers_the_loss():
     config = TrainConfig(epochs=4, batch_size=8, lr=5e-3, warmup_steps=2, precision="bf16", augment=AugmentConfig(enabled=False))
     result = fit(DenseDetectorNet(), data, config)
     assert result.epoch_losses[-1] < 0.7 * result.epoch_losses[0], result.epoch_losses
+
+
+def test_height_above_the_floor_is_an_input_and_unknown_height_is_a_known_input():
+    from curator.perception.model import InputEncoding
+
+    enc = InputEncoding(depth_input=True, height_input=True)
+    images, depth = torch.rand(2, 3, 12, 16), torch.full((2, 12, 16), 2.0)
+    height = torch.full((2, 12, 16), 0.4)
+    height[1] = float("nan")  # no camera pose for the second image
+    x = enc(images, depth, height)
+    assert x.shape[1] == enc.channels == 7 and torch.isfinite(x).all()
+    torch.testing.assert_close(x[0, 5], torch.full((12, 16), 0.4 / 0.8 - 1.0))
+    assert float(x[0, 6].min()) == 1.0 and float(x[1, 5:].abs().max()) == 0.0
+    assert float(enc(images, depth, None)[:, 5:].abs().max()) == 0.0
+    # the network's output depends on height
+    torch.manual_seed(0)
+    net = DenseDetectorNet().eval()
+    with torch.no_grad():
+        a = net(images, depth, height[:1].expand(2, -1, -1)).class_logits
+        b = net(images, depth, height[:1].expand(2, -1, -1) + 0.5).class_logits
+    assert not torch.allclose(a, b)
+
+
+def test_a_card_without_height_input_loads_the_rgbd_network_without_it(tmp_path):
+    from curator.perception.model import ModelConfig
+
+    det = BuiltinDetector(DenseDetectorNet(ModelConfig(height_input=False)))
+    det.save(tmp_path / "model")
+    card = json.loads((tmp_path / "model" / CARD_FILE).read_text())
+    del card["config"]["height_input"]  # as cards of format 2 were written
+    card["format_version"] = 2
+    (tmp_path / "model" / CARD_FILE).write_text(json.dumps(card))
+    from safetensors.torch import load_file, save_file
+
+    weights = tmp_path / "model" / WEIGHTS_FILE
+    save_file(load_file(str(weights)), str(weights), metadata={"curator.model_card": json.dumps(card)})
+    loaded = load_detector(tmp_path / "model")
+    assert loaded.net.encoding.channels == 5 and loaded.model_id == det.model_id
+    frames = np.stack([s.rgb for s in shapes(2, 3, width=64, height=48)])
+    depth = np.full(frames.shape[:3], 2.0, np.float32)
+    for a, b in zip(det.predict(frames, depth), loaded.predict(frames, depth, np.full(depth.shape, 0.5, np.float32))):
+        np.testing.assert_allclose(a.probs, b.probs, atol=1e-6)

@@ -68,11 +68,18 @@ def _truths(frames: list) -> list:
     return [objects_from_instance_ids(f.instance_ids, f.categories) for f in frames]
 
 
+def _inputs(frames: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, H, W, 3) RGB, (N, H, W) depth and height above the floor of HouseFrames."""
+    from curator.perception.train import sample_height
+
+    return np.stack([f.rgb for f in frames]), np.stack([f.depth for f in frames]), np.stack([sample_height(f) for f in frames])
+
+
 def _ap(detector, frames: list, prefix: str) -> dict:
     from curator.training.evaluation import evaluate_detector
 
-    rgbs, depths, truths = np.stack([f.rgb for f in frames]), np.stack([f.depth for f in frames]), _truths(frames)
-    res = evaluate_detector(detector, rgbs, truths, depths=depths)
+    rgbs, depths, heights = _inputs(frames)
+    res = evaluate_detector(detector, rgbs, _truths(frames), depths=depths, heights=heights)
     out = {f"{prefix}_ap50_bbox": round(res.bbox, 2), f"{prefix}_ap50_segm": round(res.segm, 2)}
     out.update({f"{prefix}_ap50_bbox_{c}": round(v, 1) for c, v in res.ap50["bbox"].items() if c != "average"})
     return out
@@ -99,8 +106,7 @@ def grouping_ceiling(frames: list, boundaries: bool) -> float:
 def _dense_probs(detector, frames: list) -> np.ndarray:
     out = []
     for start in range(0, len(frames), 64):
-        chunk = frames[start : start + 64]
-        dense = detector.forward(np.stack([f.rgb for f in chunk]), np.stack([f.depth for f in chunk]))
+        dense = detector.forward(*_inputs(frames[start : start + 64]))
         out.append(dense.class_logits.softmax(1).numpy())
     return np.concatenate(out)
 
@@ -154,19 +160,19 @@ def semantic_figures(frames: list, probs: np.ndarray, prefix: str) -> dict:
 # -- speed -------------------------------------------------------------------------------------
 
 
-def _fps(detector, rgbs: np.ndarray, depths: np.ndarray, batch: int, seconds: float = 3.0) -> float:
+def _fps(detector, rgbs: np.ndarray, depths: np.ndarray, heights: np.ndarray, batch: int, seconds: float = 3.0) -> float:
     """Best frames/s over repeated passes (network + post-processing)."""
     detector.batch_size = batch
-    detector.predict(rgbs[:batch], depths[:batch])  # warm-up
+    detector.predict(rgbs[:batch], depths[:batch], heights[:batch])  # warm-up
     best, deadline = 0.0, time.perf_counter() + seconds
     while time.perf_counter() < deadline:
         t = time.perf_counter()
         if batch == 1:
-            for f, d in zip(rgbs[:16], depths[:16]):
-                detector.predict(f[None], d[None])
+            for f, d, h in zip(rgbs[:16], depths[:16], heights[:16]):
+                detector.predict(f[None], d[None], h[None])
             n = 16
         else:
-            detector.predict(rgbs, depths)
+            detector.predict(rgbs, depths, heights)
             n = len(rgbs)
         best = max(best, n / (time.perf_counter() - t))
     return best
@@ -290,15 +296,15 @@ def run(quick: bool = False) -> dict:
                    finetune_gain_bbox_mean=round(float(np.mean(gains)), 2))
 
         # speed
-        rgbs, depths = np.stack([f.rgb for f in test[:64]]), np.stack([f.depth for f in test[:64]])
+        inputs = _inputs(test[:64])
         fp32 = BuiltinDetector(pretrained.net, pretrained.postprocess, precision="fp32")
-        out["fps_160x120_batch1_fp32"] = round(_fps(fp32, rgbs, depths, 1), 1)
-        out["fps_160x120_batched_fp32"] = round(_fps(fp32, rgbs, depths, 32), 1)
+        out["fps_160x120_batch1_fp32"] = round(_fps(fp32, *inputs, 1), 1)
+        out["fps_160x120_batched_fp32"] = round(_fps(fp32, *inputs, 32), 1)
         data = TrainingSet.from_samples(test[:32])
         out["train_ms_per_image_160x120_fp32"] = round(_train_ms_per_image(pretrained.net, data, "fp32"), 2)
         if precision != "fp32":
             auto = BuiltinDetector(pretrained.net, pretrained.postprocess, precision=precision)
-            out[f"fps_160x120_batched_{precision}"] = round(_fps(auto, rgbs, depths, 32), 1)
+            out[f"fps_160x120_batched_{precision}"] = round(_fps(auto, *inputs, 32), 1)
             out[f"train_ms_per_image_160x120_{precision}"] = round(_train_ms_per_image(pretrained.net, data, precision), 2)
     out["peak_rss_mb"] = round(peak_rss_mb(), 1)
     return out

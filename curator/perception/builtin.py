@@ -31,8 +31,10 @@ from curator.store.tables import atomic_path, atomic_write_bytes
 WEIGHTS_FILE = "model.safetensors"
 CARD_FILE = "model_card.json"
 CARD_FORMAT = "curator-detector"
-CARD_VERSION = 2
-"""2: the RGB-D encoder-decoder (curator.perception.model); version-1 cards hold the older RGB network."""
+CARD_VERSION = 3
+"""3: the config says whether the network reads height above the floor (``height_input``);
+2: the RGB-D encoder-decoder without it (still loaded); 1: the older RGB network (refused)."""
+OLDEST_CARD_VERSION = 2
 
 
 class ModelLoadError(ValueError):
@@ -77,27 +79,31 @@ class BuiltinDetector:
     # -- inference ---------------------------------------------------------------------------
 
     @torch.inference_mode()
-    def forward(self, frames: np.ndarray, depth: np.ndarray | None = None) -> DenseOutput:
-        """(N, H, W, 3) uint8 (+ (N, H, W) depth, metres) -> raw network output (eval mode), fp32
-        whatever the arithmetic."""
+    def forward(self, frames: np.ndarray, depth: np.ndarray | None = None, height: np.ndarray | None = None) -> DenseOutput:
+        """(N, H, W, 3) uint8 (+ (N, H, W) depth and height above the floor, metres) -> raw
+        network output (eval mode), fp32 whatever the arithmetic."""
         self.net.eval()
         frames = check_frames(frames)
         images = images_to_tensor(frames, self.device).contiguous(memory_format=torch.channels_last)
         depth_t = depth_to_tensor(check_depth(depth, frames), self.device)
+        height_t = depth_to_tensor(check_depth(height, frames, "height"), self.device)
         with autocast(self.device, self.precision):
-            output = self.net(images, depth_t)
+            output = self.net(images, depth_t, height_t)
         return DenseOutput(class_logits=output.class_logits.float(), boundary_logits=output.boundary_logits.float())
 
-    def predict(self, frames: np.ndarray, depth: np.ndarray | None = None) -> list[FrameDetections]:
-        """(N, H, W, 3) uint8 RGB (+ (N, H, W) depth in metres, 0 = no reading) -> one
-        FrameDetections per frame (batched by ``batch_size``). Without depth the network sees
-        "no reading" everywhere, as it does for the share of training images it gets without."""
+    def predict(
+        self, frames: np.ndarray, depth: np.ndarray | None = None, height: np.ndarray | None = None
+    ) -> list[FrameDetections]:
+        """(N, H, W, 3) uint8 RGB (+ (N, H, W) depth in metres, 0 = no reading, and height above
+        the floor in metres, NaN = unknown) -> one FrameDetections per frame (batched by
+        ``batch_size``). Without depth (or height) the network sees "no reading" everywhere, as it
+        does for the share of training images it gets without."""
         frames = check_frames(frames)
-        depth = check_depth(depth, frames)
+        depth, height = check_depth(depth, frames), check_depth(height, frames, "height")
         results: list[FrameDetections] = []
         for start in range(0, len(frames), self.batch_size):
             chunk = slice(start, start + self.batch_size)
-            output = self.forward(frames[chunk], None if depth is None else depth[chunk])
+            output = self.forward(frames[chunk], None if depth is None else depth[chunk], None if height is None else height[chunk])
             results.extend(postprocess_batch(output, self.postprocess))
         return results
 
@@ -151,7 +157,7 @@ class BuiltinDetector:
                 f"{weights}: model card format_version {card['format_version']} is newer than this "
                 f"curator ({CARD_VERSION}); upgrade curator"
             )
-        if int(card.get("format_version", 0)) < CARD_VERSION:
+        if int(card.get("format_version", 0)) < OLDEST_CARD_VERSION:
             raise ModelLoadError(
                 f"{weights}: model card format_version {card.get('format_version')} holds the older RGB-only network, "
                 f"which this curator no longer builds; pre-train again (a pretrain stage) or use an older curator"

@@ -117,7 +117,9 @@ class Detector(Protocol):
 
     def predict(self, frames: np.ndarray, depth: np.ndarray | None = None) -> list[FrameDetections]:
         """(N, H, W, 3) uint8 RGB frames (+ optional (N, H, W) depth in metres, 0 = no reading)
-        -> one FrameDetections per frame, in order. Detectors that see RGB only ignore depth."""
+        -> one FrameDetections per frame, in order. Detectors that see RGB only ignore depth. A
+        detector may also take ``height`` ((N, H, W) metres above the floor, NaN = unknown), as
+        the built-in one does; curator passes it where its ``predict`` has that parameter."""
         ...
 
 
@@ -131,29 +133,36 @@ def check_frames(frames: np.ndarray) -> np.ndarray:
     return frames
 
 
-def predict_with_depth(detector: Detector, frames: np.ndarray, depth: np.ndarray | None) -> list[FrameDetections]:
-    """``detector.predict(frames, depth)``, or ``predict(frames)`` for a detector whose predict
-    takes RGB only (a user's own class written against the RGB-only protocol)."""
-    return detector.predict(frames, depth=depth) if _predict_takes_depth(type(detector)) else detector.predict(frames)
+def predict_with_depth(
+    detector: Detector, frames: np.ndarray, depth: np.ndarray | None, height: np.ndarray | None = None
+) -> list[FrameDetections]:
+    """``detector.predict(frames, depth, height)``, passing only what its ``predict`` takes: a
+    user's own class written against the RGB-only protocol gets ``predict(frames)``; the
+    torchvision adapter gets no height."""
+    takes = _predict_inputs(type(detector))
+    extra = {k: v for k, v in (("depth", depth), ("height", height)) if k in takes}
+    return detector.predict(frames, **extra)
 
 
 @functools.lru_cache(maxsize=None)
-def _predict_takes_depth(detector_type: type) -> bool:
-    """Whether a detector class's ``predict`` has a ``depth`` parameter (asked once per class:
-    the policy loop calls the detector at every step)."""
+def _predict_inputs(detector_type: type) -> frozenset[str]:
+    """Which of ``depth`` and ``height`` a detector class's ``predict`` takes (asked once per
+    class: the policy loop calls the detector at every step)."""
     try:
-        return "depth" in inspect.signature(detector_type.predict).parameters
+        params = inspect.signature(detector_type.predict).parameters
     except (AttributeError, TypeError, ValueError):
-        return False
+        return frozenset()
+    return frozenset(k for k in ("depth", "height") if k in params)
 
 
-def check_depth(depth: np.ndarray | None, frames: np.ndarray) -> np.ndarray | None:
-    """``None``, or (N, H, W) / a single (H, W) depth image in metres matching ``frames``' batch."""
+def check_depth(depth: np.ndarray | None, frames: np.ndarray, name: str = "depth") -> np.ndarray | None:
+    """``None``, or (N, H, W) / a single (H, W) image in metres (depth, or height above the
+    floor) matching ``frames``' batch."""
     if depth is None:
         return None
     depth = np.asarray(depth)
     if depth.ndim == 2:
         depth = depth[None]
     if depth.shape != frames.shape[:3] or not np.issubdtype(depth.dtype, np.floating):
-        raise DetectionError(f"depth must be float metres of shape {frames.shape[:3]} (one per frame), got {depth.shape} {depth.dtype}")
+        raise DetectionError(f"{name} must be float metres of shape {frames.shape[:3]} (one per frame), got {depth.shape} {depth.dtype}")
     return depth

@@ -79,6 +79,9 @@ class ModelConfig:
     """Class logits per pixel: background + categories."""
     depth_input: bool = True
     """Whether the network reads a depth channel (and its validity mask) besides RGB."""
+    height_input: bool = True
+    """Whether it also reads each pixel's height above the floor (and its validity mask), from
+    depth and the camera pose (curator.geometry.height_above_floor)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -91,6 +94,7 @@ class ModelConfig:
             decoder_channels=int(data["decoder_channels"]),
             num_classes=int(data["num_classes"]),
             depth_input=bool(data["depth_input"]),
+            height_input=bool(data.get("height_input", False)),  # cards written before it: no height
         )
 
 
@@ -129,33 +133,48 @@ class ResidualBlock(nn.Module):
 
 DEPTH_SCALE_M = 2.5
 """Depth d (metres) enters the network as d / 2.5 - 1 (about -1..1 over the sensor's 0.5-5 m)."""
+HEIGHT_SCALE_M = 0.8
+"""Height h above the floor (metres) enters as h / 0.8 - 1 (-1 on the floor, 1 at 1.6 m)."""
 
 
 class InputEncoding(nn.Module):
     """RGB in [0, 1] -> roughly zero-mean unit-variance; depth (metres, 0 = no reading) -> a
-    scaled depth channel and a validity channel, so frames without depth are a known input."""
+    scaled depth channel and a validity channel, so frames without depth are a known input; height
+    above the floor (metres, NaN = unknown: no depth or no camera pose) -> the same pair."""
 
-    def __init__(self, depth_input: bool) -> None:
+    def __init__(self, depth_input: bool, height_input: bool = False) -> None:
         super().__init__()
         self.depth_input = depth_input
+        self.height_input = depth_input and height_input
         self.register_buffer("mean", torch.tensor([0.45, 0.45, 0.45]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1), persistent=False)
 
     @property
     def channels(self) -> int:
-        return 5 if self.depth_input else 3
+        return 3 + 2 * self.depth_input + 2 * self.height_input
 
-    def forward(self, images: torch.Tensor, depth: torch.Tensor | None) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, depth: torch.Tensor | None, height: torch.Tensor | None = None) -> torch.Tensor:
         rgb = (images - self.mean) / self.std
         if not self.depth_input:
             return rgb
-        if depth is None:
-            depth = torch.zeros_like(images[:, :1])
-        elif depth.dim() == 3:
-            depth = depth[:, None]
-        depth = depth.to(rgb.dtype)
-        valid = (depth > 0).to(rgb.dtype)
-        return torch.cat([rgb, (depth / DEPTH_SCALE_M - 1.0) * valid, valid], dim=1)
+        parts = [rgb, *_scaled_with_validity(depth, images, DEPTH_SCALE_M, lambda d: d > 0)]
+        if self.height_input:
+            parts += _scaled_with_validity(height, images, HEIGHT_SCALE_M, torch.isfinite)
+        return torch.cat(parts, dim=1)
+
+
+def _scaled_with_validity(values: torch.Tensor | None, images: torch.Tensor, scale: float, is_valid) -> list[torch.Tensor]:
+    """(N, H, W) or (N, 1, H, W) metres (None: nothing known) -> [values / scale - 1 where valid
+    else 0, validity], each (N, 1, H, W) in the images' dtype."""
+    if values is None:
+        zeros = torch.zeros_like(images[:, :1])
+        return [zeros, zeros]
+    if values.dim() == 3:
+        values = values[:, None]
+    values = values.to(images.dtype)
+    valid = is_valid(values)
+    scaled = torch.where(valid, values / scale - 1.0, torch.zeros_like(values))
+    return [scaled, valid.to(images.dtype)]
 
 
 class Encoder(nn.Module):
@@ -233,19 +252,20 @@ class DenseDetectorNet(nn.Module):
     """InputEncoding -> Encoder -> Decoder -> DenseHeads.
 
     Input: (N, 3, H, W) float RGB in [0, 1] and, optionally, (N, H, W) depth in metres (0 where
-    the sensor has no reading; ``None``: no depth at all, as for an RGB-only photo).
+    the sensor has no reading; ``None``: no depth at all, as for an RGB-only photo) and (N, H, W)
+    height above the floor in metres (NaN where unknown; ``None``: unknown everywhere).
     """
 
     def __init__(self, config: ModelConfig | None = None) -> None:
         super().__init__()
         self.config = config or ModelConfig()
-        self.encoding = InputEncoding(self.config.depth_input)
+        self.encoding = InputEncoding(self.config.depth_input, self.config.height_input)
         self.encoder = Encoder(self.encoding.channels, self.config.channels, self.config.blocks)
         self.decoder = Decoder(self.config.channels, self.config.decoder_channels)
         self.heads = DenseHeads(self.decoder.out_channels, self.config.num_classes)
 
-    def forward(self, images: torch.Tensor, depth: torch.Tensor | None = None) -> DenseOutput:
-        x = self.encoding(images, depth)
+    def forward(self, images: torch.Tensor, depth: torch.Tensor | None = None, height: torch.Tensor | None = None) -> DenseOutput:
+        x = self.encoding(images, depth, height)
         features = self.encoder(x)
         fused = self.decoder(features)
         return self.heads(fused, size=images.shape[-2:])
@@ -258,7 +278,8 @@ def images_to_tensor(frames, device: torch.device | str = "cpu") -> torch.Tensor
 
 
 def depth_to_tensor(depth, device: torch.device | str = "cpu") -> torch.Tensor | None:
-    """(N, H, W) metres (numpy/tensor, any float dtype) -> float32 tensor on device; None stays None."""
+    """(N, H, W) metres (numpy/tensor, any float dtype: depth or height) -> float32 tensor on
+    device; None stays None."""
     if depth is None:
         return None
     return torch.as_tensor(np.asarray(depth, dtype=np.float32)).to(device, non_blocking=True)

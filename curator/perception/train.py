@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from scipy import ndimage
 
 from curator.device import autocast, resolve_precision
+from curator.geometry import height_above_floor
 from curator.perception.model import DenseDetectorNet, DenseOutput, depth_to_tensor, images_to_tensor
 from curator.store.tables import atomic_path
 
@@ -72,6 +73,20 @@ def _depth_or_none(depth: np.ndarray | None, shape: tuple[int, int]) -> np.ndarr
     return np.zeros(shape, np.float16) if depth is None else np.asarray(depth, np.float16)
 
 
+def _height_or_none(height: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """A sample's height above the floor as float16 metres, or all unknown (NaN)."""
+    return np.full(shape, np.nan, np.float16) if height is None else np.asarray(height, np.float16)
+
+
+def sample_height(sample) -> np.ndarray | None:
+    """Height above the floor of a sample's pixels, from its depth, ``pose_matrix`` and
+    ``intrinsics`` (CatalogSample, HouseFrame); None when it lacks one of them."""
+    depth, pose, K = (getattr(sample, k, None) for k in ("depth", "pose_matrix", "intrinsics"))
+    if depth is None or pose is None or K is None:
+        return None
+    return height_above_floor(np.asarray(depth, np.float32), K, pose)
+
+
 @dataclass
 class TrainingSet:
     """Images, depth and dense targets held in memory (160x120: ~120 kB per image)."""
@@ -84,29 +99,36 @@ class TrainingSet:
     """(N, H, W) uint8 seam targets."""
     depth: np.ndarray | None = None
     """(N, H, W) float16 depth in metres (0 = no reading); None: RGB-only images."""
+    height: np.ndarray | None = None
+    """(N, H, W) float16 height above the floor in metres (NaN = unknown); None: unknown."""
 
     def __post_init__(self) -> None:
         if self.depth is None:
             self.depth = np.zeros(self.semantic.shape, np.float16)
+        if self.height is None:
+            self.height = np.full(self.semantic.shape, np.nan, np.float16)
         self.depth = np.asarray(self.depth, np.float16)
+        self.height = np.asarray(self.height, np.float16)
 
     def __len__(self) -> int:
         return len(self.images)
 
     @classmethod
     def from_samples(cls, samples: Iterable, boundary_radius: int = 1) -> TrainingSet:
-        """From objects with ``rgb``, ``instance_ids``, ``categories`` and optionally ``depth``
-        (CatalogSample, HouseFrame); a sample without depth gets "no reading" everywhere."""
-        images, semantic, boundary, depth = [], [], [], []
+        """From objects with ``rgb``, ``instance_ids``, ``categories`` and optionally ``depth``,
+        ``pose_matrix`` and ``intrinsics`` (CatalogSample, HouseFrame); a sample without depth
+        gets "no reading" everywhere, one without a pose an unknown height."""
+        images, semantic, boundary, depth, height = [], [], [], [], []
         for s in samples:
             sem, bnd = make_targets(s.instance_ids, s.categories, boundary_radius)
             images.append(np.asarray(s.rgb, np.uint8))
             semantic.append(sem)
             boundary.append(bnd)
             depth.append(_depth_or_none(getattr(s, "depth", None), sem.shape))
+            height.append(_height_or_none(sample_height(s), sem.shape))
         if not images:
             raise ValueError("no training samples")
-        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth))
+        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth), np.stack(height))
 
     @classmethod
     def from_catalog(
@@ -128,13 +150,16 @@ class TrainingSet:
         category_ids: Iterable[Iterable[int]],
         boundary_radius: int = 1,
         depths: Iterable[np.ndarray | None] | None = None,
+        heights: Iterable[np.ndarray | None] | None = None,
     ) -> TrainingSet:
         """From labeled frames: per frame an RGB image, (K, H, W) masks, K category ids 1..C and
-        optionally a depth image (metres; None or a missing list: no reading)."""
-        images, semantic, boundary, depth = [], [], [], []
+        optionally a depth image (metres; None or a missing list: no reading) and a height image
+        (metres above the floor; None or a missing list: unknown)."""
+        images, semantic, boundary, depth, height = [], [], [], [], []
         rgbs = list(rgbs)
         depths = [None] * len(rgbs) if depths is None else list(depths)
-        for rgb, m, cats, d in zip(rgbs, masks, category_ids, depths):
+        heights = [None] * len(rgbs) if heights is None else list(heights)
+        for rgb, m, cats, d, hgt in zip(rgbs, masks, category_ids, depths, heights):
             h, w = rgb.shape[:2]
             m = np.asarray(m, bool).reshape(-1, h, w)
             ids = instance_ids_from_masks(m, h, w)
@@ -143,13 +168,14 @@ class TrainingSet:
             semantic.append(sem)
             boundary.append(bnd)
             depth.append(_depth_or_none(d, (h, w)))
+            height.append(_height_or_none(hgt, (h, w)))
         if not images:
             raise ValueError("no labeled frames")
-        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth))
+        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth), np.stack(height))
 
     def concat(self, other: TrainingSet) -> TrainingSet:
         """Both sets' images in one (e.g. labeled frames + replayed pre-training images)."""
-        return TrainingSet(*(np.concatenate([getattr(self, f), getattr(other, f)]) for f in ("images", "semantic", "boundary", "depth")))
+        return TrainingSet(*(np.concatenate([getattr(self, f), getattr(other, f)]) for f in ("images", "semantic", "boundary", "depth", "height")))
 
     def batch(self, indices: np.ndarray, device: torch.device | str = "cpu") -> TrainingBatch:
         return TrainingBatch(
@@ -157,6 +183,7 @@ class TrainingSet:
             semantic=torch.as_tensor(self.semantic[indices]).to(device).long(),
             boundary=torch.as_tensor(self.boundary[indices]).to(device).float(),
             depth=depth_to_tensor(self.depth[indices], device),
+            height=depth_to_tensor(self.height[indices], device),
         )
 
 
@@ -172,6 +199,8 @@ class TrainingBatch:
     """(B, H, W) float 0/1 seam targets."""
     depth: torch.Tensor | None = None
     """(B, H, W) float depth in metres (0 = no reading)."""
+    height: torch.Tensor | None = None
+    """(B, H, W) float height above the floor in metres (NaN = unknown)."""
 
 
 # -- augmentation ------------------------------------------------------------------------------
@@ -210,6 +239,9 @@ class AugmentConfig:
     depth_dropout: float = 0.1
     """Probability that an image's depth is removed (all "no reading"), so the network still
     detects on RGB alone (a photo, a recording without depth)."""
+    height_dropout: float = 0.1
+    """Probability that an image with depth loses its height (all unknown), so the network still
+    detects from RGB-D without a camera pose."""
 
 
 AUGMENT_LEVELS = ("light", "full", "off")
@@ -233,11 +265,12 @@ def augment_config(level: str) -> AugmentConfig:
 
 
 def mosaic(
-    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, n: int = 2
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, height: torch.Tensor, n: int = 2
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """n x n mosaics of 1/n-size images: output i tiles inputs i, i+1, ..., i+n*n-1 (mod batch).
 
-    Returns the mosaics of (image, semantic, boundary, depth)."""
+    Returns the mosaics of (image, semantic, boundary, depth, height); a shrunk view keeps its
+    depths and heights (its objects look smaller, as in a wider view)."""
     h, w = img.shape[-2:]
     th, tw = h // n, w // n
     small = F.interpolate(img, size=(th, tw), mode="bilinear", align_corners=False, antialias=True)
@@ -253,17 +286,19 @@ def mosaic(
     m_img = tile(small, img.clone())  # sizes not divisible by n keep a strip of the original
     m_sem = tile(small_sem, torch.zeros_like(sem, dtype=torch.float32)).long()
     m_bnd = tile(small_bnd, torch.zeros_like(bnd))
-    small_depth = F.interpolate(depth[:, None], size=(th, tw), mode="nearest")[:, 0]
-    return m_img, m_sem, m_bnd, tile(small_depth, depth.clone())
+    small = F.interpolate(torch.stack([depth, height], 1), size=(th, tw), mode="nearest")
+    return m_img, m_sem, m_bnd, tile(small[:, 0], depth.clone()), tile(small[:, 1], height.clone())
 
 
 def random_erase(
-    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, p: float, generator: torch.Generator
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, height: torch.Tensor, p: float,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """With probability ``p`` per image, paint 1-3 rectangles (flat, striped or checked) as background
-    (a flat occluder: its depth is one value nearer than the median of what it covers)."""
+    (a flat occluder: its depth is one value nearer than the median of what it covers, its height
+    unknown)."""
     b, _, h, w = img.shape
-    img, sem, bnd, depth = img.clone(), sem.clone(), bnd.clone(), depth.clone()
+    img, sem, bnd, depth, height = img.clone(), sem.clone(), bnd.clone(), depth.clone(), height.clone()
     r = torch.rand(b, 3, 9, generator=generator).tolist()  # all random numbers drawn up front
     yy = torch.arange(h, device=img.device).view(h, 1)
     xx = torch.arange(w, device=img.device).view(1, w)
@@ -287,7 +322,8 @@ def random_erase(
             bnd[i, y0 : y0 + rh, x0 : x0 + rw] = 0
             covered = depth[i, y0 : y0 + rh, x0 : x0 + rw]
             depth[i, y0 : y0 + rh, x0 : x0 + rw] = torch.where(covered > 0, covered.median() * (0.5 + 0.4 * u[6]), covered)
-    return img, sem, bnd, depth
+            height[i, y0 : y0 + rh, x0 : x0 + rw] = float("nan")
+    return img, sem, bnd, depth, height
 
 
 def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Generator) -> TrainingBatch:
@@ -296,6 +332,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         return batch
     img, sem, bnd = batch.images, batch.semantic, batch.boundary
     depth = batch.depth if batch.depth is not None else torch.zeros_like(bnd)
+    height = batch.height if batch.height is not None else torch.full_like(bnd, float("nan"))
     b, device = img.shape[0], img.device
 
     def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
@@ -306,11 +343,12 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         use = uniform(0, 1) < config.mosaic
         n = 2 + int(torch.rand((), generator=generator) < config.mosaic3)
         if use.any():
-            m_img, m_sem, m_bnd, m_depth = mosaic(img, sem, bnd, depth, n)
+            m_img, m_sem, m_bnd, m_depth, m_height = mosaic(img, sem, bnd, depth, height, n)
             img = torch.where(use.view(b, 1, 1, 1), m_img, img)
             sem = torch.where(use.view(b, 1, 1), m_sem, sem)
             bnd = torch.where(use.view(b, 1, 1), m_bnd, bnd)
             depth = torch.where(use.view(b, 1, 1), m_depth, depth)
+            height = torch.where(use.view(b, 1, 1), m_height, height)
 
     # geometric: one affine warp per image (zoom, shift, flip); nearest for targets
     zoom = torch.exp(uniform(math.log(config.scale[0]), math.log(config.scale[1])))
@@ -323,20 +361,25 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
     grid = F.affine_grid(theta, list(img.shape), align_corners=False)
     # outside the frame both image and targets are mirrored, so labels stay consistent
     img = F.grid_sample(img, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
-    # depth warps like the targets (nearest: no blend across an object's silhouette); zooming in
-    # by z brings the scene z times nearer, so depth is divided by the zoom
-    targets = torch.stack([sem.float(), bnd, depth], 1)
+    # depth and height warp like the targets (nearest: no blend across an object's silhouette);
+    # zooming in by z brings the scene z times nearer, so depth is divided by the zoom (heights
+    # above the floor stay)
+    targets = torch.stack([sem.float(), bnd, depth, height], 1)
     targets = F.grid_sample(targets, grid, mode="nearest", padding_mode="reflection", align_corners=False)
-    sem, bnd, depth = targets[:, 0].long(), targets[:, 1], targets[:, 2] / zoom.view(b, 1, 1)
+    sem, bnd, depth, height = targets[:, 0].long(), targets[:, 1], targets[:, 2] / zoom.view(b, 1, 1), targets[:, 3]
 
     # random erasing: patterned rectangles that occlude objects and count as background
     if config.erase > 0:
-        img, sem, bnd, depth = random_erase(img, sem, bnd, depth, config.erase, generator)
+        img, sem, bnd, depth, height = random_erase(img, sem, bnd, depth, height, config.erase, generator)
 
-    # depth dropout: some images without depth, so RGB alone still works
+    # depth dropout: some images without depth (nor height), so RGB alone still works; height
+    # dropout: some with depth but no camera pose
     if config.depth_dropout > 0:
         keep = (uniform(0, 1) >= config.depth_dropout).to(depth.dtype)
         depth = depth * keep.view(b, 1, 1)
+        height = torch.where(keep.view(b, 1, 1) > 0, height, float("nan"))
+    if config.height_dropout > 0:
+        height = torch.where((uniform(0, 1) >= config.height_dropout).view(b, 1, 1), height, float("nan"))
 
     # photometric: brightness, contrast, saturation, white balance, noise
     img = img * uniform(1 - config.brightness, 1 + config.brightness).view(b, 1, 1, 1)
@@ -354,7 +397,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         img = torch.where((uniform(0, 1) < config.grayscale).view(b, 1, 1, 1), grey, img)
     if config.noise > 0:
         img = img + torch.randn(img.shape, generator=generator).to(device) * config.noise
-    return TrainingBatch(images=img.clamp(0, 1), semantic=sem, boundary=bnd, depth=depth)
+    return TrainingBatch(images=img.clamp(0, 1), semantic=sem, boundary=bnd, depth=depth, height=height)
 
 
 # -- loss and one step -------------------------------------------------------------------------
@@ -398,7 +441,7 @@ def train_step(
     net.train()
     images = batch.images.contiguous(memory_format=torch.channels_last)
     with autocast(images.device, precision):
-        output = net(images, batch.depth)
+        output = net(images, batch.depth, batch.height)
     losses = dense_loss(output, batch, loss_config)
     optimizer.zero_grad(set_to_none=True)
     losses["loss"].backward()
@@ -416,7 +459,7 @@ def evaluate_loss(
     for start in range(0, len(data), batch_size):
         idx = np.arange(start, min(start + batch_size, len(data)))
         batch = data.batch(idx, device)
-        total += float(dense_loss(net(batch.images, batch.depth), batch)["loss"]) * len(idx)
+        total += float(dense_loss(net(batch.images, batch.depth, batch.height), batch)["loss"]) * len(idx)
         n += len(idx)
     return total / max(n, 1)
 

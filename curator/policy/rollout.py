@@ -33,7 +33,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 from curator.categories import NUM_CLASSES_WITH_BG
-from curator.geometry import camera_to_world
+from curator.geometry import Intrinsics, camera_to_world, height_above_floor
 from curator.mapping import MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, dense_from_instances
 from curator.perception.interface import predict_with_depth
 from curator.policy.network import NetworkConfig, goal_cells, policy_observation
@@ -162,9 +162,12 @@ class ExplorationAgent:
         n = self.num_envs
         depth = torch.as_tensor(np.asarray(obs["depth"], dtype=np.float32))
         h, w = depth.shape[1:]
+        camera_poses = np.stack([camera_to_world(x, y, yaw, self.loop.camera_height_m) for x, y, yaw in self._pose])
+        intrinsics = np.asarray(obs["intrinsics"], dtype=np.float32)
         t0 = time.perf_counter()
         if self.detector is not None:
-            dets = predict_with_depth(self.detector, np.array(obs["rgb"]), depth.numpy())  # type: ignore[arg-type]
+            heights = np.stack([height_above_floor(d, Intrinsics(*k, w, h), T) for d, k, T in zip(depth.numpy(), intrinsics, camera_poses)])
+            dets = predict_with_depth(self.detector, np.array(obs["rgb"]), depth.numpy(), heights)  # type: ignore[arg-type]
             # Per-pixel distributions painted from the instances (background outside masks), as
             # the offline score stage does: both see the same input (curator.mapping.paint).
             dense = torch.stack([dense_from_instances(d.masks, d.probs, h, w) for d in dets])
@@ -175,11 +178,8 @@ class ExplorationAgent:
             dense[:, 0] = 1.0
             instance_probs = [np.zeros((0, NUM_CLASSES_WITH_BG), np.float32)] * n
         t1 = time.perf_counter()
-        poses = torch.as_tensor(
-            np.stack([camera_to_world(x, y, yaw, self.loop.camera_height_m) for x, y, yaw in self._pose]), dtype=torch.float32
-        )
-        intr = torch.as_tensor(np.asarray(obs["intrinsics"], dtype=np.float32))
-        measures = self.vmap.update(depth, dense, poses, intr)
+        poses = torch.as_tensor(camera_poses, dtype=torch.float32)
+        measures = self.vmap.update(depth, dense, poses, torch.as_tensor(intrinsics))
         cells = self.agent_cells()
         ix = np.clip(cells[:, 0].astype(np.int64), 0, self.cells - 1)
         iy = np.clip(cells[:, 1].astype(np.int64), 0, self.cells - 1)

@@ -16,7 +16,7 @@ import pyarrow as pa
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from curator.geometry import camera_to_world
+from curator.geometry import frame_pose
 from curator.mapping import DEFAULT_LAMBDA, MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, StepMeasures, decode_masks, dense_from_instances
 from curator.scoring.measures import (
     aggregate,
@@ -99,13 +99,6 @@ def frame_row(
         "label_inconsistency": step["inconsistency_gain"],
         "drivers": drivers,
     }
-
-
-def frame_pose(row: dict[str, Any]) -> np.ndarray:
-    """4x4 camera-to-world of a frames row: ``pose_matrix`` when known, else from x, y, z, yaw."""
-    if row.get("pose_matrix") is not None:
-        return np.asarray(row["pose_matrix"], dtype=np.float64).reshape(4, 4)
-    return camera_to_world(row["pose_x"], row["pose_y"], row["pose_yaw"], row["pose_z"])
 
 
 def make_map(settings: ScoreSettings, device: torch.device | str = "cpu") -> SemanticVoxelMap:

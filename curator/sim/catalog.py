@@ -43,7 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from curator.categories import CATEGORIES, CATEGORY_IDS
-from curator.geometry import camera_to_world, intrinsics_from_hfov
+from curator.geometry import Intrinsics, camera_to_world, intrinsics_from_hfov
 from curator.sim.furniture import BUILDERS, Furniture
 from curator.sim.house import House, add_window, build_house
 from curator.sim.layout import WALL_THICKNESS, Window
@@ -82,6 +82,8 @@ class CatalogSample:
     instance_ids: np.ndarray  # (H, W) int32, 0 = background
     categories: dict[int, int]  # instance id -> category id 1..6 (curator.categories)
     depth: np.ndarray | None = None  # (H, W) float32 metres, the agent's sensor range (0 = no reading)
+    pose_matrix: np.ndarray | None = None  # (4, 4) camera-to-world; the floor is z = 0
+    intrinsics: Intrinsics | None = None
 
 
 def _target(rng: np.random.Generator, pal: Palette, cat: str) -> Furniture:
@@ -392,7 +394,8 @@ def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, 
         for k, (scene, _, cats) in enumerate(shots):
             ids = out.ids[k]
             present = set(np.unique(ids).tolist())
-            yield CatalogSample(out.rgb[k], ids, {i: c for i, c in cats.items() if i in present}, process_depth(out.depth[k], sensor))
+            yield CatalogSample(out.rgb[k], ids, {i: c for i, c in cats.items() if i in present}, process_depth(out.depth[k], sensor),
+                                shots[k][1], K)
         for key in {scene.key for scene, _, _ in shots}:
             renderer.forget(key)
     renderer.release()

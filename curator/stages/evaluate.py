@@ -75,7 +75,7 @@ def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: 
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
     from curator.labeling.frames import iter_frames, key_of
-    from curator.perception.detect import predict_frames
+    from curator.perception.detect import POSE_COLUMNS, frame_height, predict_frames
     from curator.perception.loading import load_detector
     from curator.store.codecs import decode_depth, decode_rgb
     from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections, objects_from_rows
@@ -103,18 +103,20 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     for r in ctx.input_table("labels").read().to_pylist():
         truth.setdefault(key_of(r), []).append(r)
     keys = sorted(truth)
-    frames = {key_of(f): f for f in iter_frames(ctx.input_table("frames"), set(keys), columns=("width", "height", "rgb", "depth"))}
+    columns = ("width", "height", "rgb", "depth", *POSE_COLUMNS)
+    frames = {key_of(f): f for f in iter_frames(ctx.input_table("frames"), set(keys), columns=columns)}
     missing = set(keys) - set(frames)
     if missing:
         raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
     rgbs = [decode_rgb(frames[k]["rgb"]) for k in keys]
     depths = [decode_depth(frames[k]["depth"]) for k in keys]
+    heights = [frame_height(frames[k], d) for k, d in zip(keys, depths)]
     gts = [objects_from_rows(truth[k]) for k in keys]
 
     results = {}
     for name, (_, path) in models.items():
         detector = load_detector(path, device=ctx.device, precision=ctx.precision)
-        predictions = predict_frames(detector, rgbs, depths, params.batch_size)
+        predictions = predict_frames(detector, rgbs, depths, params.batch_size, heights)
         images = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
         results[name] = evaluate_ap50(images, min_area=params.min_area)
         notes[name] = "; ".join(filter(None, [detector.model_id, notes.get(name)]))

@@ -88,14 +88,14 @@ def _save_data(path: Path, data) -> None:
     from curator.store.tables import atomic_path
 
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, images=data.images, semantic=data.semantic, boundary=data.boundary, depth=data.depth)
+        np.savez(f, images=data.images, semantic=data.semantic, boundary=data.boundary, depth=data.depth, height=data.height)
 
 
 def _load_data(path: Path):
     from curator.perception.train import TrainingSet
 
     with np.load(path) as z:
-        return TrainingSet(z["images"], z["semantic"], z["boundary"], z["depth"] if "depth" in z else None)
+        return TrainingSet(*(z[k] if k in z else None for k in ("images", "semantic", "boundary", "depth", "height")))
 
 
 def save_loss_plot(losses: list[float], path: Path, title: str) -> None:
@@ -112,12 +112,12 @@ def save_loss_plot(losses: list[float], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-@stage("pretrain", params=PretrainParams, outputs=(), version="3")
+@stage("pretrain", params=PretrainParams, outputs=(), version="4")
 def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in)."""
     from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
     from curator.perception.model import DenseDetectorNet
-    from curator.perception.train import TrainConfig, Trainer, TrainingSet, augment_config
+    from curator.perception.train import TrainConfig, Trainer, TrainingSet, augment_config, sample_height
     from curator.sim.catalog import CATALOG_VERSION
     from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
 
@@ -170,7 +170,8 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
 
         val = list(catalog_samples(params.val_images, seed, width=width, height=height, split="val", context=params.context, homes=params.homes))
         truths = [objects_from_instance_ids(s.instance_ids, s.categories) for s in val]
-        ap = evaluate_detector(detector, np.stack([s.rgb for s in val]), truths, depths=np.stack([s.depth for s in val]))
+        heights = np.stack([sample_height(s) for s in val])
+        ap = evaluate_detector(detector, np.stack([s.rgb for s in val]), truths, depths=np.stack([s.depth for s in val]), heights=heights)
         metrics.update({"catalog_val_ap50_bbox": ap.bbox, "catalog_val_ap50_segm": ap.segm, "catalog_val_images": len(val)})
 
     # 4. weights + model card; drop the image cache

@@ -224,12 +224,13 @@ def evaluate_ap50(images: Sequence[EvalImage], min_area: float = 0.0) -> AP50Res
 
 def evaluate_detector(
     detector, rgbs: np.ndarray, truths: Sequence[Sequence[EvalObject]], min_area: float = 0.0,
-    depths: np.ndarray | None = None,
+    depths: np.ndarray | None = None, heights: np.ndarray | None = None,
 ) -> AP50Result:
-    """Run the detector on (N, H, W, 3) frames (+ (N, H, W) depth) and score it against per-frame ground truth."""
+    """Run the detector on (N, H, W, 3) frames (+ (N, H, W) depth and height above the floor)
+    and score it against per-frame ground truth."""
     from curator.perception.interface import predict_with_depth
 
-    predictions = predict_with_depth(detector, rgbs, depths)
+    predictions = predict_with_depth(detector, rgbs, depths, heights)
     h, w = rgbs.shape[1:3]
     images = [EvalImage(h, w, truth, objects_from_detections(p)) for truth, p in zip(truths, predictions)]
     return evaluate_ap50(images, min_area=min_area)

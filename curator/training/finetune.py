@@ -54,6 +54,7 @@ import numpy as np
 import torch
 
 from curator.labeling.frames import FrameKey, iter_frames, key_of
+from curator.perception.detect import POSE_COLUMNS, frame_height
 from curator.perception.model import DenseDetectorNet
 from curator.perception.rle import rle_to_mask
 from curator.perception.train import AugmentConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
@@ -82,7 +83,7 @@ def labeled_set(frames: TableReader, labels: Iterable[Mapping[str, Any]], bounda
         by_key.setdefault(key_of(r), []).append(r)
     if not by_key:
         raise ValueError("the labels input is empty: nothing to fine-tune on")
-    rows = {key_of(f): f for f in iter_frames(frames, set(by_key), columns=("width", "height", "rgb", "depth"))}
+    rows = {key_of(f): f for f in iter_frames(frames, set(by_key), columns=("width", "height", "rgb", "depth", *POSE_COLUMNS))}
     missing = set(by_key) - set(rows)
     if missing:
         raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
@@ -90,16 +91,17 @@ def labeled_set(frames: TableReader, labels: Iterable[Mapping[str, Any]], bounda
     sizes = {(rows[k]["height"], rows[k]["width"]) for k in keys}
     if len(sizes) > 1:
         raise ValueError(f"labeled frames come in several sizes {sorted(sizes)}; fine-tuning needs one size")
-    rgbs, depths, masks, cats, objects = [], [], [], [], 0
+    rgbs, depths, heights, masks, cats, objects = [], [], [], [], [], 0
     for k in keys:
         h, w = rows[k]["height"], rows[k]["width"]
         objs = sorted((r for r in by_key[k] if int(r["category_id"]) != 0), key=lambda r: r["annotation_index"])
         rgbs.append(decode_rgb(rows[k]["rgb"]))
         depths.append(decode_depth(rows[k]["depth"]))
+        heights.append(frame_height(rows[k], depths[-1]) if depths[-1].shape == (h, w) else None)
         masks.append(np.stack([rle_to_mask(r["mask_rle"], h, w) for r in objs]) if objs else np.zeros((0, h, w), bool))
         cats.append([int(r["category_id"]) for r in objs])
         objects += len(objs)
-    data = TrainingSet.from_masks(rgbs, masks, cats, boundary_radius=boundary_radius, depths=depths)
+    data = TrainingSet.from_masks(rgbs, masks, cats, boundary_radius=boundary_radius, depths=depths, heights=heights)
     return LabeledSet(data=data, keys=keys, objects=objects)
 
 
@@ -123,7 +125,7 @@ def holdout_split(keys: Sequence[FrameKey], fraction: float) -> tuple[np.ndarray
 
 
 def subset(data: TrainingSet, idx: np.ndarray) -> TrainingSet:
-    return TrainingSet(data.images[idx], data.semantic[idx], data.boundary[idx], data.depth[idx])
+    return TrainingSet(data.images[idx], data.semantic[idx], data.boundary[idx], data.depth[idx], data.height[idx])
 
 
 def concat(first: TrainingSet, second: TrainingSet) -> TrainingSet:

@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import rerun as rr
 
-from curator.scoring.episode import frame_pose
+from curator.geometry import frame_pose
 from curator.viz import log as vlog
 from curator.viz.blueprint import build_blueprint
 from curator.viz.map_data import MapView

@@ -18,7 +18,7 @@ import torch
 
 from curator.categories import CATEGORIES, CATEGORY_COLORS, category_name
 from curator.mapping import decode_masks
-from curator.scoring.episode import frame_pose
+from curator.geometry import frame_pose
 from curator.scoring.measures import category_probs, entropy, second_max
 from curator.store.codecs import DEPTH_SCALE_MM, decode_ids
 from curator.viz import paths
