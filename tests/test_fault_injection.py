@@ -1,8 +1,9 @@
 """Fault injection: a tiny pipeline with every stage type, each stage SIGKILLed at seeded points
-(between a shard's write and its rename, mid-unit after a rename, before the manifest) and
-resumed, ends with the uninterrupted run's tables row for row and its model and policy files;
-`curator verify` names a corrupted shard and weight file; a disk-full rerun fails cleanly and
-keeps the previous output. Run with ``-s`` for the kills-per-stage-type table."""
+(mid-unit as a file is opened for writing, between a file's write and its rename, right after a
+rename, before the manifest; see tests/support/faults.py) and resumed, and a forced rerun killed
+mid-build and mid-swap, ends with the uninterrupted run's tables row for row and its model and
+policy weights; `curator verify` names a corrupted shard and weight file; a disk-full rerun fails
+cleanly and keeps the previous output. Run with ``-s`` for the kills-per-stage-type table."""
 
 from __future__ import annotations
 
@@ -118,7 +119,7 @@ def kill_every_stage(ctx, pipeline_file: Path, events: Path, ref_counts: dict, r
     injected: dict[str, list[faults.Fault]] = {}
     for stage in STAGE_TYPES:
         for point in faults.POINTS:
-            kind = faults._kind(point)
+            kind = faults.event_kind(point)
             left = ref_counts.get((stage, kind), 0) - event_counts(faults.read_events(events)).get((stage, kind), 0)
             if kind != "manifest" and left < 1:
                 continue  # no such event left in this stage (e.g. a stage that renames no output)

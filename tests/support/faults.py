@@ -76,7 +76,7 @@ def _die() -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-def _kind(point: str) -> str:
+def event_kind(point: str) -> str:
     """The event kind a kill point counts."""
     return {"write": "write", "manifest": "manifest", "swap": "swap"}.get(point, "output")
 
@@ -95,7 +95,7 @@ def install_hook(workdir: Path, events: Path, fault: Fault | None) -> None:
         key = (where[0], kind)
         seen[key] = seen.get(key, 0) + 1
         log.write(json.dumps({"stage": where[0], "kind": kind}) + "\n")
-        return fault is not None and key == (fault.stage, _kind(fault.point)) and seen[key] == fault.n
+        return fault is not None and key == (fault.stage, event_kind(fault.point)) and seen[key] == fault.n
 
     def replace(src, dst, *args, **kwargs):
         where = stage_of(dst, workdir, folder=os.path.isdir(src))
