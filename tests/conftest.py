@@ -24,3 +24,17 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def wide_cli_output():
+    """curator's rich consoles wide enough that no path, place or table cell wraps (a pipe is 80
+    columns by default), so tests can look for whole messages."""
+    from curator import cli
+
+    before = [c._width for c in (cli.out, cli.console)]
+    for c in (cli.out, cli.console):
+        c._width = 400
+    yield
+    for c, w in zip((cli.out, cli.console), before):
+        c._width = w

@@ -56,14 +56,8 @@ def invoke(args: list[str]):
 
 
 @pytest.fixture(autouse=True)
-def wide_output():
-    """Rich consoles wide enough that no path or place is wrapped."""
-    before = [c._width for c in (cli.out, cli.console)]
-    for c in (cli.out, cli.console):
-        c._width = 400
-    yield
-    for c, w in zip((cli.out, cli.console), before):
-        c._width = w
+def wide_output(wide_cli_output):
+    """Whole messages on one line (tests/conftest.py)."""
 
 
 @pytest.fixture(scope="module")

@@ -69,14 +69,8 @@ def _run(tmp_path: Path):
 
 
 @pytest.fixture(autouse=True)
-def wide_output():
-    """Rich tables wide enough that no cell wraps (a pipe is 80 columns by default)."""
-    before = [c._width for c in (cli.out, cli.console)]
-    for c in (cli.out, cli.console):
-        c._width = 400
-    yield
-    for c, w in zip((cli.out, cli.console), before):
-        c._width = w
+def wide_output(wide_cli_output):
+    """Whole messages on one line (tests/conftest.py)."""
 
 
 def _flip_byte(path: Path, offset: int = -20) -> None:
