@@ -173,9 +173,9 @@ stages:
 - name: finetune_random_s0
   type: finetune
   params: &id002
-    epochs: 20
+    epochs: 40
     batch_size: 16
-    lr: 0.001
+    lr: 0.0001
     holdout_fraction: 0.0
   inputs:
   - pretrain

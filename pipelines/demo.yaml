@@ -52,9 +52,9 @@ stages:
 
   - name: finetune
     type: finetune
-    # all 20 epochs, no held-out early stopping (see curator.training.finetune); the labeled frames mixed with as
-    # many catalog images (replay 0.5, the default). 20 epochs beat 60 on both evaluation sets (curator.training.finetune).
-    params: {epochs: 20, batch_size: 16, lr: 0.001}
+    # all 40 epochs at lr 1e-4, no held-out early stopping (see curator.training.finetune); the labeled frames
+    # mixed with as many catalog images (replay 0.5, the default).
+    params: {epochs: 40, batch_size: 16, lr: 0.0001}
     inputs: [pretrain, collect, label]
 
   - name: collect_test

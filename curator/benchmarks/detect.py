@@ -8,8 +8,8 @@ One run prints every figure the detector is judged by, on one machine:
   `test` houses (80 each, the evaluation set of every detector figure in the README);
 - ``indomain_ap50_*``: the *in-domain ceiling*: the same network and schedule trained from
   nothing on 2,000 frames of 50 `train` houses instead of the catalog;
-- ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (20 epochs, batch 16,
-  lr 1e-3, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
+- ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (40 epochs, batch 16,
+  lr 1e-4, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
   3 seeds (which frames, data order, augmentation): AP50 gain on the 640 frames;
 - the diagnosis on the 640 frames: ground-truth semantics through the post-processing, with and
   without ground-truth boundaries (the grouping's ceiling); ground-truth instance masks with the
@@ -229,7 +229,7 @@ def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precis
     net = detector.net
     folder = work / f"finetune-{seed}"
     folder.mkdir(parents=True, exist_ok=True)
-    config = FinetuneConfig(max_epochs=20, batch_size=16, lr=1e-3, seed=seed, precision=precision)
+    config = FinetuneConfig(max_epochs=40, batch_size=16, lr=1e-4, seed=seed, precision=precision)
     run = FinetuneRun(net, data, None, config, folder)
     for epoch in range(config.max_epochs):
         run.epoch(epoch)

@@ -28,19 +28,26 @@ What the design rests on (AP50 bbox on 640 frames at random poses in 8 `test` ho
   a random texture per instance, so shape is the only cue, and from RGB it is slow to learn.
   A deeper ResNet-style RGB encoder did no better (5.5).
 - **Depth** gives shape directly: the same small network with a depth channel scored 10.8 against
-  3.9 from RGB alone, same 6 epochs (chair IoU 46 vs 10, bed 27 vs 1). The default, 20 epochs
-  in curator's trainer: 21.4 in-domain (its distributions on ground-truth masks: 49.4), 14.3
-  pre-trained on the catalog (benchmarks/results/detector_diagnosis.md). The agent always has
+  3.9 from RGB alone, same 6 epochs (chair IoU 46 vs 10, bed 27 vs 1); 20 epochs in curator's
+  trainer: 21.4 in-domain (on ground-truth masks: 49.4), 14.3 pre-trained on the catalog
+  (benchmarks/results/detector_diagnosis.md). The agent always has
   depth (the simulator, ROS bags, TUM), so the built-in model reads it; it is trained with 10 %
   of its images without depth, so an RGB-only input still works (a lower figure).
+- **Height above the floor** (the H of the HHA encoding for RGB-D segmentation): each pixel's
+  world z, from depth, intrinsics and the camera pose, enters as a channel of its own. A
+  convolution cannot compute it from depth (it is depth times a function of the image row and
+  the camera's tilt), and it tells furniture apart where textures do not: a bed's top is at
+  0.5 m, a TV at 1 m, a chair has a seat and a back. With it: 30.6 in-domain (56.7 on
+  ground-truth masks) and 19.1 pre-trained, against 21.4 and 14.3 without (6-epoch in-domain
+  runs: 12.4 vs 9.3). 10 % of the training images lose it, so frames without a pose still work.
 - A stride-32 stage with PSPNet's pyramid pooling gives every pixel the whole view's context,
   cheaply at 5x4 cells; the top-down path stops at stride 4 (the stride-2 decoder of the old
   network was two thirds of its cost).
 
 Size. Default ModelConfig: encoder 16-32-64-128-192 channels (strides 2-32, residual blocks
 0-1-1-2-1), decoder 48 channels, 1.84 M parameters, 168 M multiply-adds per 160x120 frame (the
-previous network: 351 M). fp32 on 2 AMD EPYC cores: 103 frames/s batched (network +
-post-processing), 20 ms per training image; pre-training 630 s.
+previous network: 351 M). fp32 on 2 AMD EPYC cores: 147 frames/s batched (network +
+post-processing), 19 ms per training image; pre-training 630-920 s (the machine's speed varies).
 
 What it trades away against Mask R-CNN: no overlapping instances (every pixel belongs to at most
 one object, so an occluded object is only its visible part, as in the ground truth); two touching

@@ -36,7 +36,7 @@ class FinetuneParams(StageParams):
     )
     epochs: int = Field(60, ge=1, description="Most passes over the labeled training frames (early stopping may end sooner).")
     batch_size: int = Field(16, ge=1, description="Frames per optimisation step.")
-    lr: float = Field(1e-3, gt=0, description="Fixed AdamW learning rate (the built-in model's fine-tuning rate; see curator.training.finetune).")
+    lr: float = Field(1e-4, gt=0, description="Fixed AdamW learning rate (the built-in model's fine-tuning rate; see curator.training.finetune).")
     weight_decay: float = Field(1e-4, ge=0, description="AdamW weight decay.")
     warmup_steps: int = Field(10, ge=0, description="Linear warm-up steps before the fixed rate.")
     augment: bool = Field(True, description="Random flips, zoom, shifts and colour jitter (as in pre-training).")

@@ -34,11 +34,13 @@ usual remedy for this forgetting; it doubles the steps per epoch. With a stronge
 pre-training (15.4 there) even 60 epochs with replay lose (12.2) while 20 gain (15.9; demo set
 11.8 -> 14.9), so the demo fine-tunes 20 epochs.
 
-Why a fixed 1e-3 (AdamW) for the built-in model: it is a third of the pre-training peak
-(3e-3, curator.stages.pretrain), high enough to adapt in the few hundred steps a CPU budget
-allows, low enough not to wreck the pre-trained features on a hundred frames (3e-4 gave 5.50
-against 6.18 on the demo's frames above, 7.77 on another selection: within noise); the paper fine-tunes
-Mask R-CNN at a fixed 1e-3 with SGD, which is a different optimiser on a different model.
+Why a fixed 1e-4 (AdamW) for the built-in model: about where pre-training's cosine schedule ends
+(5 % of its 3e-3 peak), so a hundred frames adapt the features without wrecking them. On 150
+random `train`-house frames with replay, AP50 bbox on 640 `test`-house frames (pre-trained 19.1,
+seed 0): 1e-3 for 20 epochs 16.4, 3e-4 19.8, 1e-4 19.9, 1e-4 for 40 epochs 21.7 (the demo's
+setting; seeds 0-2 in benchmarks/results/detector_diagnosis.md). The figures above the rate
+were measured with earlier networks; the paper fine-tunes Mask R-CNN at a fixed 1e-3 with SGD, a
+different optimiser on a different model.
 """
 
 from __future__ import annotations
@@ -183,7 +185,7 @@ class FinetuneConfig:
 
     max_epochs: int = 60
     batch_size: int = 16
-    lr: float = 1e-3
+    lr: float = 1e-4
     """Fixed AdamW learning rate (after ``warmup_steps``)."""
     weight_decay: float = 1e-4
     warmup_steps: int = 10
