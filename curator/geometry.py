@@ -79,9 +79,10 @@ def frame_pose(row: Mapping[str, Any]) -> np.ndarray:
     return camera_to_world(row["pose_x"], row["pose_y"], row["pose_yaw"], row["pose_z"])
 
 
-def frame_intrinsics(row: Mapping[str, Any], width: int, height: int) -> Intrinsics:
-    """Intrinsics of a frames row (fx, fy, cx, cy) for an image of ``width`` x ``height``."""
-    return Intrinsics(float(row["fx"]), float(row["fy"]), float(row["cx"]), float(row["cy"]), width, height)
+def frame_intrinsics(row: Mapping[str, Any], width: int | None = None, height: int | None = None) -> Intrinsics:
+    """Intrinsics of a frames row (fx, fy, cx, cy); the image size is the row's unless given."""
+    w, h = (int(row["width"]) if width is None else width), (int(row["height"]) if height is None else height)
+    return Intrinsics(float(row["fx"]), float(row["fy"]), float(row["cx"]), float(row["cy"]), w, h)
 
 
 def yaw_from_matrix(T_world_cam: np.ndarray) -> float:

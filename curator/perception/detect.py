@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 
 from curator.geometry import frame_intrinsics, frame_pose, height_above_floor
-from curator.perception.interface import Detector, FrameDetections, predict_with_depth
+from curator.perception.interface import Detector, FrameDetections, predict_with_depth, takes_height
 from curator.perception.rle import masks_to_rles
 from curator.store.codecs import decode_depth, decode_rgb
 from curator.store.schemas import DETECTIONS
@@ -82,8 +82,10 @@ def detect_batch(detector: Detector, frames: pa.RecordBatch | pa.Table) -> pa.Ta
     data = frames.select(FRAME_COLUMNS).to_pydict()
     rgbs = [decode_rgb(b) for b in data["rgb"]]
     depths = [decode_depth(b) for b in data["depth"]]
-    poses = [dict(zip(POSE_COLUMNS, values)) for values in zip(*(data[c] for c in POSE_COLUMNS))]
-    heights = [frame_height(p, d) for p, d in zip(poses, depths)]
+    heights = None
+    if takes_height(detector):
+        poses = [dict(zip(POSE_COLUMNS, values)) for values in zip(*(data[c] for c in POSE_COLUMNS))]
+        heights = [frame_height(p, d) for p, d in zip(poses, depths)]
     results = predict_frames(detector, rgbs, depths, heights=heights)
     rows = []
     for i, det in enumerate(results):

@@ -144,6 +144,11 @@ def predict_with_depth(
     return detector.predict(frames, **extra)
 
 
+def takes_height(detector: Detector) -> bool:
+    """Whether ``detector.predict`` reads a height image (so callers compute one only then)."""
+    return "height" in _predict_inputs(type(detector))
+
+
 @functools.lru_cache(maxsize=None)
 def _predict_inputs(detector_type: type) -> frozenset[str]:
     """Which of ``depth`` and ``height`` a detector class's ``predict`` takes (asked once per

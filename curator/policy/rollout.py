@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from curator.categories import NUM_CLASSES_WITH_BG
 from curator.geometry import Intrinsics, camera_to_world, height_above_floor
 from curator.mapping import MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, dense_from_instances
-from curator.perception.interface import predict_with_depth
+from curator.perception.interface import predict_with_depth, takes_height
 from curator.policy.network import NetworkConfig, goal_cells, policy_observation
 from curator.policy.planner import FMMPlanner, PlannerConfig
 from curator.policy.rewards import TERMS, RewardConfig, TermBalance, combine, reward_terms
@@ -166,7 +166,8 @@ class ExplorationAgent:
         intrinsics = np.asarray(obs["intrinsics"], dtype=np.float32)
         t0 = time.perf_counter()
         if self.detector is not None:
-            heights = np.stack([height_above_floor(d, Intrinsics(*k, w, h), T) for d, k, T in zip(depth.numpy(), intrinsics, camera_poses)])
+            heights = (np.stack([height_above_floor(d, Intrinsics(*k, w, h), T) for d, k, T in zip(depth.numpy(), intrinsics, camera_poses)])
+                       if takes_height(self.detector) else None)
             dets = predict_with_depth(self.detector, np.array(obs["rgb"]), depth.numpy(), heights)  # type: ignore[arg-type]
             # Per-pixel distributions painted from the instances (background outside masks), as
             # the offline score stage does: both see the same input (curator.mapping.paint).

@@ -18,13 +18,13 @@ import torch
 
 from curator.categories import CATEGORIES, CATEGORY_COLORS, category_name
 from curator.mapping import decode_masks
-from curator.geometry import frame_pose
+from curator.geometry import frame_intrinsics, frame_pose
 from curator.scoring.measures import category_probs, entropy, second_max
 from curator.store.codecs import DEPTH_SCALE_MM, decode_ids
 from curator.viz import paths
 from curator.viz.map_data import TOPDOWN_MARGIN_CELLS, MapView, topdown_image
 from curator.viz.paths import SCORE_GROUPS, EpisodePaths
-from curator.viz.run_data import Detection, EpisodeData, Selection, frame_intrinsics, paint_labels
+from curator.viz.run_data import Detection, EpisodeData, Selection, paint_labels
 
 SURFACE_COLOR = (150, 150, 150)
 TRAJECTORY_COLOR = (0, 200, 255)

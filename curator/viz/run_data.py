@@ -17,7 +17,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curator.geometry import Intrinsics
 from curator.pipeline.manifest import Manifest, read_manifest
 from curator.store.schemas import get_table
 from curator.store.tables import TableReader
@@ -207,9 +206,6 @@ def load_episode(stages: RunStages, info: EpisodeInfo) -> EpisodeData:
         cats = dict(zip(t.column("instance_id").to_pylist(), t.column("category_id").to_pylist()))
     return EpisodeData(info, frames, detections, scores, selections, cats, {s.name: s.manifest.params for s in stages.selects})
 
-
-def frame_intrinsics(row: dict[str, Any]) -> Intrinsics:
-    return Intrinsics(row["fx"], row["fy"], row["cx"], row["cy"], row["width"], row["height"])
 
 
 def paint_labels(masks: np.ndarray, labels: Iterable[int], scores: Iterable[float], height: int, width: int) -> np.ndarray:
