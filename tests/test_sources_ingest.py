@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import pytest
 
 from curator.sources import RosbagSourceParams, SourceError, TumSourceParams
@@ -12,21 +10,19 @@ from curator.sources.synthetic import SyntheticLogSpec, write_rosbag, write_tum
 
 
 class FakeContext:
-    """pending_units / unit / stage_dir, as the engine's StageContext provides them."""
+    """map_units / stage_dir, as the engine's StageContext provides them."""
 
     def __init__(self, stage_dir, done=()):
         self.stage_dir = stage_dir
         self.done_units = {u: {} for u in done}
         self.writes: dict[str, list[int]] = {}
 
-    def pending_units(self, units, label=""):
-        return [u for u in units if u not in self.done_units]
-
-    @contextmanager
-    def unit(self, unit):
-        out = self.Out(self, unit)
-        yield out
-        self.done_units[unit] = {}
+    def map_units(self, units, work, payloads, setup=None, label=""):
+        state = setup() if setup else None
+        for unit in [u for u in units if u not in self.done_units]:
+            result = work(state, self.Out(self, unit), payloads[unit])
+            self.done_units[unit] = {}
+            yield unit, result
 
     class Out:
         def __init__(self, ctx, unit):

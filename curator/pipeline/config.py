@@ -17,6 +17,7 @@ from pydantic import ConfigDict, Field, ValidationError, create_model, field_val
 
 from curator.categories import CATEGORIES
 from curator.device import Precision
+from curator.pipeline.executor import ExecutorName, RaySettings
 from curator.pipeline.registry import StageParams, StageType, load_stages, producers_of
 from curator.strict_model import StrictModel
 
@@ -38,6 +39,13 @@ class Settings(StrictModel):
     )
     image_width: int = Field(160, ge=16, le=640, description="Default camera image width in pixels.")
     image_height: int = Field(120, ge=16, le=480, description="Default camera image height in pixels.")
+    executor: ExecutorName = Field(
+        "local",
+        description="Where the units of collect, detect and score run: 'local' (this process, one after another) or "
+                    "'ray' (Ray tasks on a cluster, see `ray:`; needs the [ray] extra). Tables are the same either way, "
+                    "so like device it is not part of cache keys.",
+    )
+    ray: RaySettings = Field(default_factory=RaySettings, description="executor 'ray': the cluster and each task's resources.")
 
     @field_validator("categories")
     @classmethod
@@ -57,6 +65,9 @@ class StageSpec(StrictModel):
     params: dict[str, Any] = Field(default_factory=dict, description="The stage type's params.")
     inputs: list[str] = Field(default_factory=list, description="Names of the stages whose outputs this stage reads.")
     seed: int | None = Field(None, description="This stage's own seed (default: the pipeline's); repeated runs of a method use it.")
+    executor: ExecutorName | None = Field(None, description="This stage's executor (default: settings.executor); "
+                                          "'ray' applies to collect, detect and score.")
+    ray: RaySettings | None = Field(None, description="This stage's Ray settings (default: settings.ray).")
 
 
 class PipelineFile(StrictModel):
@@ -86,6 +97,14 @@ class Stage:
 
     def seed(self, pipeline_seed: int) -> int:
         return pipeline_seed if self.spec.seed is None else self.spec.seed
+
+    def executor(self, settings: Settings) -> tuple[ExecutorName, RaySettings]:
+        """Where this stage's units run: its own executor and Ray settings, else the pipeline's.
+
+        Stage types that do not split into units (``distributed`` False) always run locally.
+        """
+        name = self.spec.executor or settings.executor
+        return (name if self.type.distributed else "local"), (self.spec.ray or settings.ray)
 
 
 @dataclass(frozen=True)
@@ -281,6 +300,10 @@ def validate_pipeline(raw: Any, source: str = "<pipeline>", lines: dict[tuple, i
                 f"{_place(('stages', i, 'type'), lines)}: unknown stage type {spec.type!r}; known types: {', '.join(types)}"
             )
             continue
+        if spec.executor == "ray" and not st.distributed:
+            distributed = ", ".join(n for n, t in types.items() if t.distributed)
+            problems.append(f"{_place(('stages', i, 'executor'), lines)}: stage type {spec.type!r} runs in one process; "
+                            f"executor 'ray' applies to {distributed} (drop the key)")
         try:
             params = st.params.model_validate(spec.params)
         except ValidationError as e:

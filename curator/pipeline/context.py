@@ -7,7 +7,7 @@ import json
 import logging
 import os
 import shutil
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,10 +18,18 @@ import torch
 
 from curator.device import resolve_device, resolve_precision
 from curator.pipeline.config import Settings
-from curator.pipeline.digests import sha256_file
+from curator.pipeline.executor import (
+    ExecutorName,
+    RaySettings,
+    UnitFailed,
+    UnitOutput,
+    UnitSpec,
+    UnitWork,
+    run_local,
+)
 from curator.pipeline.manifest import PROGRESS, Manifest
 from curator.store.schemas import get_table
-from curator.store.tables import DEFAULT_SHARD_BYTES, TMP_PREFIX, ShardInfo, ShardWriter, TableReader, fsync_dir
+from curator.store.tables import DEFAULT_SHARD_BYTES, TMP_PREFIX, TableReader, fsync_dir
 
 T = TypeVar("T")
 log = logging.getLogger("curator")
@@ -58,32 +66,6 @@ class InputStage:
         )
 
 
-class UnitOutput:
-    """Writers for one unit of work; rows become visible only when the unit commits."""
-
-    def __init__(self, ctx: StageContext, unit: str, pos: int):
-        self.ctx, self.unit, self.pos = ctx, unit, pos
-        self._writers: dict[str, ShardWriter] = {}
-
-    def write(self, table: str, rows: pa.Table | pa.RecordBatch | Sequence[dict[str, Any]]) -> None:
-        if table not in self.ctx.outputs:
-            raise ValueError(f"stage {self.ctx.stage_name!r} does not declare output table {table!r} (declared: {self.ctx.outputs})")
-        w = self._writers.get(table)
-        if w is None:
-            w = self._writers[table] = ShardWriter(self.ctx.stage_dir, get_table(table), self.pos, self.ctx.shard_bytes)
-        w.write(rows)
-
-    def commit(self) -> dict[str, list[dict[str, Any]]]:
-        """Flush every shard; each shard's record carries its SHA-256 (read back once, warm)."""
-        for w in self._writers.values():
-            w.flush()
-        return {t: [_with_digest(self.ctx.stage_dir, s) for s in w.shards] for t, w in self._writers.items()}
-
-
-def _with_digest(stage_dir: Path, shard: ShardInfo) -> dict[str, Any]:
-    return {**shard.__dict__, "sha256": sha256_file(stage_dir / shard.file)}
-
-
 @dataclass
 class StageContext:
     stage_name: str
@@ -100,6 +82,8 @@ class StageContext:
     done_units: dict[str, dict[str, Any]] = field(default_factory=dict)
     unit_order: list[str] = field(default_factory=list)
     declared: dict[str, str] = field(default_factory=dict)  # output name -> file relative to stage_dir
+    executor: ExecutorName = "local"  # where map_units runs the units (the settings' or the stage's own)
+    ray: RaySettings = field(default_factory=RaySettings)
     _device: torch.device | None = None
 
     # ---- environment -------------------------------------------------------------------
@@ -204,24 +188,69 @@ class StageContext:
             log.info("%s: resuming, %d of %d %s already done", self.stage_name, len(units) - len(todo), len(units), label)
         yield from self.progress(todo, total=len(todo), description=label)
 
-    @contextmanager
-    def unit(self, unit: str) -> Iterator[UnitOutput]:
-        """Collect one unit's rows; on normal exit its shards are committed and recorded."""
+    def _unit_spec(self, unit: str) -> UnitSpec:
         if unit in self.done_units:
             raise ValueError(f"unit {unit!r} already committed")
         if unit in self.unit_order:
             pos = self.unit_order.index(unit)
         else:  # ad-hoc units (ctx.write) come after the ordered ones
             pos = 90000 + sum(1 for u in self.done_units if u not in self.unit_order)
-        out = UnitOutput(self, unit, pos)
-        yield out
-        shards = out.commit()
-        record = {"unit": unit, "pos": pos, "shards": shards}
+        return UnitSpec(self.stage_name, self.stage_dir, self.outputs, unit, pos, self.shard_bytes)
+
+    def _record(self, spec: UnitSpec, shards: dict[str, list[dict[str, Any]]]) -> None:
+        """A finished unit: one fsynced line in the progress file, so a resumed run skips it."""
+        record = {"unit": spec.unit, "pos": spec.pos, "shards": shards}
         with open(self.stage_dir / PROGRESS, "a") as f:
             f.write(json.dumps(record) + "\n")
             f.flush()
             os.fsync(f.fileno())
-        self.done_units[unit] = record
+        self.done_units[spec.unit] = record
+
+    @contextmanager
+    def unit(self, unit: str) -> Iterator[UnitOutput]:
+        """Collect one unit's rows in this process; on normal exit its shards are committed and recorded."""
+        spec = self._unit_spec(unit)
+        out = UnitOutput(spec)
+        yield out
+        self._record(spec, out.commit())
+
+    def map_units(self, units: Sequence[str], work: UnitWork, payloads: dict[str, Any], *,
+                  setup: Callable[[], Any] | None = None, label: str = "units") -> Iterator[tuple[str, Any]]:
+        """Run ``work(state, out, payloads[unit])`` for every unit not finished yet, on this stage's
+        executor (curator.pipeline.executor), and yield (unit, result) as each one is recorded.
+
+        ``work`` and ``setup`` must be module-level functions (or partials of them): under Ray they
+        travel to other processes. ``setup()`` builds a worker's state once (a model); units
+        arrive in completion order, which under Ray is not the list's order, but shard names
+        follow the list, so the tables do not depend on it.
+        """
+        units = list(units)
+        if len(set(units)) != len(units):
+            raise ValueError("unit names must be unique")
+        self.unit_order = units
+        specs = [self._unit_spec(u) for u in units if u not in self.done_units]
+        if len(specs) < len(units):
+            log.info("%s: resuming, %d of %d %s already done", self.stage_name, len(units) - len(specs), len(units), label)
+        if self.executor == "ray":
+            from curator.pipeline.ray_executor import UnitError, run_ray
+
+            finished = run_ray(specs, work, payloads, setup, self.ray)
+        else:
+            UnitError, finished = None, run_local(specs, work, payloads, setup)
+        by_unit = {s.unit: s for s in specs}
+        try:
+            for unit, shards, result in self.progress(finished, total=len(specs), description=label):
+                self._record(by_unit[unit], shards)
+                yield unit, result
+        except Exception as e:
+            if UnitError is not None and isinstance(e, UnitError):
+                raise UnitFailed(self.stage_name, e.unit, e.cause, sum(u in self.done_units for u in units), len(units)) from None
+            raise
+
+    def unit_table(self, unit: str, table: str) -> pa.Table:
+        """The rows a finished unit wrote to ``table`` (for driver-side logging after a remote unit)."""
+        files = [s["file"] for s in self.done_units[unit]["shards"].get(table, [])]
+        return TableReader(self.stage_dir, get_table(table), files).read()
 
     def write(self, table: str, rows: pa.Table | pa.RecordBatch | Sequence[dict[str, Any]]) -> None:
         """Write a whole table in one go (a stage with a single unit of work per table).

@@ -106,6 +106,8 @@ def cache_key(stage: Stage, input_digests: dict[str, str], pipeline: Pipeline, e
     settings = pipeline.settings.model_dump(mode="json")
     settings.pop("device", None)  # hardware choices: same results up to rounding
     settings.pop("precision", None)
+    settings.pop("executor", None)  # where units run: the same tables either way
+    settings.pop("ray", None)
     payload = {
         "type": stage.type.name,
         "code_version": stage.type.version,

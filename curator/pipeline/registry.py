@@ -34,6 +34,7 @@ class StageType:
     needs: tuple[str, ...] = field(default=())  # tables the stage reads from its inputs
     # content of outside inputs (e.g. a recording's size and mtime), hashed into the cache key
     fingerprint: Callable[[Any], str] | None = None
+    distributed: bool = False  # its units go through ctx.map_units, so executor: ray can run them
 
     @property
     def doc(self) -> str:
@@ -56,6 +57,7 @@ def stage(
     version: str = "1",
     needs: tuple[str, ...] = (),
     fingerprint: Callable[[Any], str] | None = None,
+    distributed: bool = False,
 ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register ``fn(ctx, params) -> summary dict`` as stage type ``name``.
 
@@ -63,14 +65,15 @@ def stage(
     so cached results are recomputed. ``needs`` lists tables the stage reads from its inputs, so a
     pipeline that lacks them is rejected before anything runs. ``fingerprint(params)`` returns a
     string describing files outside the workdir that the stage reads (a recording, a checkpoint),
-    so replacing such a file at the same path invalidates the cache.
+    so replacing such a file at the same path invalidates the cache. ``distributed`` says the
+    stage runs its units through ``ctx.map_units``, so ``executor: ray`` applies to it.
     """
 
     def register(fn: Callable[..., Any]) -> Callable[..., Any]:
         if name in _REGISTRY and _REGISTRY[name].fn is not fn:
             raise ValueError(f"stage type {name!r} registered twice")
         _REGISTRY[name] = StageType(name=name, params=params, outputs=tuple(outputs), version=version, fn=fn,
-                                   needs=tuple(needs), fingerprint=fingerprint)
+                                   needs=tuple(needs), fingerprint=fingerprint, distributed=distributed)
         return fn
 
     return register

@@ -315,10 +315,11 @@ def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> S
         done = _prepare_build(build, key, item.action == "resume")
         if kept is None:
             _update_lock(pipeline, st.name, None)
+        executor, ray_settings = st.executor(pipeline.settings)
         ctx = StageContext(
             stage_name=st.name, stage_type=st.type.name, stage_dir=build, workdir=pipeline.workdir,
             seed=st.seed(pipeline.seed), settings=pipeline.settings, cache_key=key, outputs=st.type.outputs,
-            inputs=inputs, progress_bar=progress_bar, done_units=done,
+            inputs=inputs, progress_bar=progress_bar, done_units=done, executor=executor, ray=ray_settings,
         )
         started, t0 = _now(), time.perf_counter()
         summary = dict(st.type.fn(ctx, st.params) or {})

@@ -27,11 +27,12 @@ class LearnedExplorationPolicy:
     """One agent following a ``train_policy`` stage's policy (``policy.pt`` in ``policy_dir``)."""
 
     def __init__(self, policy_dir: str | Path, device: str = "cpu", deterministic: bool = False, precision: str = "auto"):
+        from curator.device import resolve_device
         from curator.policy.train import load_policy
 
         self.policy_dir = Path(policy_dir)
         self.loaded = load_policy(self.policy_dir)
-        self.device = device
+        self.device = str(resolve_device(device))  # 'auto' resolves where the episode runs (a Ray worker's GPU)
         self.precision = precision
         self.deterministic = deterministic
         self.detector = self._detector()

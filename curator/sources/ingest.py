@@ -43,28 +43,17 @@ def collect_recordings(ctx: Any, source: str, params: RosbagSourceParams | TumSo
     """
     if source not in _SOURCES:
         raise SourceError(f"unknown recorded source {source!r}; known: {', '.join(_SOURCES)}")
-    model, list_episodes, iter_episode = _SOURCES[source]
+    model, list_episodes, _ = _SOURCES[source]
     if params is None:
         raise SourceError(f"source {source!r} needs its params block `{source}:` (at least `path:`)")
     if not isinstance(params, model):
         raise SourceError(f"source {source!r} needs {model.__name__}, got {type(params).__name__}")
     episodes = list_episodes(params)
     units = [f"{source}-{e.index:05d}" for e in episodes]
-    by_unit = dict(zip(units, episodes))
     stats_dir = Path(ctx.stage_dir) / STATS_DIR
     stats_dir.mkdir(parents=True, exist_ok=True)
-    for unit in ctx.pending_units(units, label="recordings"):
-        stats = SourceStats()
-        with ctx.unit(unit) as out:
-            batch: list[dict] = []
-            for row in iter_episode(params, by_unit[unit], stats):
-                batch.append(row)
-                if len(batch) >= WRITE_BATCH_ROWS:
-                    out.write("frames", batch)
-                    batch = []
-            if batch:
-                out.write("frames", batch)
-        atomic_write_bytes(stats_dir / f"{unit}.json", json.dumps(stats.per_recording).encode())
+    recordings = {u: (source, params, e, stats_dir / f"{u}.json") for u, e in zip(units, episodes)}
+    list(ctx.map_units(units, ingest_recording, recordings, label="recordings"))  # each pending recording, once
     total = _merge_stats(stats_dir, units)
     summary = {"source": source, **total.as_dict(), "per_recording": total.per_recording}
     if total.kept == 0 and total.recordings == len(units):
@@ -74,6 +63,27 @@ def collect_recordings(ctx: Any, source: str, params: RosbagSourceParams | TumSo
             "tolerance_s / pose_tolerance_s and the tf frames (python -m curator.sources FILE lists topics)."
         )
     return summary
+
+
+def ingest_recording(state: None, out: Any, recording: tuple) -> int:
+    """One unit: read one recording into ``frames`` rows (written in batches) and save its drop
+    counts next to the shards; the number of frames kept. Runs in-process or on a Ray worker."""
+    source, params, episode, stats_path = recording
+    iter_episode = _SOURCES[source][2]
+    stats = SourceStats()
+    batch: list[dict] = []
+    kept = 0
+    for row in iter_episode(params, episode, stats):
+        batch.append(row)
+        if len(batch) >= WRITE_BATCH_ROWS:
+            out.write("frames", batch)
+            kept += len(batch)
+            batch = []
+    if batch:
+        out.write("frames", batch)
+        kept += len(batch)
+    atomic_write_bytes(stats_path, json.dumps(stats.per_recording).encode())
+    return kept
 
 
 def _merge_stats(stats_dir: Path, units: list[str]) -> SourceStats:

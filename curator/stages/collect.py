@@ -11,6 +11,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline.executor import UnitOutput
 from curator.sources import RosbagSourceParams, TumSourceParams
 
 
@@ -66,19 +67,25 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
         if source is None:
             raise ValueError(f"stage {ctx.stage_name!r}: policy 'learned' needs a train_policy stage among its inputs")
         policy = source.artifact("policy")  # the declared policy file; its folder holds the detector it was trained with
-        policy_kwargs = (("policy_dir", str(policy.parent if policy.is_file() else policy)), ("device", str(ctx.device)), ("precision", ctx.precision), ("deterministic", params.goals == "argmax"))
+        # device and precision as set ('auto' resolves on whichever worker runs the episode)
+        policy_kwargs = (("policy_dir", str(policy.parent if policy.is_file() else policy)), ("device", ctx.settings.device),
+                         ("precision", ctx.settings.precision), ("deterministic", params.goals == "argmax"))
     width = params.width or ctx.settings.image_width
     height = params.height or ctx.settings.image_height
     scenes = scene_ids(params.scene_set, params.scenes, params.first_scene)
-    units = {}  # unit name -> (scene position, scene id, episode within the scene)
+    episodes = {}  # unit name -> (the episode it runs, whether it is its house's first)
     for k, sid in enumerate(scenes):
         for e in range(params.episodes_per_scene):
-            units[f"{sid}-ep{e:03d}"] = (k, sid, e)
+            unit = f"{sid}-ep{e:03d}"
+            episodes[unit] = (_episode_spec(ctx, params, unit, k, sid, e, width, height, policy_kwargs), e == 0)
     frames = 0
     with live_recorder(ctx, params.rerun_live) as live:
-        for unit in ctx.pending_units(list(units), label="episodes"):
-            frames += _collect_sim_episode(ctx, params, unit, units[unit], width, height, policy_kwargs, live)
-    summary = {"source": "sim", "scenes": len(scenes), "episodes": len(units), "frames_written": frames}
+        for unit, written in ctx.map_units(list(episodes), collect_episode, episodes, label="episodes"):
+            frames += written
+            if live.enabled:  # the unit may have run elsewhere: log what it committed
+                live.log_instances(ctx.unit_table(unit, "instances"))
+                live.log_frames(ctx.unit_table(unit, "frames"))
+    summary = {"source": "sim", "scenes": len(scenes), "episodes": len(episodes), "frames_written": frames}
     if params.rerun_live:
         from curator.viz.recording import sdk_manifest_extra
 
@@ -86,13 +93,11 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
     return summary
 
 
-def _collect_sim_episode(ctx: StageContext, params: CollectParams, unit: str, where: tuple, width: int, height: int,
-                         policy_kwargs: tuple, live) -> int:
-    """Run one episode and commit its rows (one resumable unit)."""
-    from curator.sim.episodes import EpisodeSpec, instance_rows, run_episode
+def _episode_spec(ctx: StageContext, params: CollectParams, unit: str, k: int, sid: str, e: int, width: int, height: int,
+                  policy_kwargs: tuple):
+    from curator.sim.episodes import EpisodeSpec
 
-    k, sid, e = where
-    spec = EpisodeSpec(
+    return EpisodeSpec(
         scene_id=sid,
         episode_index=k * params.episodes_per_scene + e,
         seed=ctx.unit_seed(unit),
@@ -105,14 +110,18 @@ def _collect_sim_episode(ctx: StageContext, params: CollectParams, unit: str, wh
         odometry_noise=params.odometry_noise,
         rgb_format=params.rgb_format,
     )
+
+
+def collect_episode(state: None, out: UnitOutput, episode: tuple) -> int:
+    """One unit: run an episode, write its frames (and, for a house's first episode, the house's
+    instances); the number of frames. Runs in-process or on a Ray worker."""
+    from curator.sim.episodes import instance_rows, run_episode
+
+    spec, first_of_scene = episode
     rows = run_episode(spec)
-    with ctx.unit(unit) as out:
-        out.write("frames", rows)
-        if e == 0:  # each house's instances go with its first episode
-            out.write("instances", instance_rows(sid))
-    if e == 0:
-        live.log_instances(instance_rows(sid))
-    live.log_frames(rows)
+    out.write("frames", rows)
+    if first_of_scene:  # each house's instances go with its first episode
+        out.write("instances", instance_rows(spec.scene_id))
     return len(rows)
 
 
@@ -131,7 +140,7 @@ def _recording_fingerprint(params: CollectParams) -> str:
 
 
 @stage("collect", params=CollectParams, outputs=("frames", "instances"), version="2",
-       fingerprint=_recording_fingerprint)
+       fingerprint=_recording_fingerprint, distributed=True)
 def collect(ctx: StageContext, params: CollectParams) -> dict:
     """Run an agent (simulator now; robot logs later) and write the frames and instances tables."""
     if params.source == "sim":

@@ -4,18 +4,20 @@ The model comes from the ``checkpoint`` param (a stage folder, a .safetensors fi
 torchvision .pt state dict; its content enters the cache key, so replacing the file reruns the
 stage) or, when that is not set, from the declared ``model`` output of the one input stage of
 type ``pretrain`` or ``finetune``. One unit of work per episode, so a killed run resumes at the
-first episode it had not finished. The real work is curator.perception.detect.detect_batch.
+first episode it had not finished; each worker loads the model once (``executor: ray`` runs the
+episodes on a pool of them). The real work is curator.perception.detect.detect_batch.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
+from functools import partial
 
-import pyarrow as pa
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline.executor import UnitOutput
 from curator.pipeline.manifest import path_params_fingerprint
+from curator.store.tables import RowSlice
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 
@@ -49,52 +51,52 @@ def _episode_key(scene_id: str, episode_index: int) -> str:
 
 
 @stage("detect", params=DetectParams, outputs=("detections",), version="3", needs=("frames",),
-       fingerprint=path_params_fingerprint("checkpoint"))
+       fingerprint=path_params_fingerprint("checkpoint"), distributed=True)
 def detect(ctx: StageContext, params: DetectParams) -> dict:
     """Run the detector over every frame: boxes, masks (RLE), scores and full class distributions."""
-    from curator.perception.detect import FRAME_COLUMNS, detect_batch
-    from curator.perception.loading import load_detector
-
     options = {"batch_size": params.batch_size}
     if params.min_size is not None:
         options["min_size"] = params.min_size
-    detector = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision, **options)
-    if params.score_threshold is not None:
-        _set_score_threshold(detector, params.score_threshold)
+    model = partial(load_model, str(_model_path(ctx, params)), ctx.settings.device, ctx.settings.precision, options,
+                    params.score_threshold)
     frames = ctx.input_table("frames")
+    episodes = {_episode_key(*key): rows for key, rows in frames.slices_by(["scene_id", "episode_index"]).items()}
+    work = partial(detect_episode, batch_size=params.batch_size)
+    list(ctx.map_units(list(episodes), work, episodes, setup=model, label="episodes"))  # each pending episode, once
+    detections = [s for rec in ctx.done_units.values() for s in rec["shards"].get("detections", [])]
+    return {"model_id": _model_id(ctx, detections) or model().model_id, "episodes": len(episodes),
+            "frames": frames.num_rows, "detections": sum(s["rows"] for s in detections)}
 
-    # episodes in order of first appearance, and how many frames each has
-    keys = frames.read(["scene_id", "episode_index"]).to_pydict()
-    counts: dict[str, int] = {}
-    for scene, ep in zip(keys["scene_id"], keys["episode_index"]):
-        k = _episode_key(scene, ep)
-        counts[k] = counts.get(k, 0) + 1
-    units = list(counts)
-    pending = set(units) - set(ctx.done_units)
 
-    # stream the frames once; hand each pending episode over when all its rows have been read
-    stream = frames.iter_batches(columns=FRAME_COLUMNS, batch_size=params.batch_size)
-    buffers: dict[str, list[pa.Table]] = defaultdict(list)
-    seen: dict[str, int] = defaultdict(int)
+def load_model(path: str, device: str, precision: str, options: dict, score_threshold: float | None):
+    """A worker's detector (its setup): device and precision resolve where it runs."""
+    from curator.device import resolve_device
+    from curator.perception.loading import load_detector
 
-    def episode_frames(unit: str) -> pa.Table:
-        while seen[unit] < counts[unit]:
-            batch = pa.Table.from_batches([next(stream)])
-            ep_keys = [_episode_key(s, e) for s, e in zip(batch["scene_id"].to_pylist(), batch["episode_index"].to_pylist())]
-            for k in dict.fromkeys(ep_keys):
-                seen[k] += ep_keys.count(k)
-                if k in pending:
-                    mask = pa.array([e == k for e in ep_keys])
-                    buffers[k].append(batch.filter(mask))
-        return pa.concat_tables(buffers.pop(unit))
+    detector = load_detector(path, device=resolve_device(device), precision=precision, **options)
+    if score_threshold is not None:
+        _set_score_threshold(detector, score_threshold)
+    return detector
 
-    for unit in ctx.pending_units(units, label="episodes"):
-        table = episode_frames(unit)
-        with ctx.unit(unit) as out:
-            for start in range(0, table.num_rows, params.batch_size):
-                out.write("detections", detect_batch(detector, table.slice(start, params.batch_size)))
-    n_detections = sum(s["rows"] for rec in ctx.done_units.values() for s in rec["shards"].get("detections", []))
-    return {"model_id": detector.model_id, "episodes": len(units), "frames": sum(counts.values()), "detections": n_detections}
+
+def detect_episode(detector, out: UnitOutput, frames: RowSlice, batch_size: int) -> int:
+    """One unit: detect every frame of one episode, ``batch_size`` frames per forward pass."""
+    from curator.perception.detect import FRAME_COLUMNS, detect_batch
+
+    table = frames.read(FRAME_COLUMNS)
+    for start in range(0, table.num_rows, batch_size):
+        out.write("detections", detect_batch(detector, table.slice(start, batch_size)))
+    return table.num_rows
+
+
+def _model_id(ctx: StageContext, shards: list[dict]) -> str | None:
+    """The model id the detections carry (None when no frame had a detection)."""
+    import pyarrow.parquet as pq
+
+    for s in shards:
+        if s["rows"]:
+            return pq.read_table(ctx.stage_dir / s["file"], columns=["model_id"])["model_id"][0].as_py()
+    return None
 
 
 def _set_score_threshold(detector, threshold: float) -> None:

@@ -3,7 +3,8 @@
 Reads ``frames`` and ``detections``, writes ``scores`` (one row per frame: u / entropy / margin /
 least-confidence aggregated over the frame's objects, map disagreement KL(m_t || M_{t-1}),
 coverage gain in m^2, Semantic Curiosity label inconsistency, and the objects that set u_max).
-One unit of work per episode. With ``save_maps`` the final map of each episode is written to
+One unit of work per episode (``executor: ray`` runs them on a pool of workers, each with its own
+map). With ``save_maps`` the final map of each episode is written to
 ``<stage_dir>/maps/<scene_id>/episode-XXXXX.npz`` (observed voxels only; see
 SemanticVoxelMap.export_sparse). The real work is curator.scoring.episode.score_episode.
 
@@ -17,14 +18,15 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 from contextlib import contextmanager
+from functools import partial
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
 import torch
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline.executor import UnitOutput
+from curator.store.tables import RowSlice, TableReader
 from curator.scoring.episode import DETECTION_COLUMNS, FRAME_COLUMNS, ScoreSettings, make_map, score_episode
 
 
@@ -44,46 +46,58 @@ def episode_unit(scene_id: str, episode_index: int) -> str:
     return f"{scene_id}/episode-{episode_index:05d}"
 
 
-def _select(table: pa.Table, scene_id: str, episode_index: int) -> pa.Table:
-    mask = pc.and_(pc.equal(table["scene_id"], scene_id), pc.equal(table["episode_index"], episode_index))
-    return table.filter(mask)
-
-
-@stage("score", params=ScoreParams, outputs=("scores",), version="1", needs=("frames", "detections"))
+@stage("score", params=ScoreParams, outputs=("scores",), version="1", needs=("frames", "detections"), distributed=True)
 def score(ctx: StageContext, params: ScoreParams) -> dict:
     """Score every frame: uncertainty u / entropy / margin, 3D-map disagreement, coverage, inconsistency."""
-    frames = ctx.input_table("frames").read(FRAME_COLUMNS)
-    detections = ctx.input_table("detections").read(DETECTION_COLUMNS)
-    episodes = list(dict.fromkeys(zip(frames["scene_id"].to_pylist(), frames["episode_index"].to_pylist())))
-    units = {episode_unit(s, e): (s, e) for s, e in episodes}
-    settings = params.settings()
-    vmap = make_map(settings, ctx.device)
-    maps_dir = ctx.stage_dir / "maps"
     from curator.viz.live import live_recorder
 
+    frames, detections = ctx.input_table("frames"), ctx.input_table("detections")
+    keys = ["scene_id", "episode_index"]
+    frame_slices, detection_slices = frames.slices_by(keys), detections.slices_by(keys)
+    none_detected = TableReader(detections.stage_dir, detections.table, [])  # an episode without a single detection
+    episodes = {episode_unit(*key): (rows, detection_slices.get(key) or RowSlice(none_detected, tuple(keys), key))
+                for key, rows in frame_slices.items()}
+    settings = params.settings()
+    work = partial(score_one_episode, settings=settings, save_maps=params.save_maps, return_map=params.rerun_live)
     live = live_recorder(ctx, params.rerun_live)
-    for unit in ctx.pending_units(list(units), label="episodes"):
-        scene_id, episode_index = units[unit]
-        with _one_cpu_thread(ctx.device):
-            rows = score_episode(
-                _select(frames, scene_id, episode_index), _select(detections, scene_id, episode_index), settings, vmap
-            )
-        if params.save_maps:
-            path = maps_dir / _safe(scene_id) / f"episode-{episode_index:05d}.npz"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(path, **vmap.export_sparse(0))
-        with ctx.unit(unit) as out:
-            out.write("scores", rows)
-        live.log_scores(rows)
-        live.log_map(vmap.export_sparse(0), scene_id, episode_index)
+    for unit, sparse_map in ctx.map_units(list(episodes), work, episodes, setup=partial(worker_map, settings, ctx.settings.device),
+                                          label="episodes"):
+        live.log_scores(ctx.unit_table(unit, "scores"))
+        if sparse_map is not None:
+            scene_id, episode_index = episodes[unit][0].values
+            live.log_map(sparse_map, scene_id, episode_index)
     live.close()
-    summary = {"episodes": len(units), "frames": frames.num_rows, "detections": detections.num_rows,
-               "maps_saved": len(units) if params.save_maps else 0}
+    summary = {"episodes": len(episodes), "frames": frames.num_rows, "detections": detections.num_rows,
+               "maps_saved": len(episodes) if params.save_maps else 0}
     if params.rerun_live:
         from curator.viz.recording import sdk_manifest_extra
 
         summary["_manifest_extra"] = sdk_manifest_extra()
     return summary
+
+
+def worker_map(settings: ScoreSettings, device: str):
+    """A worker's voxel map (its setup), reset at each episode; ``device`` resolves where it runs."""
+    from curator.device import resolve_device
+
+    return make_map(settings, resolve_device(device))
+
+
+def score_one_episode(vmap, out: UnitOutput, rows: tuple[RowSlice, RowSlice], settings: ScoreSettings, save_maps: bool,
+                      return_map: bool) -> dict | None:
+    """One unit: replay one episode's frames and detections through the map and write its scores;
+    the final map (sparse) when asked for, else None. Runs in-process or on a Ray worker."""
+    frame_rows, detection_rows = rows
+    with _one_cpu_thread(vmap.device):
+        scores = score_episode(frame_rows.read(FRAME_COLUMNS), detection_rows.read(DETECTION_COLUMNS), settings, vmap)
+    sparse = vmap.export_sparse(0) if save_maps or return_map else None
+    if save_maps:
+        scene_id, episode_index = frame_rows.values
+        path = out.spec.stage_dir / "maps" / _safe(scene_id) / f"episode-{episode_index:05d}.npz"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **sparse)
+    out.write("scores", scores)
+    return sparse if return_map else None
 
 
 @contextmanager

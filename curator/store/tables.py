@@ -199,3 +199,36 @@ class TableReader:
     def to_pandas(self, columns: Sequence[str] | None = None):
         return self.read(columns).to_pandas()
 
+
+    def slices_by(self, columns: Sequence[str]) -> dict[tuple, RowSlice]:
+        """One :class:`RowSlice` per distinct value of ``columns`` (e.g. scene_id, episode_index),
+        in order of first appearance; reads only those columns, shard by shard."""
+        files: dict[tuple, list[str]] = {}
+        for rel in self.shard_files:
+            data = self._open(rel).read(columns=list(columns)).to_pydict()
+            for key in dict.fromkeys(zip(*(data[c] for c in columns))):
+                files.setdefault(key, []).append(rel)
+        return {key: RowSlice(TableReader(self.stage_dir, self.table, fs), tuple(columns), key) for key, fs in files.items()}
+
+
+@dataclass(frozen=True)
+class RowSlice:
+    """The rows of a table whose ``columns`` equal ``values``, and the only shards holding any:
+    what one unit of work (an episode) reads, small enough to send to another process."""
+
+    reader: TableReader
+    columns: tuple[str, ...]
+    values: tuple
+
+    def read(self, columns: Sequence[str] | None = None) -> pa.Table:
+        """The slice's rows (in shard order), with ``columns`` or all."""
+        import pyarrow.compute as pc
+
+        cols = list(columns) if columns is not None else self.reader.table.schema.names
+        extra = [c for c in self.columns if c not in cols]
+        t = self.reader.read(cols + extra)
+        mask = None
+        for c, v in zip(self.columns, self.values):
+            m = pc.equal(t[c], v)
+            mask = m if mask is None else pc.and_(mask, m)
+        return t.filter(mask).select(cols)
