@@ -301,3 +301,17 @@ def test_pool_size():
     assert pool_size({"CPU": 8.0}, RaySettings(), pending=3) == 3
     assert pool_size({"CPU": 8.0}, RaySettings(workers=5), pending=100) == 5
     assert pool_size({"CPU": 0.5}, RaySettings(), pending=4) == 1
+
+
+def test_bench_scale_prints_one_json_object(ray_instance):
+    """Last in this module: the benchmark shuts Ray down when it ends."""
+    from typer.testing import CliRunner
+
+    from curator.cli import app
+
+    result = CliRunner().invoke(app, ["bench", "scale", "--quick", "--json"])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(result.stdout.strip().splitlines()[-1])
+    for key in ("cpu", "precision", "local_frames_per_s", "ray_frames_per_s", "speedup", "ray_unit_overhead_ms", "tables_equal"):
+        assert key in figures
+    assert figures["frames"] == 62 and figures["speedup"] > 0 and figures["ray_unit_overhead_ms"] > 0

@@ -16,6 +16,7 @@ BENCHMARKS: dict[str, str] = {
     "detect": "curator.benchmarks.detect",
     "map": "curator.benchmarks.map",
     "rollout": "curator.benchmarks.rollout",
+    "scale": "curator.benchmarks.scale",
     "sim": "curator.benchmarks.sim",
     "store": "curator.benchmarks.store",
 }
