@@ -21,6 +21,7 @@ from curator.pipeline.config import Settings
 from curator.pipeline.executor import (
     ExecutorName,
     RaySettings,
+    UnitError,
     UnitFailed,
     UnitOutput,
     UnitSpec,
@@ -82,6 +83,7 @@ class StageContext:
     done_units: dict[str, dict[str, Any]] = field(default_factory=dict)
     unit_order: list[str] = field(default_factory=list)
     declared: dict[str, str] = field(default_factory=dict)  # output name -> file relative to stage_dir
+    _positions: dict[str, int] = field(default_factory=dict)  # unit -> its place in unit_order
     executor: ExecutorName = "local"  # where map_units runs the units (the settings' or the stage's own)
     ray: RaySettings = field(default_factory=RaySettings)
     _device: torch.device | None = None
@@ -179,22 +181,28 @@ class StageContext:
 
         Unit order fixes shard names, so a resumed stage ends with the same tables.
         """
+        todo = self._plan_units(units, label)
+        yield from self.progress(todo, total=len(todo), description=label)
+
+    def _plan_units(self, units: Sequence[str], label: str) -> list[str]:
+        """Fix the units' order (their shard names) and return those not finished yet."""
         units = list(units)
         if len(set(units)) != len(units):
             raise ValueError("unit names must be unique")
         self.unit_order = units
+        self._positions = {u: i for i, u in enumerate(units)}
         todo = [u for u in units if u not in self.done_units]
         if len(todo) < len(units):  # units of *this* list done by an earlier attempt (not this run's other loops)
             log.info("%s: resuming, %d of %d %s already done", self.stage_name, len(units) - len(todo), len(units), label)
-        yield from self.progress(todo, total=len(todo), description=label)
+        return todo
 
     def _unit_spec(self, unit: str) -> UnitSpec:
         if unit in self.done_units:
             raise ValueError(f"unit {unit!r} already committed")
-        if unit in self.unit_order:
-            pos = self.unit_order.index(unit)
+        if unit in self._positions:
+            pos = self._positions[unit]
         else:  # ad-hoc units (ctx.write) come after the ordered ones
-            pos = 90000 + sum(1 for u in self.done_units if u not in self.unit_order)
+            pos = 90000 + sum(1 for u in self.done_units if u not in self._positions)
         return UnitSpec(self.stage_name, self.stage_dir, self.outputs, unit, pos, self.shard_bytes)
 
     def _record(self, spec: UnitSpec, shards: dict[str, list[dict[str, Any]]]) -> None:
@@ -224,28 +232,21 @@ class StageContext:
         arrive in completion order, which under Ray is not the list's order, but shard names
         follow the list, so the tables do not depend on it.
         """
-        units = list(units)
-        if len(set(units)) != len(units):
-            raise ValueError("unit names must be unique")
-        self.unit_order = units
-        specs = [self._unit_spec(u) for u in units if u not in self.done_units]
-        if len(specs) < len(units):
-            log.info("%s: resuming, %d of %d %s already done", self.stage_name, len(units) - len(specs), len(units), label)
+        specs = [self._unit_spec(u) for u in self._plan_units(units, label)]
         if self.executor == "ray":
-            from curator.pipeline.ray_executor import UnitError, run_ray
+            from curator.pipeline.ray_executor import run_ray
 
             finished = run_ray(specs, work, payloads, setup, self.ray)
         else:
-            UnitError, finished = None, run_local(specs, work, payloads, setup)
+            finished = run_local(specs, work, payloads, setup)
         by_unit = {s.unit: s for s in specs}
         try:
             for unit, shards, result in self.progress(finished, total=len(specs), description=label):
                 self._record(by_unit[unit], shards)
                 yield unit, result
-        except Exception as e:
-            if UnitError is not None and isinstance(e, UnitError):
-                raise UnitFailed(self.stage_name, e.unit, e.cause, sum(u in self.done_units for u in units), len(units)) from None
-            raise
+        except UnitError as e:
+            done = sum(u in self.done_units for u in self.unit_order)
+            raise UnitFailed(self.stage_name, e.unit, e.cause, done, len(self.unit_order)) from None
 
     def unit_table(self, unit: str, table: str) -> pa.Table:
         """The rows a finished unit wrote to ``table`` (for driver-side logging after a remote unit)."""

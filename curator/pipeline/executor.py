@@ -61,6 +61,14 @@ class ExecutorError(RuntimeError):
     """The executor cannot start (Ray missing, cluster unreachable)."""
 
 
+class UnitError(RuntimeError):
+    """A unit failed on a remote worker after its retries (``cause``: the worker's error, in one line)."""
+
+    def __init__(self, unit: str, cause: str):
+        self.unit, self.cause = unit, cause
+        super().__init__(f"{unit}: {cause}")
+
+
 class UnitFailed(RuntimeError):
     """A unit failed for good; the stage's finished units are kept and a rerun resumes from them."""
 

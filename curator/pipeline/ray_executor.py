@@ -24,20 +24,12 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from curator.pipeline.executor import ExecutorError, RaySettings, UnitSpec, UnitWork, run_unit
+from curator.pipeline.executor import ExecutorError, RaySettings, UnitError, UnitSpec, UnitWork, run_unit
 
 LOOPBACK = "127.0.0.1"
 SINGLE_MACHINE_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 UNITS_IN_FLIGHT_PER_WORKER = 2  # one running, one queued: the worker never waits for the driver
 log = logging.getLogger("curator")
-
-
-class UnitError(RuntimeError):
-    """One unit failed on Ray after its retries (``cause`` is the worker's error, in one line)."""
-
-    def __init__(self, unit: str, cause: str):
-        self.unit, self.cause = unit, cause
-        super().__init__(f"{unit}: {cause}")
 
 
 def import_ray() -> Any:
