@@ -10,7 +10,7 @@ import torch
 from curator.categories import NUM_CLASSES_WITH_BG
 from curator.perception import BuiltinDetector, DenseDetectorNet, DetectionError, FrameDetections, PostprocessConfig
 from curator.perception.detect import detections_to_rows
-from curator.perception.postprocess import instances_from_dense
+from curator.perception.postprocess import instances_from_dense, most_likely_class
 from curator.perception.rle import box_from_mask, mask_to_rle, masks_to_rles, rle_to_mask
 
 H, W = 40, 60
@@ -30,6 +30,16 @@ def _dense(regions: list[tuple[slice, slice, int, float]]) -> np.ndarray:
 def untrained():
     torch.manual_seed(0)
     return BuiltinDetector(DenseDetectorNet())
+
+
+def test_most_likely_class_is_numpys_argmax_with_the_first_maximum_on_ties():
+    rng = np.random.default_rng(0)
+    probs = rng.dirichlet(np.ones(NUM_CLASSES_WITH_BG), size=(H, W)).transpose(2, 0, 1).astype(np.float32)
+    probs[:, 0, :3] = 1 / NUM_CLASSES_WITH_BG  # all tied: class 0
+    probs[:, 1, 0] = [0.1, 0.3, 0.3, 0.1, 0.1, 0.05, 0.05]  # a tie between 1 and 2: class 1
+    classes = most_likely_class(probs)
+    assert np.array_equal(classes, probs.argmax(axis=0))
+    assert classes[0, 0] == 0 and classes[1, 0] == 1
 
 
 def test_two_touching_objects_split_at_the_predicted_seam():
