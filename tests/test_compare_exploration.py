@@ -18,7 +18,7 @@ def _score_row(scene: str, episode: int, frame: int, u: float, gain: float) -> d
     zeros = dict.fromkeys(["u_mean", "entropy_max", "entropy_mean", "margin_max", "least_confidence_max", "disagreement",
                            "label_inconsistency"], 0.0)
     return {"scene_id": scene, "episode_index": episode, "frame_index": frame, "n_objects": 1, "u_max": u, "u_count": 0,
-            "entropy_count": 0, "coverage_gain_m2": gain, "drivers": [0], **zeros}
+            "entropy_count": 0, "coverage_gain_m2": gain, "drivers": [0], "places": [], "places_u": [], **zeros}
 
 
 def _score_stage(workdir, name: str, us_per_episode: list[list[float]]) -> None:

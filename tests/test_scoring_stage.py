@@ -10,6 +10,7 @@ import pytest
 from curator.categories import CATEGORY_IDS, NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.mapping import encode_mask
+from curator.scoring.places import object_places
 from curator.pipeline import StageContext, StageParams, stage
 from curator.store.codecs import encode_depth, encode_rgb
 from support.pipelines import read_table, run_pipeline
@@ -112,6 +113,11 @@ def test_score_rows_hand_computed(scored):
     assert f1["least_confidence_max"] == pytest.approx((1 - 0.5) * 7 / 6, abs=1e-6)
     assert f1["disagreement"] > 0 and f1["coverage_gain_m2"] == 0.0  # same view, new labels
     assert f1["label_inconsistency"] > 0  # chair cells now also couch
+    # places: only the uncertain couch/chair (u 0.3 > delta), where frame 0's chair was seen
+    assert f0["places"] == [] and len(f1["places"]) == 1 and f1["places_u"] == pytest.approx([0.3])
+    (place,) = f1["places"]
+    assert place == object_places(np.stack([np.arange(W) < 8] * H)[None], np.full((H, W), 2.05, np.float32), K,
+                                  camera_to_world(0.0, 0.0, 0.0, 1.0))[0]
     # frame 2: no detections -> every object measure 0, still a map update.
     assert f2["n_objects"] == 0 and f2["u_max"] == 0.0 and f2["entropy_mean"] == 0.0 and f2["drivers"] == []
     assert f2["disagreement"] > 0  # the wall went back to background

@@ -90,3 +90,41 @@ def test_random_rule_draws_budget_frames_uniformly_and_reproducibly():
     assert keys(other) != keys(out)  # another seed, another draw (fixed seeds: this holds)
     # not biased towards uncertain frames: all 9 frames can be chosen without a budget
     assert select_frames(scored, resolve_rules(scored, ("random",))).num_rows == 9
+
+
+# Five views of one confusing couch (place 7, the most uncertain object), one view each of a
+# chair (place 8) and a plant (place 9, with an object of unknown place), in two scenes.
+SPREAD = pd.DataFrame(
+    {
+        "scene_id": ["a"] * 7 + ["b"],
+        "episode_index": [0] * 8,
+        "frame_index": [0, 1, 2, 3, 4, 5, 6, 0],
+        "u_max": [0.50, 0.49, 0.48, 0.47, 0.46, 0.30, 0.20, 0.45],
+        "places": [[7], [7], [7], [7], [7], [8], [9, -1], [7]],
+        "places_u": [[0.50], [0.49], [0.48], [0.47], [0.46], [0.30], [0.20, 0.15], [0.45]],
+    }
+)
+
+
+def test_spread_charges_an_object_seen_from_many_frames_once():
+    rules = resolve_rules(SPREAD, ("u",))
+    by_u = select_frames(SPREAD, rules, budget=4)
+    assert [k for k in zip(by_u.column("scene_id").to_pylist(), by_u.column("frame_index").to_pylist())] == [
+        ("a", 0), ("a", 1), ("a", 2), ("a", 3)]  # four views of the couch
+    spread = select_frames(SPREAD, rules, budget=4, spread=True)
+    # the couch once, then scene b's place 7 (another house: another object), the chair, the plant
+    assert list(zip(spread.column("scene_id").to_pylist(), spread.column("frame_index").to_pylist())) == [
+        ("a", 0), ("b", 0), ("a", 6), ("a", 5)]
+    assert spread.column("score").to_pylist() == pytest.approx([0.50, 0.45, 0.35, 0.30])  # gains when chosen
+    # past the new places, frames follow in u order with no gain
+    more = select_frames(SPREAD, rules, budget=6, spread=True)
+    assert more.column("frame_index").to_pylist()[4:] == [1, 2] and more.column("score").to_pylist()[4:] == [0.0, 0.0]
+    assert more.column("rank").to_pylist() == list(range(6))
+
+
+def test_spread_keeps_the_frame_gap():
+    rules = resolve_rules(SPREAD, ("u",))
+    out = select_frames(SPREAD, rules, budget=3, spread=True, min_frame_gap=2)
+    frames_a = sorted(f for s, f in zip(out.column("scene_id").to_pylist(), out.column("frame_index").to_pylist()) if s == "a")
+    assert all(b - a >= 2 for a, b in zip(frames_a, frames_a[1:]))
+    assert len(out) == 3

@@ -16,7 +16,7 @@ import pyarrow as pa
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from curator.geometry import frame_pose
+from curator.geometry import frame_intrinsics, frame_pose
 from curator.mapping import DEFAULT_LAMBDA, MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, StepMeasures, decode_masks, dense_from_instances
 from curator.scoring.measures import (
     aggregate,
@@ -26,6 +26,7 @@ from curator.scoring.measures import (
     margin_uncertainty,
     second_max,
 )
+from curator.scoring.places import NO_PLACE, object_places
 from curator.store.codecs import decode_depth
 
 FRAME_COLUMNS = [
@@ -72,15 +73,20 @@ def frame_row(
     probs: torch.Tensor,
     step: dict[str, float],
     settings: ScoreSettings,
+    places: list[int] | None = None,
 ) -> dict[str, Any]:
-    """One ``scores`` row from a frame's objects and its map measures.
+    """One ``scores`` row from a frame's objects, their places (curator.scoring.places; none
+    known when not given) and the frame's map measures.
 
     A frame with no objects has n_objects = 0, 0.0 for every object measure and no drivers.
     """
     obj = object_measures(probs) if len(instance_index) else {k: torch.zeros(0) for k in ("u", "entropy", "margin", "least_confidence")}
     u_max, u_mean, u_count = aggregate(obj["u"], settings.u_threshold)
     h_max, h_mean, h_count = aggregate(obj["entropy"], settings.entropy_threshold)
-    drivers = [i for i, u in zip(instance_index, obj["u"].tolist()) if u >= u_max - DRIVER_TOL]
+    u = obj["u"].tolist()
+    drivers = [i for i, ui in zip(instance_index, u) if ui >= u_max - DRIVER_TOL]
+    places = places if places is not None else [NO_PLACE] * len(u)
+    uncertain = sorted((j for j in range(len(u)) if u[j] > settings.u_threshold), key=lambda j: (-u[j], j))
     return {
         "scene_id": key[0],
         "episode_index": key[1],
@@ -98,6 +104,8 @@ def frame_row(
         "coverage_gain_m2": step["coverage_gain_m2"],
         "label_inconsistency": step["inconsistency_gain"],
         "drivers": drivers,
+        "places": [places[j] for j in uncertain],
+        "places_u": [u[j] for j in uncertain],
     }
 
 
@@ -152,5 +160,6 @@ def score_episode(
             (row["fx"], row["fy"], row["cx"], row["cy"]),
         )
         key = (row["scene_id"], row["episode_index"], row["frame_index"])
-        out.append(frame_row(key, [d["instance_index"] for d in dets], probs, step.to_dict(0), settings))
+        places = object_places(masks, depth, frame_intrinsics(row), frame_pose(row))
+        out.append(frame_row(key, [d["instance_index"] for d in dets], probs, step.to_dict(0), settings, places))
     return out

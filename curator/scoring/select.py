@@ -16,10 +16,18 @@ column (default: the first rule's), best first, ties broken by (scene_id, episod
 frame_index). With ``min_frame_gap`` > 0 a frame is skipped when an already chosen frame of
 the same episode lies fewer than ``min_frame_gap`` frames away (greedy in rank order, so the
 budget is not spent on near-duplicate consecutive frames); ``budget`` keeps the first k.
+
+With ``spread`` the passing frames are instead ranked greedily by what is new in them: a frame's
+gain is the summed u of its uncertain objects (u > delta) at places, world cells of about one
+piece of furniture (curator.scoring.places), that no frame chosen before it shows. One confusing
+couch seen from ten frames is then charged once, and the budget moves on to other objects and
+rooms; frames whose places are all taken follow in order of the ranking column. The ``score``
+of a frame chosen this way is its gain when chosen.
 """
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 from typing import Literal
 
@@ -27,6 +35,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
+from curator.scoring.places import NO_PLACE
 from curator.store.schemas import SELECTIONS
 
 RuleName = Literal["u", "entropy", "disagreement", "random"]
@@ -91,13 +100,14 @@ def passing(scores: pd.DataFrame, rules: list[Rule], combine: Literal["any", "al
     return mask, names
 
 
-def apply_gap_and_budget(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None) -> pd.DataFrame:
-    """Greedy walk down ``ranked``: keep a frame unless a kept frame of its episode is closer
-    than ``min_frame_gap`` frames; stop after ``budget`` frames."""
+def apply_gap_and_budget(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None,
+                         kept_frames: dict[tuple[str, int], list[int]] | None = None) -> pd.DataFrame:
+    """Greedy walk down ``ranked``: keep a frame unless a kept frame of its episode (this walk's,
+    or one of ``kept_frames``) is closer than ``min_frame_gap`` frames; stop after ``budget`` frames."""
     if min_frame_gap <= 1:  # a gap of 1 only forbids the same frame twice
         return ranked if budget is None else ranked.head(budget)
     kept_idx: list[int] = []
-    kept_frames: dict[tuple[str, int], list[int]] = {}
+    kept_frames = {k: list(v) for k, v in (kept_frames or {}).items()}
     for idx, scene, ep, frame in zip(ranked.index, ranked["scene_id"], ranked["episode_index"], ranked["frame_index"]):
         if budget is not None and len(kept_idx) >= budget:
             break
@@ -109,6 +119,49 @@ def apply_gap_and_budget(ranked: pd.DataFrame, min_frame_gap: int, budget: int |
     return ranked.loc[kept_idx]
 
 
+def _gain(places, places_u, scene: str, covered: set) -> float:
+    return float(sum(u for p, u in zip(places, places_u) if p == NO_PLACE or (scene, p) not in covered))
+
+
+def spread_over_places(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None) -> pd.DataFrame:
+    """Greedy by new places (the module docstring's ``spread``) over ``ranked``, which is in
+    order of the ranking column (the tie-break, and the order of frames that add nothing new).
+
+    Lazy greedy: a frame's gain only falls as places are covered, so a stale heap entry is
+    re-scored and pushed back instead of re-scoring every frame at every step.
+    """
+    n = len(ranked) if budget is None else min(budget, len(ranked))
+    scenes = ranked["scene_id"].tolist()
+    places, places_u = ranked["places"].tolist(), ranked["places_u"].tolist()
+    heap = [(-_gain(places[i], places_u[i], scenes[i], set()), i) for i in range(len(ranked))]
+    heapq.heapify(heap)
+    covered: set = set()
+    kept_frames: dict[tuple[str, int], list[int]] = {}
+    episodes, frames = ranked["episode_index"].tolist(), ranked["frame_index"].tolist()
+    order: list[int] = []
+    gains: list[float] = []
+    while heap and len(order) < n:
+        neg, i = heapq.heappop(heap)
+        gain = _gain(places[i], places_u[i], scenes[i], covered)
+        if gain < -neg - 1e-12:  # stale: re-score and let it compete again
+            heapq.heappush(heap, (-gain, i))
+            continue
+        if gain <= 0:
+            break  # nothing new anywhere: the rest follow in ranking order
+        near = kept_frames.setdefault((scenes[i], int(episodes[i])), [])
+        if min_frame_gap > 1 and any(abs(int(frames[i]) - f) < min_frame_gap for f in near):
+            continue
+        near.append(int(frames[i]))
+        order.append(i)
+        gains.append(gain)
+        covered.update((scenes[i], p) for p in places[i] if p != NO_PLACE)
+    chosen = ranked.iloc[order].assign(score=gains)
+    if len(order) < n:
+        rest = ranked.drop(index=ranked.index[order]).assign(score=0.0)
+        chosen = pd.concat([chosen, apply_gap_and_budget(rest, min_frame_gap, n - len(order), kept_frames)])
+    return chosen
+
+
 def select_frames(
     scores: pd.DataFrame,
     rules: list[Rule],
@@ -117,6 +170,7 @@ def select_frames(
     budget: int | None = None,
     min_frame_gap: int = 0,
     allow_empty: bool = False,
+    spread: bool = False,
 ) -> pa.Table:
     """The ``selections`` table for ``scores`` (a DataFrame with the scores columns).
 
@@ -138,6 +192,9 @@ def select_frames(
         )
     chosen = scores.assign(rule=passed, score=scores[rank_by].astype(np.float64))[mask]
     chosen = chosen.sort_values(["score", *KEY_COLUMNS], ascending=[False, True, True, True], kind="mergesort")
-    chosen = apply_gap_and_budget(chosen, min_frame_gap, budget)
+    if spread:
+        chosen = spread_over_places(chosen, min_frame_gap, budget)
+    else:
+        chosen = apply_gap_and_budget(chosen, min_frame_gap, budget)
     out = chosen[[*KEY_COLUMNS, "rule", "score"]].assign(rank=np.arange(len(chosen), dtype=np.int32))
     return pa.Table.from_pandas(out.reset_index(drop=True), schema=SELECTIONS.schema, preserve_index=False)

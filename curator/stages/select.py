@@ -27,6 +27,11 @@ class SelectParams(StageParams):
     budget: int | None = Field(None, ge=1, description="Keep at most this many frames (top-k by rank).")
     min_frame_gap: int = Field(0, ge=0, description="Chosen frames of one episode lie at least this many frames apart (0: off).")
     allow_empty: bool = Field(False, description="Write an empty selection instead of failing when nothing passes.")
+    spread: bool = Field(
+        False, description="Rank greedily by new places: a frame gains the u of its uncertain objects at world cells no "
+        "chosen frame shows yet, so a budget goes to distinct objects, not to many views of one (curator.scoring.select).",
+        json_schema_extra={"cache": "when_set"},
+    )
 
 
 @stage("select", params=SelectParams, outputs=("selections",), version="1", needs=("scores",))
@@ -36,10 +41,11 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     scores = with_random_key(scores, ctx.unit_seed("random_key"))
     rules = resolve_rules(scores, params.rules, params.u_threshold, params.entropy_threshold, params.disagreement_quantile)
     table = select_frames(
-        scores, rules, params.combine, params.rank_by, params.budget, params.min_frame_gap, params.allow_empty
+        scores, rules, params.combine, params.rank_by, params.budget, params.min_frame_gap, params.allow_empty, params.spread
     )
     ctx.write("selections", table)
-    summary = {"scored": len(scores), "selected": table.num_rows, "rule": f" {params.combine} ".join(r.description for r in rules)}
+    rule = f" {params.combine} ".join(r.description for r in rules) + (" spread over places" if params.spread else "")
+    summary = {"scored": len(scores), "selected": table.num_rows, "rule": rule}
     if table.num_rows == 0:
         summary["warning"] = "empty selection (allow_empty is set): nothing will be labeled"
     return summary

@@ -107,11 +107,13 @@ DETECTIONS = table_schema(
 
 SCORES = table_schema(
     "scores",
-    1,
+    2,
     "One row per frame: uncertainty measures aggregated over the frame's objects (max / mean / "
     "count above threshold), map disagreement, coverage gain and label inconsistency. Frames "
     "with no detection have n_objects = 0 and 0.0 for every object measure. drivers: "
-    "instance_index of the object(s) that set u_max.",
+    "instance_index of the object(s) that set u_max. places / places_u: for each object with "
+    "u > delta, most uncertain first, the world cell of its 3D centre (curator.scoring.places; -1 "
+    "when its mask has no depth) and its u.",
     [
         *FRAME_KEY_FIELDS,
         pa.field("n_objects", pa.int32(), nullable=False),
@@ -127,6 +129,8 @@ SCORES = table_schema(
         pa.field("coverage_gain_m2", pa.float32(), nullable=False),
         pa.field("label_inconsistency", pa.float32(), nullable=False),
         pa.field("drivers", pa.list_(pa.int32()), nullable=False),
+        pa.field("places", pa.list_(pa.int64()), nullable=False),
+        pa.field("places_u", pa.list_(pa.float32()), nullable=False),
     ],
 )
 
