@@ -1,4 +1,5 @@
-"""Pipeline files generated from presets: the paper's comparison and the exploration study.
+"""Pipeline files generated from presets: the paper's comparison, the exploration study and the
+label-efficiency curves.
 
 ``python -m curator.pipeline_files`` regenerates them (``pipelines/benchmark.yaml``: preset ``small``;
 ``benchmark_paper.yaml``: ``paper``; ``exploration.yaml``); a test fails when they are stale. Every
@@ -272,19 +273,181 @@ def render_exploration(preset: ExplorationPreset = EXPLORATION) -> str:
     return header + yaml.safe_dump(build_exploration(preset), sort_keys=False, width=120)
 
 
+@dataclass(frozen=True)
+class LabelEfficiencyPreset:
+    """What a label buys: one pool of trajectories scored once; per rule, budget and seed a
+    selection, oracle labels, a fine-tuning from the same pre-trained model and an evaluation on
+    one fixed `test`-house set."""
+
+    name: str
+    workdir: str
+    settings: dict[str, Any]
+    pretrain: dict[str, Any]
+    pool: dict[str, Any]
+    """The random-goal walks in `train` houses every rule selects from (the demo's scale)."""
+    eval_collect: dict[str, Any]
+    eval_frames: int
+    finetune: dict[str, Any]
+    images_per_finetune: int
+    """Labeled-frame presentations per fine-tuning: epochs = this / budget (within min_epochs and
+    max_epochs). Every fine-tuning at a budget takes the same number of steps whatever the rule,
+    and the cost per fine-tuning stays flat as the budget grows, which is what keeps the default
+    preset near 2.5 hours on two cores (2,000 labeled and as many replayed images: about 60 s per
+    fine-tuning in fp32 at the demo's 15 ms per training image)."""
+    min_epochs: int
+    max_epochs: int
+    no_budget_epochs: int
+    seeds: tuple[int, ...] = (0, 1, 2)
+    budgets: tuple[int, ...] = (25, 50, 100, 200, 400)
+    deltas: tuple[float, ...] = (0.1, 0.2, 0.3)
+    delta: float = 0.1
+    """delta of the u and spread rules (the paper's 0.1)."""
+    min_frame_gap: int = 2
+    publish_dir: str | None = None
+    comment: str = ""
+
+
+def label_rules(delta: float) -> dict[str, tuple[str, dict[str, Any]]]:
+    """Rule key -> (display name, select params). Margin, least confidence and KL have no
+    threshold of their own: every frame passes and the budget takes the highest."""
+    return {
+        "random": ("Random frames", {"rules": ["random"]}),
+        "u": (f"u > {delta:g}, best first (EITS)", {"rules": ["u"], "u_threshold": delta}),
+        "entropy": ("Entropy > 0.4, highest first (ECS)", {"rules": ["entropy"], "entropy_threshold": 0.4}),
+        "margin": ("Margin, smallest first", {"rules": ["random"], "rank_by": "margin_max"}),
+        "least_confidence": ("Least confidence", {"rules": ["random"], "rank_by": "least_confidence_max"}),
+        "disagreement": ("Disagreement with the map (KL)", {"rules": ["random"], "rank_by": "disagreement"}),
+        "spread": (f"u > {delta:g} spread over places (curator)", {"rules": ["u"], "u_threshold": delta, "spread": True}),
+    }
+
+LABEL_EFFICIENCY = LabelEfficiencyPreset(
+    name="default",
+    workdir="runs/label_efficiency",
+    settings={"device": "auto", "image_width": 160, "image_height": 120},
+    pretrain={"val_images": 100},
+    pool={"scene_set": "train", "scenes": 4, "episodes_per_scene": 2, "steps": 150, "policy": "random_goal"},
+    eval_collect={"scene_set": "test", "scenes": 8, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
+    eval_frames=640,
+    finetune={"batch_size": 16, "lr": 0.0001},
+    images_per_finetune=2000,
+    min_epochs=5,
+    max_epochs=80,
+    no_budget_epochs=5,
+    publish_dir="benchmarks/results",
+    comment="two CPU cores, about 2.5 hours, resumable (run it in the background)",
+)
+
+LABEL_EFFICIENCY_TINY = LabelEfficiencyPreset(
+    name="tiny",
+    workdir="runs/label_efficiency_tiny",
+    settings={"device": "auto", "precision": "fp32", "image_width": 48, "image_height": 48},
+    pretrain={"images": 16, "val_images": 0, "epochs": 1, "batch_size": 8},
+    pool={"scene_set": "train", "scenes": 2, "episodes_per_scene": 1, "steps": 12, "policy": "random_goal"},
+    eval_collect={"scene_set": "test", "scenes": 1, "episodes_per_scene": 2, "steps": 10, "policy": "random_goal"},
+    eval_frames=16,
+    finetune={"batch_size": 4, "lr": 0.0001},
+    images_per_finetune=8,
+    min_epochs=1,
+    max_epochs=4,
+    no_budget_epochs=1,
+    budgets=(2, 4),
+    deltas=(0.0, 0.01, 0.02),  # a detector trained for seconds is rarely unsure by 0.1: every rule must find frames
+    delta=0.02,
+    comment="the pipeline end to end at toy sizes, for CI (about 2 minutes); its figures mean nothing",
+)
+
+
+def _epochs(preset: LabelEfficiencyPreset, budget: int) -> int:
+    return max(preset.min_epochs, min(preset.max_epochs, round(preset.images_per_finetune / budget)))
+
+
+def build_label_efficiency(preset: LabelEfficiencyPreset = LABEL_EFFICIENCY) -> dict[str, Any]:
+    """pretrain, one pool (collect -> detect -> score) and one evaluation set; per seed, rule and
+    budget: select -> label -> finetune; per seed one evaluate; then the label_efficiency report."""
+    label = {"source": "simulator", "min_area": 25}
+    stages: list[dict] = [
+        _stage("pretrain", "pretrain", preset.pretrain),
+        _stage("pool", "collect", preset.pool),
+        _stage("pool_detect", "detect", None, ["pool", "pretrain"]),
+        _stage("pool_score", "score", None, ["pool", "pool_detect"]),
+        _stage("eval_collect", "collect", preset.eval_collect),
+        _stage("eval_label", "label", {**label, "sample_frames": preset.eval_frames}, ["eval_collect"]),
+    ]
+    evaluations, frames = [], {}
+    no_budget = [f"u > {d:g}, all" for d in preset.deltas]
+    rules = label_rules(preset.delta)
+    for seed in preset.seeds:
+        names = {"pretrain": "Pre-trained"}
+        rows = [(f"{rule}@{b}", f"{rule}_{b}", {**params, "budget": b, "min_frame_gap": preset.min_frame_gap}, _epochs(preset, b))
+                for rule, (_, params) in rules.items() for b in preset.budgets]
+        rows += [(name, f"delta_{str(d).replace('.', 'p')}", {"rules": ["u"], "u_threshold": d, "min_frame_gap": preset.min_frame_gap},
+                  preset.no_budget_epochs) for d, name in zip(preset.deltas, no_budget)]
+        for model, tag, select, epochs in rows:
+            sel, lab, ft = f"select_{tag}_s{seed}", f"label_{tag}_s{seed}", f"finetune_{tag}_s{seed}"
+            stages.append(_stage(sel, "select", select, ["pool_score"], seed))
+            stages.append(_stage(lab, "label", label, ["pool", sel], seed))
+            stages.append(_stage(ft, "finetune", {**preset.finetune, "epochs": epochs}, ["pretrain", "pool", lab], seed))
+            names[ft] = model
+            frames.setdefault(model, []).append(sel)
+        ev = f"evaluate_s{seed}"
+        stages.append(_stage(ev, "evaluate", {"names": names}, ["pretrain", *[n for n in names if n != "pretrain"],
+                                                                 "eval_collect", "eval_label"]))
+        evaluations.append(ev)
+    report: dict[str, Any] = {
+        "title": f"What a label buys: AP50 against labeled frames (preset {preset.name})",
+        "evaluations": evaluations, "rules": {k: v[0] for k, v in rules.items()}, "budgets": list(preset.budgets),
+        "no_budget": no_budget, "frames": frames,
+    }
+    if preset.publish_dir:
+        report["publish_dir"] = preset.publish_dir
+    stages.append(_stage("label_efficiency", "label_efficiency", report,
+                         [*evaluations, *[s for sels in frames.values() for s in sels]]))
+    return {"workdir": preset.workdir, "seed": 0, "settings": dict(preset.settings), "stages": stages}
+
+
+def render_label_efficiency(preset: LabelEfficiencyPreset = LABEL_EFFICIENCY) -> str:
+    path = "pipelines/label_efficiency.yaml" if preset.name == "default" else f"pipelines/label_efficiency_{preset.name}.yaml"
+    rules = "".join(f"#   {k:<17} {v[0]}\n" for k, v in label_rules(preset.delta).items())
+    header = (
+        f"# GENERATED by `python -m curator.pipeline_files` from curator/pipeline_files.py (LabelEfficiencyPreset {preset.name!r}):\n"
+        f"# {preset.comment}. Edit the preset there, not this file.\n#\n#   curator run {path}\n#\n"
+        "# One pool of random-goal walks in `train` houses, detected and scored once; for each rule, label budget\n"
+        f"# ({', '.join(map(str, preset.budgets))} frames) and seed ({', '.join(map(str, preset.seeds))}): select, oracle labels, fine-tune the same\n"
+        f"# pre-trained detector ({preset.images_per_finetune} labeled-frame presentations each, as many replayed catalog images), and\n"
+        f"# evaluate on the same {preset.eval_frames} frames of held-out `test` houses. Rules:\n{rules}"
+        f"# plus the paper's no-budget rows (every frame with u > {', '.join(f'{d:g}' for d in preset.deltas)}). The label_efficiency\n"
+        "# stage pairs every rule with random frames at the same budget and seed (curator.training.curves).\n"
+    )
+    return header + yaml.safe_dump(build_label_efficiency(preset), sort_keys=False, width=120)
+
+
+def _methods_doc() -> str:
+    """The module docstring from "Every method" on: what the benchmark files' headers explain."""
+    import re
+    import textwrap
+
+    found = re.search(r"Every\s+method.*", __doc__ or "", re.S)
+    if not found:
+        return ""
+    head, _, rest = found.group(0).partition("\n\n")
+    return textwrap.fill(" ".join(head.split()), 96) + "\n\n" + rest.rstrip()
+
+
 def render(preset: Preset) -> str:
     header = (
         f"# GENERATED by `python -m curator.pipeline_files` from curator/pipeline_files.py (preset {preset.name!r}):\n"
         f"# {preset.comment}. Edit the preset there, not this file.\n#\n"
         f"#   curator run {('pipelines/benchmark.yaml' if preset.name == 'small' else 'pipelines/benchmark_paper.yaml')}\n#\n"
-        + "".join(f"# {line}\n" if line else "#\n" for line in (__doc__ or "").strip().splitlines()[5:])
+        + "".join(f"# {line}\n" if line else "#\n" for line in _methods_doc().splitlines())
     )
     return header + yaml.safe_dump(build(preset), sort_keys=False, width=120)
 
 
 def files() -> dict[Path, str]:
     return {PIPELINES / "benchmark.yaml": render(SMALL), PIPELINES / "benchmark_paper.yaml": render(PAPER),
-            PIPELINES / "exploration.yaml": render_exploration()}
+            PIPELINES / "exploration.yaml": render_exploration(),
+            PIPELINES / "label_efficiency.yaml": render_label_efficiency(LABEL_EFFICIENCY),
+            PIPELINES / "label_efficiency_tiny.yaml": render_label_efficiency(LABEL_EFFICIENCY_TINY)}
 
 
 def main() -> None:

@@ -3,6 +3,7 @@
 #
 #   curator run pipelines/benchmark_paper.yaml
 #
+# Every method shares one pre-trained detector, the same `train` houses for policy training and
 # collection and the same `test`-house evaluation set; each method runs once per seed (a stage
 # ``seed``), and every method that fine-tunes gets the same label budget, except the delta rows
 # (Table III), which keep every frame above their threshold and report the count.

@@ -315,3 +315,19 @@ def test_bench_scale_prints_one_json_object(ray_instance):
     for key in ("cpu", "precision", "local_frames_per_s", "ray_frames_per_s", "speedup", "ray_unit_overhead_ms", "tables_equal"):
         assert key in figures
     assert figures["frames"] == 62 and figures["speedup"] > 0 and figures["ray_unit_overhead_ms"] > 0
+
+
+def test_no_cluster_at_address_auto_is_a_clear_error(tmp_path, wide_cli_output):
+    """After the benchmark's shutdown: nothing runs `ray start`, so address auto finds no cluster."""
+    from typer.testing import CliRunner
+
+    from curator.cli import app
+
+    path = tmp_path / "p.yaml"
+    spec = recording_spec(tmp_path / "work", _recordings(tmp_path / "recs"), "ray")
+    spec["settings"]["ray"] = {"address": "auto"}
+    path.write_text(yaml.safe_dump(spec))
+    result = CliRunner().invoke(app, ["run", str(path)], env={"RAY_ADDRESS": ""})
+    assert result.exit_code != 0
+    assert "cannot reach the Ray cluster at settings.ray.address 'auto'" in result.output and "ray start --head" in result.output
+    assert "Traceback" not in result.output

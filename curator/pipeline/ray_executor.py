@@ -43,12 +43,21 @@ def import_ray() -> Any:
     return ray
 
 
+_connected_to: list[str | None] = []  # the address this process connected with (one cluster per run)
+
+
 def connect(settings: RaySettings) -> Any:
-    """The ``ray`` module, connected as ``settings`` say (an existing connection is reused)."""
+    """The ``ray`` module, connected as ``settings`` say (an existing connection is reused; a
+    stage that asks for another cluster than the one this process joined is refused)."""
     if settings.address is None:
         os.environ[SINGLE_MACHINE_ENV] = "0"  # before the first import of ray: servers bind to loopback
     ray = import_ray()
     if ray.is_initialized():
+        if _connected_to and _connected_to[0] != settings.address:
+            raise ExecutorError(
+                f"settings.ray.address {settings.address!r} differs from the cluster this run already uses "
+                f"({_connected_to[0]!r}); one run talks to one Ray cluster: give every stage the same address"
+            )
         return ray
     common = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
     if settings.address is None:
@@ -60,6 +69,7 @@ def connect(settings: RaySettings) -> Any:
                 f"the private Ray instance took node address {node_ip}, not {LOOPBACK} (ray was imported before "
                 f"curator could set {SINGLE_MACHINE_ENV}=0); set that variable before starting Python"
             )
+        _connected_to[:] = [None]
         return ray
     try:
         ray.init(address=settings.address, **common)
@@ -68,6 +78,7 @@ def connect(settings: RaySettings) -> Any:
             f"cannot reach the Ray cluster at settings.ray.address {settings.address!r}: {e}. Start one with "
             "`ray start --head` (then address: auto) or use address: null for a private instance on this machine"
         ) from e
+    _connected_to[:] = [settings.address]
     return ray
 
 

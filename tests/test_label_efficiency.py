@@ -1,0 +1,118 @@
+"""Label-efficiency curves: the paired statistics on hand-computed numbers, the report on a toy
+table, and the tiny preset of pipelines/label_efficiency_tiny.yaml end to end."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from curator.pipeline.config import Settings
+from curator.pipeline.context import InputStage, StageContext
+from curator.pipeline.manifest import read_manifest
+from curator.stages import label_efficiency as le
+from curator.store.schemas import METRICS, SELECTIONS
+from curator.training.curves import labels_needed, paired_differences, standard_error
+from support.pipelines import run_pipeline, write_table_stage
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_paired_differences_by_hand():
+    points = pd.DataFrame({
+        "rule": ["random"] * 3 + ["u"] * 3,
+        "budget": [50] * 6,
+        "seed": [0, 1, 2] * 2,
+        "ap50": [20.0, 22.0, 24.0, 23.0, 26.0, 26.0],
+    })
+    stats = paired_differences(points, "random").set_index("rule")
+    # differences 3, 4, 2: mean 3, sample std 1, se 1/sqrt(3)
+    assert stats.loc["u", "diff_mean"] == pytest.approx(3.0)
+    assert stats.loc["u", "diff_se"] == pytest.approx(1 / math.sqrt(3))
+    assert stats.loc["u", "ap50_mean"] == pytest.approx(25.0)
+    assert stats.loc["u", "ap50_se"] == pytest.approx(standard_error([23.0, 26.0, 26.0]))
+    assert stats.loc["random", "diff_mean"] == 0.0 and stats.loc["u", "paired_seeds"] == 3
+    # unpaired (the SE of each curve: 2/sqrt(3) and sqrt(3)/sqrt(3)) would be larger than the paired SE
+    assert stats.loc["random", "ap50_se"] == pytest.approx(2 / math.sqrt(3))
+
+
+def test_labels_needed_interpolates_in_log_budget():
+    assert labels_needed([25, 50, 100], [10.0, 20.0, 30.0], 25.0) == pytest.approx(math.sqrt(50 * 100))
+    assert labels_needed([100, 25, 50], [30.0, 10.0, 20.0], 25.0) == pytest.approx(math.sqrt(50 * 100))  # any order
+    assert labels_needed([25, 50, 100], [10.0, 20.0, 30.0], 5.0) == 25.0
+    assert labels_needed([25, 50, 100], [10.0, 20.0, 30.0], 40.0) == math.inf
+    assert labels_needed([25, 50], [10.0, 20.0], 20.0) == pytest.approx(50.0)
+
+
+def _metrics(models: dict[str, float]) -> list[dict]:
+    return [{"model": m, "task": t, "category": "average", "ap50": ap - (2 if t == "segm" else 0), "n_images": 10}
+            for m, ap in models.items() for t in ("bbox", "segm")]
+
+
+def _selections(n: int) -> list[dict]:
+    return [{"scene_id": "s", "episode_index": 0, "frame_index": i, "rule": "r", "score": 1.0, "rank": i} for i in range(n)]
+
+
+def test_report_on_a_toy_table(tmp_path):
+    """Random gains slowly, u faster, spread fastest: the tables, the labels needed, the targets."""
+    work = tmp_path / "work"
+    curves = {"random": {10: 11.0, 20: 12.0, 40: 14.0}, "u": {10: 12.0, 20: 13.0, 40: 16.0},
+              "spread": {10: 14.0, 20: 16.0, 40: 18.0}}
+    evaluations, frames = [], {}
+    for seed, noise in enumerate((0.0, 0.5, -0.3)):
+        models = {"Pre-trained": 10.0, "u > 0.1, all": 15.0 + noise}
+        for rule, points in curves.items():
+            for budget, ap in points.items():
+                models[f"{rule}@{budget}"] = ap + noise + (0.2 * seed if rule != "random" else 0.0)
+                sel = f"select_{rule}_{budget}_s{seed}"
+                write_table_stage(work, sel, "select", SELECTIONS, _selections(budget))
+                frames.setdefault(f"{rule}@{budget}", []).append(sel)
+        sel = f"select_all_s{seed}"
+        write_table_stage(work, sel, "select", SELECTIONS, _selections(70))
+        frames.setdefault("u > 0.1, all", []).append(sel)
+        write_table_stage(work, f"evaluate_s{seed}", "evaluate", METRICS, _metrics(models))
+        evaluations.append(f"evaluate_s{seed}")
+    params = le.LabelEfficiencyParams(
+        evaluations=evaluations, budgets=[10, 20, 40], no_budget=["u > 0.1, all"], frames=frames,
+        rules={"random": "Random frames", "u": "u > 0.1", "spread": "Spread"}, publish_dir=str(tmp_path / "pub"))
+    names = [*evaluations, *[s for sels in frames.values() for s in sels]]
+    (work / "curves").mkdir()
+    ctx = StageContext(stage_name="curves", stage_type="label_efficiency", stage_dir=work / "curves", workdir=work, seed=0,
+                       settings=Settings(), outputs=(), cache_key="abc",
+                       inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in names})
+    summary = le.label_efficiency(ctx, params)
+    text = (tmp_path / "pub" / "label_efficiency.md").read_text()
+    csv = pd.read_csv(tmp_path / "pub" / "label_efficiency.csv")
+    assert len(csv) == 3 * (1 + 1 + 9) and set(csv.kind) == {"pretrained", "no_budget", "budget"}
+    assert set(csv[csv.model == "spread@20"].frames) == {20}
+    assert (tmp_path / "pub" / "label_efficiency.png").stat().st_size > 1000
+    # random's mean at 40 is 14.07: u crosses it between 20 (13.27) and 40, spread is above it at 10 already
+    assert summary["labels_needed"]["random"] == pytest.approx(40.0, abs=0.5)
+    assert 20 < summary["labels_needed"]["u"] < 40 and summary["labels_needed"]["spread"] == 10.0
+    # u vs random: differences 1.0, 1.2, 1.4 at 10 and 20 labels (mean 1.2, SE 0.2/sqrt(3)), 2.0-2.4 at 40
+    assert "| u > 0.1 | 1.20 ± 0.12 | 1.20 ± 0.12 | 2.20 ± 0.12 |" in text
+    assert "| Random frames | 40 |\n| u > 0.1 | 24 |\n| Spread | 10 |" in text
+    assert "Curves separate at 20 labels" in text and "best Spread +4.20 ± 0.12 — yes" in text
+    assert "Label efficiency ≥ 2× (a rule reaches the AP50 of Random frames at 40 labels with ≤ 20): best Spread needs 10 — yes" in text
+    assert "never worse by more than 2 SE — yes; better by more than 2 SE at one budget or more — yes" in text
+    assert "| u > 0.1, all | 70 | 15.07 ± 0.23 |" in text
+
+
+def test_tiny_preset_end_to_end(tmp_path):
+    """pipelines/label_efficiency_tiny.yaml from an empty workdir: every rule, budget and seed."""
+    spec_path = REPO / "pipelines" / "label_efficiency_tiny.yaml"
+    import yaml
+
+    spec = yaml.safe_load(spec_path.read_text())
+    spec["workdir"] = str(tmp_path / "work")
+    spec["settings"]["device"] = "cpu"
+    run_pipeline(spec, tmp_path)
+    out = tmp_path / "work" / "label_efficiency"
+    csv = pd.read_csv(out / "label_efficiency.csv")
+    assert set(csv[csv.kind == "budget"].rule) == {"random", "u", "entropy", "margin", "least_confidence", "disagreement", "spread"}
+    assert sorted(csv.seed.unique()) == [0, 1, 2]
+    assert "### Targets, as measured" in (out / "label_efficiency.md").read_text()
+    shutil.rmtree(tmp_path / "work")
