@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 from pydantic import Field
 
+from curator.benchmarks.detect import cpu_model
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.stages.report import _commit, publish
 from curator.training.curves import labels_needed, paired_differences
@@ -179,12 +180,6 @@ def plot(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyParam
     plt.close(fig)
 
 
-def _machine() -> str:
-    from curator.benchmarks.detect import cpu_model
-
-    return cpu_model()
-
-
 @stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="1", needs=("metrics",))
 def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     """AP50-versus-labels curves per selection rule, paired with random: tables, targets, a plot."""
@@ -199,7 +194,7 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
         raise StageInputError(f"stage {ctx.stage_name!r}: no '<rule>@<budget>' models of the reference rule "
                               f"{params.reference!r} in the metrics of {params.evaluations}")
     commit = _commit()
-    header = (f"# {params.title}\n\nCommit `{commit}`, config hash `{ctx.cache_key}`, CPU {_machine()}, "
+    header = (f"# {params.title}\n\nCommit `{commit}`, config hash `{ctx.cache_key}`, CPU {cpu_model()}, "
               f"{len(params.evaluations)} seed(s); AP50 in percent on the same held-out `test`-house frames for every row.\n")
     text = markdown(stats, points, params, header)
     (ctx.stage_dir / "label_efficiency.md").write_text(text)
