@@ -10,6 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from curator.categories import CATEGORIES
 from curator.pipeline.config import Settings
 from curator.pipeline.context import InputStage, StageContext
 from curator.pipeline.manifest import read_manifest
@@ -48,8 +49,11 @@ def test_labels_needed_interpolates_in_log_budget():
 
 
 def _metrics(models: dict[str, float]) -> list[dict]:
-    return [{"model": m, "task": t, "category": "average", "ap50": ap - (2 if t == "segm" else 0), "n_images": 10}
+    rows = [{"model": m, "task": t, "category": "average", "ap50": ap - (2 if t == "segm" else 0), "n_images": 10}
             for m, ap in models.items() for t in ("bbox", "segm")]
+    # the pre-trained model's per-category rows: no toilet in the evaluation set (NaN)
+    return rows + [{"model": "Pre-trained", "task": "bbox", "category": c, "ap50": math.nan if c == "toilet" else 10.0,
+                    "n_images": 10} for c in CATEGORIES]
 
 
 def _selections(n: int) -> list[dict]:
@@ -99,6 +103,7 @@ def test_report_on_a_toy_table(tmp_path):
     assert "Label efficiency ≥ 2× (a rule reaches the AP50 of Random frames at 40 labels with ≤ 20): best Spread needs 10 — yes" in text
     assert "never worse by more than 2 SE — yes; better by more than 2 SE at one budget or more — yes" in text
     assert "| u > 0.1, all | 70 | 15.07 ± 0.23 |" in text
+    assert "The evaluation set lacks toilet: its average is over chair, couch, potted_plant, bed, tv only." in text
 
 
 def test_tiny_preset_end_to_end(tmp_path):

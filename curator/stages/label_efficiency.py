@@ -61,6 +61,13 @@ def points_table(metrics_per_seed: list[pd.DataFrame], params: LabelEfficiencyPa
     return pd.DataFrame(rows)
 
 
+def categories_present(metrics: pd.DataFrame) -> tuple[list[str], list[str]]:
+    """(categories the evaluation set has, those it lacks), from the pre-trained model's bbox AP:
+    evaluate writes NaN for a category without a single ground-truth object."""
+    rows = metrics[(metrics.model == PRETRAINED) & (metrics.task == "bbox") & (metrics.category != "average")]
+    return rows[rows.ap50.notna()].category.tolist(), rows[rows.ap50.isna()].category.tolist()
+
+
 def _fmt(mean: float, se: float) -> str:
     return "-" if np.isnan(mean) else (f"{mean:.2f}" if np.isnan(se) else f"{mean:.2f} ± {se:.2f}")
 
@@ -180,7 +187,7 @@ def plot(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyParam
     plt.close(fig)
 
 
-@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="1", needs=("metrics",))
+@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="2", needs=("metrics",))
 def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     """AP50-versus-labels curves per selection rule, paired with random: tables, targets, a plot."""
     missing = [e for e in params.evaluations if e not in ctx.inputs]
@@ -194,8 +201,12 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
         raise StageInputError(f"stage {ctx.stage_name!r}: no '<rule>@<budget>' models of the reference rule "
                               f"{params.reference!r} in the metrics of {params.evaluations}")
     commit = _commit()
+    present, missing = categories_present(metrics[0])
     header = (f"# {params.title}\n\nCommit `{commit}`, config hash `{ctx.cache_key}`, CPU {cpu_model()}, "
-              f"{len(params.evaluations)} seed(s); AP50 in percent on the same held-out `test`-house frames for every row.\n")
+              f"{len(params.evaluations)} seed(s); AP50 in percent on the same held-out `test`-house frames for every row. "
+              + (f"The evaluation set has all {len(present)} categories.\n" if not missing and present else
+                 f"The evaluation set lacks {', '.join(missing) or 'per-category rows'}: its average is over "
+                 f"{', '.join(present) or 'nothing'} only.\n"))
     text = markdown(stats, points, params, header)
     (ctx.stage_dir / "label_efficiency.md").write_text(text)
     points.to_csv(ctx.stage_dir / "label_efficiency.csv", index=False)
