@@ -292,8 +292,8 @@ class LabelEfficiencyPreset:
     """Labeled-frame presentations per fine-tuning: epochs = this / budget (within min_epochs and
     max_epochs). Every fine-tuning at a budget takes the same number of steps whatever the rule,
     and the cost per fine-tuning stays flat as the budget grows, which is what keeps the default
-    preset near 2.5 hours on two cores (2,000 labeled and as many replayed images: about 60 s per
-    fine-tuning in fp32 at the demo's 15 ms per training image)."""
+    preset near 1.5 hours on two cores (1,200 labeled and as many replayed images: about 36 s per
+    fine-tuning in fp32 at the demo's 15 ms per training image, 114 fine-tunings)."""
     min_epochs: int
     max_epochs: int
     no_budget_epochs: int
@@ -329,12 +329,12 @@ LABEL_EFFICIENCY = LabelEfficiencyPreset(
     eval_collect={"scene_set": "test", "scenes": 8, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
     eval_frames=640,
     finetune={"batch_size": 16, "lr": 0.0001},
-    images_per_finetune=2000,
-    min_epochs=5,
+    images_per_finetune=1200,
+    min_epochs=3,
     max_epochs=80,
-    no_budget_epochs=5,
+    no_budget_epochs=3,
     publish_dir="benchmarks/results",
-    comment="two CPU cores, about 2.5 hours, resumable (run it in the background)",
+    comment="two CPU cores, about 1.5 hours, resumable (run it in the background)",
 )
 
 LABEL_EFFICIENCY_TINY = LabelEfficiencyPreset(
