@@ -71,3 +71,29 @@ def test_report_means_stds_and_plots(tmp_path):
     assert summary["seeds"] == 3 and "32.00 ± 2.00" in summary["report"] and "config hash `abc`" in summary["report"]
     for f in ("report.md", "ap50_by_method.png", "ap50_vs_images.png"):
         assert (tmp_path / "pub" / f).stat().st_size > 0
+
+
+CPUINFO = """processor\t: 0
+vendor_id\t: AuthenticAMD
+cpu family\t: 26
+model\t\t: 2
+model name\t: AMD EPYC
+flags\t\t: fpu avx2 avx512f avx512_bf16
+
+processor\t: 1
+model name\t: another CPU
+"""
+
+
+def test_cpu_model_names_family_and_vector_units(monkeypatch, tmp_path):
+    """A bare "AMD EPYC" says too little: the figures of two such CPUs differed 2x."""
+    from curator.benchmarks import detect
+
+    assert detect._cpuinfo_first_block(CPUINFO)["model name"] == "AMD EPYC"
+    fake = tmp_path / "cpuinfo"
+    fake.write_text(CPUINFO)
+    real_path = detect.Path
+    monkeypatch.setattr(detect, "Path", lambda p: real_path(fake) if p == "/proc/cpuinfo" else real_path(p))
+    assert detect.cpu_model() == "AMD EPYC (family 26 model 2, AVX-512, no AMX)"
+    fake.write_text(CPUINFO.replace("avx512f avx512_bf16", "avx2 amx_tile").replace("AuthenticAMD", "GenuineIntel"))
+    assert detect.cpu_model() == "AMD EPYC (family 26 model 2, AVX2, AMX)"
