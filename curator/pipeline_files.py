@@ -291,11 +291,11 @@ class LabelEfficiencyPreset:
     images_per_finetune: int
     """Labeled-frame presentations per fine-tuning: epochs = this / budget (within min_epochs and
     max_epochs). Every fine-tuning at a budget takes the same number of steps whatever the rule,
-    and the cost per fine-tuning stays flat as the budget grows. 2,500 labeled and as many replayed
-    images is close to the demo's 40 epochs of 150 frames (6,000 presentations; the gain grows with
-    steps at the fixed 1e-4: 20 epochs +0.7 AP50, 40 epochs +2.6, curator.training.finetune), and
-    keeps the preset's 114 fine-tunings within 3 hours on two cores in fp32: about 38 s each at
-    7.5 ms per training image on an AVX-512 EPYC, 75 s at 15 ms on an older one."""
+    and the cost per fine-tuning stays flat as the budget grows. 1,200 labeled and as many replayed
+    images keeps the preset's 114 fine-tunings under 2 hours on two cores in fp32 even on a Zen 4
+    EPYC (about 19 ms per training image; a Zen 5 one takes 7.5 ms). More steps gain more at the
+    fixed 1e-4 (150 frames: 20 epochs +0.7 AP50, 40 epochs +2.6, curator.training.finetune), so
+    raise it where the CPU allows; the demo trains 6,000 presentations."""
     min_epochs: int
     max_epochs: int
     no_budget_epochs: int
@@ -331,12 +331,12 @@ LABEL_EFFICIENCY = LabelEfficiencyPreset(
     eval_collect={"scene_set": "test", "scenes": 8, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
     eval_frames=640,
     finetune={"batch_size": 16, "lr": 0.0001},
-    images_per_finetune=2500,
+    images_per_finetune=1200,
     min_epochs=3,
     max_epochs=80,
     no_budget_epochs=5,
     publish_dir="benchmarks/results",
-    comment="two CPU cores, 1.5 to 3 hours by the CPU, resumable (run it in the background)",
+    comment="two CPU cores, 1 to 2 hours by the CPU, resumable (run it in the background)",
 )
 
 LABEL_EFFICIENCY_TINY = LabelEfficiencyPreset(
