@@ -115,13 +115,18 @@ def trained():
 
 
 def test_short_training_lowers_the_loss_and_beats_the_untrained_model(trained):
+    """Scored with the depth and height it was trained with: without them the same network scored
+    5.1 bbox on an AMD EPYC in fp32 and 3.0 in bf16 (with them 33.2 and 33.7; untrained 0)."""
+    from curator.perception.train import sample_height
+
     samples, untrained, net, result = trained
     assert result.epoch_losses[-1] < 0.4 * result.epoch_losses[0]
     frames = np.stack([s.rgb for s in samples[:80]])
+    inputs = {"depths": np.stack([s.depth for s in samples[:80]]), "heights": np.stack([sample_height(s) for s in samples[:80]])}
     truths = [objects_from_instance_ids(s.instance_ids, s.categories) for s in samples[:80]]
-    before = evaluate_detector(BuiltinDetector(untrained), frames, truths)
-    after = evaluate_detector(BuiltinDetector(net), frames, truths)
-    assert after.bbox > before.bbox + 5 and after.segm > before.segm + 5, (before.ap50, after.ap50)
+    before = evaluate_detector(BuiltinDetector(untrained), frames, truths, **inputs)
+    after = evaluate_detector(BuiltinDetector(net), frames, truths, **inputs)
+    assert after.bbox > before.bbox + 15 and after.segm > before.segm + 15, (before.ap50, after.ap50)
 
 
 def test_checkpoint_round_trip(tmp_path, trained):
