@@ -75,6 +75,59 @@ def test_targets_mark_seams_between_target_instances_only():
     assert boundary[3, 8] == 0 and boundary[3, 2] == 0  # not against a distractor, not inside
 
 
+def test_extra_class_targets_are_kept_and_draw_no_seams():
+    ids = np.zeros((10, 12), np.int32)
+    ids[2:8, 1:5] = 1  # chair
+    ids[2:8, 5:9] = 2  # couch, touching the chair
+    ids[2:8, 9:11] = 7  # a table labeled as the first extra class (id 7), touching the couch
+    semantic, boundary = make_targets(ids, {1: 1, 2: 2, 7: 7})
+    assert semantic[3, 10] == 7 and semantic[3, 6] == 2
+    assert boundary[3, 4] == 1 and boundary[3, 8] == 0 and boundary[3, 9] == 0  # seams between the six only
+
+
+def test_extra_classes_fold_into_background_at_inference_and_train_unfolded(tmp_path):
+    from curator.perception.model import ModelConfig, fold_extra_classes
+    from curator.perception.train import TrainConfig, TrainingSet, fit
+
+    logits = torch.randn(2, 10, 4, 5)
+    p, q = logits.softmax(1), fold_extra_classes(logits, 7).softmax(1)
+    assert q.shape == (2, 7, 4, 5)
+    torch.testing.assert_close(q[:, 0], p[:, 0] + p[:, 7:].sum(1))
+    torch.testing.assert_close(q[:, 1:], p[:, 1:7])
+    six = logits[:, :7]
+    assert fold_extra_classes(six, 7) is six
+
+    # images whose shapes are an extra class (id 8) wherever they would have been a tv (6)
+    samples = shapes(8, 11, width=48, height=40)
+    for s in samples:
+        s.categories = {i: 8 if c == 6 else c for i, c in s.categories.items()}
+    torch.manual_seed(0)
+    net = DenseDetectorNet(ModelConfig(extra_classes=("table", "lamp", "rug")))
+    data = TrainingSet.from_samples(samples)
+    assert (data.semantic == 8).any()
+    fit(net, data, TrainConfig(epochs=30, batch_size=8, lr=1e-2, warmup_steps=5, precision="fp32", extra_class_targets=True))
+    batch = data.batch(np.arange(len(data)))
+    net.eval()
+    with torch.no_grad():
+        raw = net(batch.images, batch.depth, batch.height, fold=False).class_logits
+        folded = net(batch.images, batch.depth, batch.height).class_logits
+    assert raw.shape[1] == 10 and folded.shape[1] == 7
+    extra_px = batch.semantic == 8
+    assert (raw.argmax(1)[extra_px] == 8).float().mean() > 0.5  # it learned the extra class...
+    assert (folded.argmax(1)[extra_px] == 0).float().mean() > 0.5  # ...which reads as background
+
+    det = BuiltinDetector(net)
+    det.save(tmp_path / "model")
+    card = json.loads((tmp_path / "model" / CARD_FILE).read_text())
+    assert card["config"]["extra_classes"] == ["table", "lamp", "rug"] and card["classes"][-1] == "tv"
+    loaded = load_detector(tmp_path / "model")
+    assert loaded.net.config.extra_classes == ("table", "lamp", "rug") and loaded.model_id == det.model_id
+    frames = np.stack([s.rgb for s in samples[:2]])
+    for a, b in zip(det.predict(frames), loaded.predict(frames)):
+        assert a.probs.shape[1:] == (7,)
+        np.testing.assert_allclose(a.probs, b.probs, atol=1e-6)
+
+
 def test_augment_is_seeded_and_keeps_targets_aligned():
     data = TrainingSet.from_samples(shapes(4, 0))
     batch = data.batch(np.arange(4))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 import curator.perception.train as train_mod
 from curator.perception import load_detector
@@ -46,6 +47,27 @@ def test_pretrain_writes_model_and_card_and_resumes(tmp_path, monkeypatch):
     results = run_pipeline(_spec(), tmp_path / "killed")
     assert results[0].status == "resumed"
     assert load_detector(tmp_path / "killed" / "work" / "pretrain").model_id == clean_id
+
+
+def test_pretrain_with_extra_classes_reads_them_as_background(tmp_path):
+    import numpy as np
+
+    from curator.sim.catalog import EXTRA_CLASSES, catalog_samples
+
+    params = {"images": 16, "val_images": 4, "epochs": 1, "batch_size": 8, "extra_classes": True}
+    run_pipeline({"seed": 1, "settings": {"image_width": 64, "image_height": 48},
+                  "stages": [{"name": "pretrain", "type": "pretrain", "params": params}]}, tmp_path)
+    folder = tmp_path / "work" / "pretrain"
+    card = json.loads((folder / "model_card.json").read_text())
+    assert card["config"]["extra_classes"] == list(EXTRA_CLASSES) == card["training_data"]["extra_classes"]
+    assert card["classes"] == ["background", "chair", "couch", "potted_plant", "bed", "toilet", "tv"]
+    detector = load_detector(folder)
+    sample = next(catalog_samples(1, 0, width=64, height=48, context=1.0))
+    (frame,) = detector.predict(sample.rgb[None], sample.depth[None])
+    assert frame.probs.shape[1:] == (7,) or len(frame.probs) == 0
+    raw = detector.net(*[t for t in (torch.from_numpy(sample.rgb[None]).permute(0, 3, 1, 2).float() / 255,
+                                     torch.from_numpy(sample.depth[None]))], fold=False)
+    assert raw.class_logits.shape[1] == 7 + len(EXTRA_CLASSES) and np.isfinite(raw.class_logits.detach().numpy()).all()
 
 
 def test_augmentation_levels_and_the_older_boolean_form():

@@ -208,6 +208,21 @@ def test_an_option_keyed_only_when_set_keeps_old_caches(tmp_path):
     assert "goals" not in params["default"] and params["set"]["goals"] == "argmax"
 
 
+def test_options_keyed_only_when_set_include_lists_and_the_pretrain_classes(tmp_path):
+    """pretrain's `extra_classes` and report's `notes` (a list: a default factory) keep old keys at their defaults."""
+    from types import SimpleNamespace
+
+    from curator.pipeline.manifest import keyed_params_json
+    from curator.stages.report import ReportParams
+
+    def pretrain(**extra):
+        return plan(load_dict({"stages": [{"name": "p", "type": "pretrain", "params": {"images": 4, **extra}}]}, tmp_path))[0].key
+
+    assert pretrain() == pretrain(extra_classes=False) != pretrain(extra_classes=True)
+    assert "notes" not in keyed_params_json(SimpleNamespace(params=ReportParams(notes=[])))
+    assert keyed_params_json(SimpleNamespace(params=ReportParams(notes=["a note"])))["notes"] == ["a note"]
+
+
 def test_hardware_settings_stay_out_of_cache_keys(tmp_path):
     """device and precision change results only by rounding: switching them must not rerun a workdir."""
 

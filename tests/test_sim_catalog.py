@@ -67,6 +67,25 @@ def test_same_seed_same_images_and_splits_differ():
     assert all(not np.array_equal(x.rgb, y.rgb) for x, y in zip(a, v))
 
 
+def test_extra_classes_label_the_other_furniture_and_leave_the_images_as_they_were():
+    from curator.categories import NUM_CLASSES
+    from curator.sim.catalog import EXTRA_CLASSES, PHOTOS_PER_HOME, extra_class_id
+
+    for context, homes in ((1.0, 0.0), (0.0, 1.0)):  # lifestyle shots, home photos
+        plain = list(catalog_samples(PHOTOS_PER_HOME, seed=3, width=64, height=48, context=context, homes=homes))
+        extra = list(catalog_samples(PHOTOS_PER_HOME, seed=3, width=64, height=48, context=context, homes=homes, extra_classes=True))
+        for a, b in zip(plain, extra):
+            assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
+            assert {i: c for i, c in b.categories.items() if c <= NUM_CLASSES} == a.categories
+            assert set(np.unique(b.instance_ids).tolist()) - {0} == set(b.categories)  # labeled = visible
+            assert np.array_equal(np.where(np.isin(b.instance_ids, list(a.categories)), b.instance_ids, 0), a.instance_ids)
+        found = {c for s in extra for c in s.categories.values() if c > NUM_CLASSES}
+        assert found and found <= set(range(NUM_CLASSES + 1, NUM_CLASSES + 1 + len(EXTRA_CLASSES))), (context, homes)
+    assert len(EXTRA_CLASSES) == 16 and extra_class_id("table") == 7 and extra_class_id("nightstand") == extra_class_id("cabinet")
+    with pytest.raises(KeyError, match="extra classes"):
+        extra_class_id("chair")
+
+
 def test_all_six_categories_are_covered():
     cats = set()
     for k in range(40):

@@ -31,8 +31,9 @@ from curator.store.tables import atomic_path, atomic_write_bytes
 WEIGHTS_FILE = "model.safetensors"
 CARD_FILE = "model_card.json"
 CARD_FORMAT = "curator-detector"
-CARD_VERSION = 3
-"""3: the config says whether the network reads height above the floor (``height_input``);
+CARD_VERSION = 4
+"""4: the config lists the extra classes it was pre-trained on (``extra_classes``, folded into
+background at inference); 3: whether the network reads height above the floor (``height_input``);
 2: the RGB-D encoder-decoder without it (still loaded); 1: the older RGB network (refused)."""
 OLDEST_CARD_VERSION = 2
 

@@ -83,7 +83,12 @@ class ModelConfig:
     decoder_channels: int = 48
     """Channels of the top-down path (strides 32 -> 4)."""
     num_classes: int = NUM_CLASSES_WITH_BG
-    """Class logits per pixel: background + categories."""
+    """Class distribution the network outputs per pixel: background + categories."""
+    extra_classes: tuple[str, ...] = ()
+    """Further classes it was pre-trained to tell apart (the catalog's other furniture: tables,
+    cabinets, ...), one logit each after the categories'. At inference and in fine-tuning they are
+    folded into background (:func:`fold_extra_classes`), so the output keeps ``num_classes``
+    entries; pre-training reads them unfolded. Empty: the six categories and background only."""
     depth_input: bool = True
     """Whether the network reads a depth channel (and its validity mask) besides RGB."""
     height_input: bool = True
@@ -102,7 +107,13 @@ class ModelConfig:
             num_classes=int(data["num_classes"]),
             depth_input=bool(data["depth_input"]),
             height_input=bool(data.get("height_input", False)),  # cards written before it: no height
+            extra_classes=tuple(data.get("extra_classes", ())),  # cards written before it: none
         )
+
+    @property
+    def logits(self) -> int:
+        """Class logits the head predicts: ``num_classes`` + one per extra class."""
+        return self.num_classes + len(self.extra_classes)
 
 
 @dataclass
@@ -110,7 +121,7 @@ class DenseOutput:
     """What the network predicts, at the input's full resolution."""
 
     class_logits: torch.Tensor
-    """(N, C + 1, H, W) per-pixel class logits."""
+    """(N, C + 1, H, W) per-pixel class logits ((N, C + 1 + E, H, W) unfolded, see ModelConfig.extra_classes)."""
     boundary_logits: torch.Tensor
     """(N, 1, H, W) per-pixel logit of lying on a seam between two instances."""
 
@@ -255,6 +266,16 @@ class DenseHeads(nn.Module):
         return DenseOutput(class_logits=logits[:, : self.num_classes], boundary_logits=logits[:, self.num_classes :])
 
 
+def fold_extra_classes(class_logits: torch.Tensor, num_classes: int) -> torch.Tensor:
+    """(N, C + 1 + E, H, W) logits -> (N, C + 1, H, W) whose softmax gives background the summed
+    probability of background and the E extra classes (their logsumexp) and leaves the categories'
+    probabilities as they were: a detector of more classes, read as one of the six."""
+    if class_logits.shape[1] == num_classes:
+        return class_logits
+    background = torch.logsumexp(torch.cat([class_logits[:, :1], class_logits[:, num_classes:]], 1), 1, keepdim=True)
+    return torch.cat([background, class_logits[:, 1:num_classes]], 1)
+
+
 class DenseDetectorNet(nn.Module):
     """InputEncoding -> Encoder -> Decoder -> DenseHeads.
 
@@ -269,13 +290,18 @@ class DenseDetectorNet(nn.Module):
         self.encoding = InputEncoding(self.config.depth_input, self.config.height_input)
         self.encoder = Encoder(self.encoding.channels, self.config.channels, self.config.blocks)
         self.decoder = Decoder(self.config.channels, self.config.decoder_channels)
-        self.heads = DenseHeads(self.decoder.out_channels, self.config.num_classes)
+        self.heads = DenseHeads(self.decoder.out_channels, self.config.logits)
 
-    def forward(self, images: torch.Tensor, depth: torch.Tensor | None = None, height: torch.Tensor | None = None) -> DenseOutput:
+    def forward(self, images: torch.Tensor, depth: torch.Tensor | None = None, height: torch.Tensor | None = None,
+                fold: bool = True) -> DenseOutput:
+        """``fold``: extra classes folded into background (C + 1 class logits); False: all of them."""
         x = self.encoding(images, depth, height)
         features = self.encoder(x)
         fused = self.decoder(features)
-        return self.heads(fused, size=images.shape[-2:])
+        out = self.heads(fused, size=images.shape[-2:])
+        if fold:
+            out.class_logits = fold_extra_classes(out.class_logits, self.config.num_classes)
+        return out
 
 
 def images_to_tensor(frames, device: torch.device | str = "cpu") -> torch.Tensor:

@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from scipy import ndimage
 
+from curator.categories import NUM_CLASSES
 from curator.device import autocast, resolve_precision
 from curator.geometry import height_above_floor
 from curator.perception.model import DenseDetectorNet, DenseOutput, depth_to_tensor, images_to_tensor
@@ -41,7 +42,10 @@ def make_targets(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) instance ids + {instance id: category id 1..C} -> (semantic, boundary) uint8 maps.
 
-    Instance ids missing from ``categories`` (distractors) and id 0 count as background.
+    Instance ids missing from ``categories`` (distractors) and id 0 count as background. Category
+    ids above C (extra pre-training classes, curator.sim.catalog.EXTRA_CLASSES) are kept in the
+    semantic map; seams are drawn between instances of the C categories only, the ones inference
+    groups into objects.
     """
     ids = np.asarray(instance_ids)
     lut_ids = np.array(sorted(categories), dtype=np.int64)
@@ -51,6 +55,7 @@ def make_targets(
         cats = np.array([categories[i] for i in lut_ids], np.uint8)
         semantic[target] = cats[np.searchsorted(lut_ids, ids[target])]
     # a target pixel is on a seam if a different target instance lies within the radius
+    target &= semantic <= NUM_CLASSES
     size = 2 * boundary_radius + 1
     tid = np.where(target, ids, 0).astype(np.int64)
     big = int(tid.max()) + 1  # stands for "no target" in the minimum filter
@@ -133,13 +138,15 @@ class TrainingSet:
     @classmethod
     def from_catalog(
         cls, count: int, seed: int, width: int, height: int, split: str = "train", boundary_radius: int = 1,
-        context: float = 0.5, homes: float = 0.0,
+        context: float = 0.5, homes: float = 0.0, extra_classes: bool = False,
     ) -> TrainingSet:
         """``count`` catalog images (curator.sim.catalog.catalog_samples: fixed by seed, split and
-        index), the pre-training data; ``context`` / ``homes`` are the lifestyle / home-photo shares."""
+        index), the pre-training data; ``context`` / ``homes`` are the lifestyle / home-photo shares;
+        ``extra_classes``: the other furniture labeled too, as classes above C."""
         from curator.sim.catalog import catalog_samples
 
-        samples = catalog_samples(count, seed, width=width, height=height, split=split, context=context, homes=homes)
+        samples = catalog_samples(count, seed, width=width, height=height, split=split, context=context, homes=homes,
+                                  extra_classes=extra_classes)
         return cls.from_samples(samples, boundary_radius=boundary_radius)
 
     @classmethod
@@ -432,16 +439,18 @@ def train_step(
     batch: TrainingBatch,
     loss_config: LossConfig = LossConfig(),
     precision: str = "fp32",
+    fold: bool = True,
 ) -> dict[str, float]:
     """One optimisation step on an (already augmented) batch; returns the loss terms as floats.
 
     ``precision`` 'bf16' runs the forward pass under bf16 autocast (weights, gradients and the
-    optimizer stay fp32); the loss is always computed in fp32.
+    optimizer stay fp32); the loss is always computed in fp32. ``fold`` False trains the extra
+    classes' own logits (targets above C); True folds them into background first.
     """
     net.train()
     images = batch.images.contiguous(memory_format=torch.channels_last)
     with autocast(images.device, precision):
-        output = net(images, batch.depth, batch.height)
+        output = net(images, batch.depth, batch.height, fold=fold)
     losses = dense_loss(output, batch, loss_config)
     optimizer.zero_grad(set_to_none=True)
     losses["loss"].backward()
@@ -487,6 +496,9 @@ class TrainConfig:
     """Steps between checkpoints (and at the end of every epoch)."""
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    extra_class_targets: bool = False
+    """The semantic targets hold extra classes (ids above C, the net's ModelConfig.extra_classes):
+    train their logits unfolded. False: the C + 1 classes, extra logits folded into background."""
 
 
 @dataclass
@@ -559,7 +571,7 @@ class Trainer:
             batch_idx = np.sort(order[index * self.batch_size : (index + 1) * self.batch_size])
             generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + self.step)
             batch = augment(self.data.batch(batch_idx, self.device), cfg.augment, generator)
-            losses = train_step(self.net, self.optimizer, batch, cfg.loss, self.precision)
+            losses = train_step(self.net, self.optimizer, batch, cfg.loss, self.precision, fold=not cfg.extra_class_targets)
             self.scheduler.step()
             self.step += 1
             self.step_losses.append(losses["loss"])

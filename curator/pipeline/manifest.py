@@ -86,7 +86,7 @@ def keyed_params_json(stage: Stage) -> dict[str, Any]:
         extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
         if extra.get("cache") is False:
             params.pop(name, None)
-        elif extra.get("cache") == "when_set" and getattr(stage.params, name) == f.default:
+        elif extra.get("cache") == "when_set" and getattr(stage.params, name) == f.get_default(call_default_factory=True):
             params.pop(name, None)
     return params
 

@@ -65,6 +65,19 @@ _BATCH = 16
 DISTRACTORS = ("table", "coffee_table", "cabinet", "bookshelf", "lamp", "stool", "bench", "desk", "clutter", "sink", "wardrobe", "picture", "rug", "counter",
                "bathtub", "fridge")
 """Non-target pieces a lifestyle shot may show (they render as background)."""
+EXTRA_CLASSES: tuple[str, ...] = tuple(kind for kind in BUILDERS if kind not in CATEGORY_IDS)
+"""The catalog's other furniture, in builder order: the classes a pre-training with
+``extra_classes`` labels besides the six (ids C + 1 ...), as COCO labels 80 where EITS keeps six."""
+_KIND_CLASS = {"nightstand": "cabinet", "tv_stand": "cabinet"}  # variants that name their own kind
+
+
+def extra_class_id(kind: str) -> int:
+    """Category id of a non-target furniture kind in an extra-classes pre-training (C + 1 ...)."""
+    name = _KIND_CLASS.get(kind, kind)
+    if name not in EXTRA_CLASSES:
+        raise KeyError(f"furniture kind {kind!r} is neither a target nor one of the extra classes {', '.join(EXTRA_CLASSES)}")
+    return len(CATEGORIES) + 1 + EXTRA_CLASSES.index(name)
+
 _AGAINST_WALL = {"cabinet", "bookshelf", "wardrobe", "counter", "sink", "desk", "bathtub", "fridge"}
 WINDOW_SHARE = 0.6
 """Share of lifestyle shots whose room corner has a window (glowing glass in a frame, as in the
@@ -80,7 +93,7 @@ PHOTOS_PER_HOME = 8
 class CatalogSample:
     rgb: np.ndarray  # (H, W, 3) uint8
     instance_ids: np.ndarray  # (H, W) int32, 0 = background
-    categories: dict[int, int]  # instance id -> category id 1..6 (curator.categories)
+    categories: dict[int, int]  # instance id -> category id 1..6 (curator.categories; 7.. extra classes when asked)
     depth: np.ndarray | None = None  # (H, W) float32 metres, the agent's sensor range (0 = no reading)
     pose_matrix: np.ndarray | None = None  # (4, 4) camera-to-world; the floor is z = 0
     intrinsics: Intrinsics | None = None
@@ -121,12 +134,21 @@ def _studio_lights(rng: np.random.Generator, center: np.ndarray, scale: float) -
 
 
 def catalog_scene(split: str, seed: int, index: int, aspect: float = 4 / 3, context: float = 0.5,
-                  homes: float = 0.0) -> tuple[Scene, np.ndarray, dict[int, int]]:
+                  homes: float = 0.0, extra_classes: bool = False) -> tuple[Scene, np.ndarray, dict[int, int]]:
     """One catalog image: (scene, 4x4 camera pose, instance id -> category id).
 
     With probability ``homes`` a home photo, ``context`` a lifestyle shot in a furnished room
     corner, else a product shot. Home photos come in runs of PHOTOS_PER_HOME images per home.
+    ``extra_classes``: the other furniture in the picture is labeled too (extra_class_id).
     """
+    scene, T, categories = _catalog_scene(split, seed, index, aspect, context, homes)
+    if not extra_classes:
+        categories = {i: c for i, c in categories.items() if c <= len(CATEGORIES)}
+    return scene, T, categories
+
+
+def _catalog_scene(split: str, seed: int, index: int, aspect: float, context: float,
+                   homes: float) -> tuple[Scene, np.ndarray, dict[int, int]]:
     if split not in SPLITS:
         raise ValueError(f"unknown catalog split {split!r}; known: {', '.join(SPLITS)}")
     if not (0.0 <= context <= 1.0 and 0.0 <= homes <= 1.0 and context + homes <= 1.0):
@@ -169,7 +191,8 @@ def _home_photo(rng: np.random.Generator, house: House) -> tuple[Scene, np.ndarr
         else:  # no free spot in the room: from anywhere free (it may show something else)
             x, y = house.topdown.navigable_points(rng, 1)[0]
     cam = np.array([float(x), float(y), float(rng.uniform(1.1, 1.7))])
-    return house.scene, _look_at(cam, aim), house.categories()
+    extras = {i.instance_id: extra_class_id(i.kind) for i in house.instances if i.category_id == 0}
+    return house.scene, _look_at(cam, aim), {**house.categories(), **extras}
 
 
 def _look_at(cam: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -273,6 +296,7 @@ def _context_scene(rng: np.random.Generator, pal: Palette, key: str, aspect: flo
         return None
 
     meshes, categories, target_parts = [], {}, []
+    extras: list[tuple[int, str]] = []  # (index in meshes, kind): labeled after the targets
     # a quarter show none of the six categories (most internet photos of rooms do not): pure negatives
     n_targets = int(rng.choice([0, 1, 2, 3], p=[0.25, 0.4, 0.25, 0.1]))
     next_id = 1
@@ -285,7 +309,8 @@ def _context_scene(rng: np.random.Generator, pal: Palette, key: str, aspect: flo
         lift = 0.0
         if cat in ("tv", "potted_plant") and rng.random() < 0.4:  # on a stand / table, as in houses
             stand = BUILDERS["cabinet" if cat == "tv" else "table"](rng, pal)
-            meshes.append(stand.mesh.transformed(pose(0.0, (at[0], at[1], 0.0))))  # id 0: background
+            extras.append((len(meshes), stand.kind))
+            meshes.append(stand.mesh.transformed(pose(0.0, (at[0], at[1], 0.0))))
             lift = stand.size[2]
         yaw = float(rng.uniform(-0.5, 0.5))
         m = f.mesh.transformed(pose(yaw, (at[0], at[1], lift))).with_id(next_id)
@@ -300,14 +325,21 @@ def _context_scene(rng: np.random.Generator, pal: Palette, key: str, aspect: flo
         f = BUILDERS[kind](rng, pal)
         if kind == "picture":
             x, y, z = back + 0.03, float(rng.uniform(-abs(side) + 0.6, abs(side) - 0.6)), float(rng.uniform(1.2, 1.6))
+            extras.append((len(meshes), f.kind))
             meshes.append(f.mesh.transformed(pose(0.0, (x, y, z))))
         else:
             at = spot(f, against_wall=kind in _AGAINST_WALL)
             if at is None:
                 continue
+            extras.append((len(meshes), f.kind))
             meshes.append(f.mesh.transformed(pose(0.0 if kind in _AGAINST_WALL else float(rng.uniform(-np.pi, np.pi)), (at[0], at[1], 0.0))))
     if not meshes:  # a negative with nothing placed: a bare corner
+        extras.append((len(meshes), "rug"))
         meshes.append(BUILDERS["rug"](rng, pal).mesh.transformed(pose(0.0, (back + 1.0, 0.0, 0.0))))
+    for k, piece_kind in extras:  # ids after the targets' 1..n
+        meshes[k] = meshes[k].with_id(next_id)
+        categories[next_id] = extra_class_id(piece_kind)
+        next_id += 1
     objects = Mesh.concat(meshes)
     lo, hi = Mesh.concat(target_parts or meshes).bounds()
     center = (lo + hi) / 2
@@ -372,14 +404,16 @@ def _product_scene(rng: np.random.Generator, pal: Palette, key: str, aspect: flo
 
 
 def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, split: str = "train", context: float = 0.5,
-                    homes: float = 0.0) -> Iterator[CatalogSample]:
+                    homes: float = 0.0, extra_classes: bool = False) -> Iterator[CatalogSample]:
     """``count`` catalog images; (seed, split) fixes them all, and splits never share a sample.
 
     ``context`` / ``homes``: the shares of lifestyle shots (targets in a furnished room corner) and
     of home photos (see the module); the rest are product shots.
 
-    Instance ids are 1..n per image (targets only; distractors, stands and walls are 0); only
-    instances with visible pixels are in ``categories``.
+    Instance ids are the labeled instances' (targets; with ``extra_classes`` the other furniture
+    too, category ids from extra_class_id), 0 elsewhere (walls, floors and unlabeled pieces); only
+    instances with visible pixels are in ``categories``. The images do not depend on
+    ``extra_classes``, only the labels do.
     """
     from curator.sim.render import Renderer  # EGL only when images are actually wanted
 
@@ -389,10 +423,10 @@ def catalog_samples(count: int, seed: int, width: int = 160, height: int = 120, 
     renderer = Renderer(width, height, max_batch=_BATCH, cache_size=_BATCH)
     K = intrinsics_from_hfov(width, height, HFOV_DEG)
     for start in range(0, count, _BATCH):
-        shots = [catalog_scene(split, seed, k, width / height, context, homes) for k in range(start, min(count, start + _BATCH))]
+        shots = [catalog_scene(split, seed, k, width / height, context, homes, extra_classes) for k in range(start, min(count, start + _BATCH))]
         out = renderer.render([s for s, _, _ in shots], [T for _, T, _ in shots], K, sensor_noise=0.01, noise_seeds=[float(start + k) for k in range(len(shots))])
         for k, (scene, _, cats) in enumerate(shots):
-            ids = out.ids[k]
+            ids = np.where(np.isin(out.ids[k], np.fromiter(cats, np.int64, len(cats))), out.ids[k], 0).astype(out.ids[k].dtype)
             present = set(np.unique(ids).tolist())
             yield CatalogSample(out.rgb[k], ids, {i: c for i, c in cats.items() if i in present}, process_depth(out.depth[k], sensor),
                                 shots[k][1], K)

@@ -16,6 +16,12 @@ photos the light level is the worse one (7.6 against 10.3). Why 20 epochs: they 
 fp32 on two cores without AMX (630 s with the RGB-D network: 80 s of catalog rendering, 27 s per
 epoch); the RGB-D network then scores 14.3 on those frames.
 
+``extra_classes`` pre-trains on the same images with the catalog's 16 other furniture kinds labeled
+as classes of their own, folded into background at inference and in fine-tuning
+(curator.perception.model.fold_extra_classes): the stand-in for a source detector of more classes
+than the six (COCO's 80 in the paper's Pre-trained row), against the default six-class one (its
+Re-trained row). The benchmark evaluates both.
+
 Stage folder::
 
     pretrain/
@@ -72,6 +78,15 @@ class PretrainParams(StageParams):
                     "context + homes <= 1, the rest are product shots.",
     )
 
+    extra_classes: bool = Field(
+        False,
+        description="Label the catalog's other furniture too (tables, cabinets, shelves, ...: the 16 kinds of "
+                    "curator.sim.catalog.EXTRA_CLASSES) as classes of their own, folded into background at inference and in "
+                    "fine-tuning: a source detector of more classes than the six, as COCO's 80 are in EITS. False: the six and "
+                    "background only (the paper's Re-trained source).",
+        json_schema_extra={"cache": "when_set"},
+    )
+
     @field_validator("augment", mode="before")
     @classmethod
     def _boolean_augment(cls, value):
@@ -116,9 +131,9 @@ def save_loss_plot(losses: list[float], path: Path, title: str) -> None:
 def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in)."""
     from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
-    from curator.perception.model import DenseDetectorNet
+    from curator.perception.model import DenseDetectorNet, ModelConfig
     from curator.perception.train import TrainConfig, Trainer, TrainingSet, augment_config, sample_height
-    from curator.sim.catalog import CATALOG_VERSION
+    from curator.sim.catalog import CATALOG_VERSION, EXTRA_CLASSES
     from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
 
     width, height = ctx.settings.image_width, ctx.settings.image_height
@@ -127,7 +142,8 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
 
     # 1. training images (cached in the folder so a resumed run does not render them again)
     def render_catalog() -> TrainingSet:
-        return TrainingSet.from_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes)
+        return TrainingSet.from_catalog(params.images, seed, width, height, "train", params.boundary_radius, params.context, params.homes,
+                                        params.extra_classes)
 
     for unit in ctx.pending_units(["catalog"], label="catalog images"):
         data = render_catalog()
@@ -141,7 +157,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
 
     # 2. train, one resumable unit per epoch
     torch.manual_seed(seed)
-    net = DenseDetectorNet()
+    net = DenseDetectorNet(ModelConfig(extra_classes=EXTRA_CLASSES if params.extra_classes else ()))
     config = TrainConfig(
         epochs=params.epochs,
         batch_size=params.batch_size,
@@ -150,6 +166,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
         seed=seed,
         precision=ctx.precision,
         augment=augment_config(params.augment),
+        extra_class_targets=params.extra_classes,
     )
     trainer = Trainer(net, data, config, device=ctx.device, checkpoint_path=ctx.stage_dir / CHECKPOINT)
     epochs = [f"epoch-{e:03d}" for e in range(params.epochs)]
@@ -179,7 +196,8 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
         ctx.stage_dir,
         input_size={"width": width, "height": height},
         training_data={"source": "curator.sim.catalog", "catalog_version": CATALOG_VERSION, "split": "train", "images": params.images, "seed": seed,
-                       "lifestyle_share": params.context, "home_photo_share": params.homes},
+                       "lifestyle_share": params.context, "home_photo_share": params.homes,
+                       "extra_classes": list(net.config.extra_classes)},
         training={**params.model_dump(), "steps": result.steps, "seconds_this_run": round(result.seconds, 1),
                   "precision": ctx.precision},
         seed=seed,
