@@ -9,10 +9,12 @@ collection and the same `test`-house evaluation set; each method runs once per s
 (Table III), which keep every frame above their threshold and report the count.
 
 Rows (per seed s):
-  Table I   Random (random long-term goals), Coverage (Active Neural SLAM reward), Semantic
-            Curiosity, EITS n=1, EITS progressive n=2, n=3. The baselines label frames drawn at
-            random from their trajectories (no hard-sample selection), EITS its hard samples
-            (u > delta, best first).
+  Table I   Pre-trained, 6 + 16 classes (a source detector of more classes, the paper's
+            Pre-trained), Pre-trained (six categories only: its Re-trained, and the start of
+            every fine-tuning), Random (random long-term goals), Coverage (Active Neural SLAM
+            reward), Semantic Curiosity, EITS n=1, EITS progressive n=2, n=3. The baselines
+            label frames drawn at random from their trajectories (no hard-sample selection),
+            EITS its hard samples (u > delta, best first).
   Table II  EITS w/o r_d, w/o r_u, w/o hard-sample selection (random frames of the EITS
             trajectories), Semantic Curiosity + hard-sample selection.
   Table III delta = 0.1, 0.2, 0.3 on the EITS trajectories, no budget (counts reported).
@@ -62,7 +64,7 @@ SMALL = Preset(
     finetune={"epochs": 40, "batch_size": 16, "lr": 0.0001, "holdout_fraction": 0.0},  # as the demo
     eval_collect={"scene_set": "test", "scenes": 3, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
     eval_frames=200,
-    comment="two CPU cores, about an hour (run it in the background)",
+    comment="two CPU cores, 1 to 2 hours by the CPU (run it in the background)",
 )
 
 PAPER = Preset(
@@ -98,15 +100,40 @@ def _stage(name: str, type_: str, params: dict | None = None, inputs: list[str] 
     return s
 
 
+EXTRA_CLASSES_ROW = "Pre-trained, 6 + 16 classes"
+"""The row of the source detector pre-trained on the catalog's other furniture too (pretrain
+``extra_classes``), read as one of the six."""
+
+
+def benchmark_notes(preset: Preset) -> list[str]:
+    """What the report says about its detector and policies (the paper's Table I rows included)."""
+    images, epochs = preset.pretrain.get("images", 2000), preset.pretrain.get("epochs", 20)
+    pol = preset.policy
+    return [
+        f"Detector: the built-in curator-fcn (RGB-D and height above the floor), pre-trained from nothing on {images:,} "
+        f"catalog images for {epochs} epochs (curator.stages.pretrain); every fine-tuning starts from it "
+        f"({preset.finetune['epochs']} epochs at lr {preset.finetune['lr']:g}, batch {preset.finetune['batch_size']}).",
+        f"Policies: PPO, {pol['env_steps']:,} environment steps each on {pol['scenes']} `train` houses ({pol['num_envs']} "
+        f"environments, {pol['width']}x{pol['height']}, {pol['episode_steps']}-step episodes); EITS n=2 and n=3 train a "
+        "new policy of the same budget with the previous round's fine-tuned detector.",
+        f"The paper's Table I compares a source model of COCO's 80 classes (its Pre-trained) with the same model re-trained "
+        f"with only the six categories labeled (its Re-trained). Here \"{EXTRA_CLASSES_ROW}\" is the first: pre-trained on "
+        "the same catalog images with the 16 other furniture kinds (tables, cabinets, shelves, ...) labeled as classes of "
+        "their own, folded into background at inference; \"Pre-trained\" (six categories only, the start of every "
+        "fine-tuning) is the second.",
+    ]
+
+
 def build(preset: Preset) -> dict[str, Any]:
     """The pipeline mapping of one preset."""
     stages: list[dict] = [
         _stage("pretrain", "pretrain", preset.pretrain),
+        _stage("pretrain_extra", "pretrain", {**preset.pretrain, "extra_classes": True}),
         _stage("eval_collect", "collect", preset.eval_collect),
         _stage("eval_label", "label", {"source": "simulator", "min_area": 25, "sample_frames": preset.eval_frames}, ["eval_collect"]),
     ]
     budget_sel = {"budget": preset.budget, "min_frame_gap": preset.min_frame_gap}
-    methods: dict[str, str] = {"pretrain": "Pre-trained"}
+    methods: dict[str, str] = {"pretrain": "Pre-trained", "pretrain_extra": EXTRA_CLASSES_ROW}
     evaluate_inputs: dict[int, list[str]] = {}
     images: dict[str, list[str]] = {}
 
@@ -156,8 +183,8 @@ def build(preset: Preset) -> dict[str, Any]:
         chain("ecs", f"policy_eits{sfx}", "pretrain", {"rules": ["entropy"], "entropy_threshold": 0.4, **budget_sel},
               "EITS ECS (entropy > 0.4)", "eits")
         ev = f"evaluate{sfx}"
-        stages.append(_stage(ev, "evaluate", {"names": {m: methods[m] for m in ["pretrain", *models]}},
-                             ["pretrain", *models, "eval_collect", "eval_label"]))
+        stages.append(_stage(ev, "evaluate", {"names": {m: methods[m] for m in ["pretrain", "pretrain_extra", *models]}},
+                             ["pretrain", "pretrain_extra", *models, "eval_collect", "eval_label"]))
         evaluate_inputs[seed] = [ev, *[s.replace("finetune_", "select_") for s in models]]
 
     stages.append(_stage("report", "report", {
@@ -166,7 +193,7 @@ def build(preset: Preset) -> dict[str, Any]:
         "images": images,
         "tables": [
             {"title": "Table I: comparison with other exploration policies (equal label budget)",
-             "methods": ["Pre-trained", "Random", "Coverage (Active Neural SLAM)", "Semantic Curiosity", "EITS (n=1)", "EITS (n=2)", "EITS (n=3)"]},
+             "methods": [EXTRA_CLASSES_ROW, "Pre-trained", "Random", "Coverage (Active Neural SLAM)", "Semantic Curiosity", "EITS (n=1)", "EITS (n=2)", "EITS (n=3)"]},
             {"title": "Table II: ablations (n=1, equal label budget)",
              "methods": ["EITS w/o r_d", "EITS w/o r_u", "EITS w/o HSS", "Semantic Curiosity + HSS", "EITS (n=1)"]},
             {"title": "Table III: threshold delta of hard-sample selection (no budget; images = frames selected)",
@@ -175,6 +202,7 @@ def build(preset: Preset) -> dict[str, Any]:
              "methods": ["EITS (n=1)", "EITS ECS (entropy > 0.4)"], "bbox_only": True},
         ],
         "reference": "EITS (n=1)",
+        "notes": benchmark_notes(preset),
     }, [s for seed in preset.seeds for s in evaluate_inputs[seed]]))
     return {"workdir": preset.workdir, "seed": 0,
             "settings": {"device": "auto", "image_width": 160, "image_height": 120}, "stages": stages}

@@ -9,10 +9,12 @@
 # (Table III), which keep every frame above their threshold and report the count.
 #
 # Rows (per seed s):
-#   Table I   Random (random long-term goals), Coverage (Active Neural SLAM reward), Semantic
-#             Curiosity, EITS n=1, EITS progressive n=2, n=3. The baselines label frames drawn at
-#             random from their trajectories (no hard-sample selection), EITS its hard samples
-#             (u > delta, best first).
+#   Table I   Pre-trained, 6 + 16 classes (a source detector of more classes, the paper's
+#             Pre-trained), Pre-trained (six categories only: its Re-trained, and the start of
+#             every fine-tuning), Random (random long-term goals), Coverage (Active Neural SLAM
+#             reward), Semantic Curiosity, EITS n=1, EITS progressive n=2, n=3. The baselines
+#             label frames drawn at random from their trajectories (no hard-sample selection),
+#             EITS its hard samples (u > delta, best first).
 #   Table II  EITS w/o r_d, w/o r_u, w/o hard-sample selection (random frames of the EITS
 #             trajectories), Semantic Curiosity + hard-sample selection.
 #   Table III delta = 0.1, 0.2, 0.3 on the EITS trajectories, no budget (counts reported).
@@ -30,6 +32,13 @@ stages:
     images: 20000
     val_images: 1000
     epochs: 20
+- name: pretrain_extra
+  type: pretrain
+  params:
+    images: 20000
+    val_images: 1000
+    epochs: 20
+    extra_classes: true
 - name: eval_collect
   type: collect
   params:
@@ -708,6 +717,7 @@ stages:
   params:
     names:
       pretrain: Pre-trained
+      pretrain_extra: Pre-trained, 6 + 16 classes
       finetune_random_s0: Random
       finetune_coverage_s0: Coverage (Active Neural SLAM)
       finetune_sc_s0: Semantic Curiosity
@@ -724,6 +734,7 @@ stages:
       finetune_ecs_s0: EITS ECS (entropy > 0.4)
   inputs:
   - pretrain
+  - pretrain_extra
   - finetune_random_s0
   - finetune_coverage_s0
   - finetune_sc_s0
@@ -1397,6 +1408,7 @@ stages:
   params:
     names:
       pretrain: Pre-trained
+      pretrain_extra: Pre-trained, 6 + 16 classes
       finetune_random_s1: Random
       finetune_coverage_s1: Coverage (Active Neural SLAM)
       finetune_sc_s1: Semantic Curiosity
@@ -1413,6 +1425,7 @@ stages:
       finetune_ecs_s1: EITS ECS (entropy > 0.4)
   inputs:
   - pretrain
+  - pretrain_extra
   - finetune_random_s1
   - finetune_coverage_s1
   - finetune_sc_s1
@@ -2086,6 +2099,7 @@ stages:
   params:
     names:
       pretrain: Pre-trained
+      pretrain_extra: Pre-trained, 6 + 16 classes
       finetune_random_s2: Random
       finetune_coverage_s2: Coverage (Active Neural SLAM)
       finetune_sc_s2: Semantic Curiosity
@@ -2102,6 +2116,7 @@ stages:
       finetune_ecs_s2: EITS ECS (entropy > 0.4)
   inputs:
   - pretrain
+  - pretrain_extra
   - finetune_random_s2
   - finetune_coverage_s2
   - finetune_sc_s2
@@ -2183,6 +2198,7 @@ stages:
     tables:
     - title: 'Table I: comparison with other exploration policies (equal label budget)'
       methods:
+      - Pre-trained, 6 + 16 classes
       - Pre-trained
       - Random
       - Coverage (Active Neural SLAM)
@@ -2209,6 +2225,16 @@ stages:
       - EITS ECS (entropy > 0.4)
       bbox_only: true
     reference: EITS (n=1)
+    notes:
+    - 'Detector: the built-in curator-fcn (RGB-D and height above the floor), pre-trained from nothing on 20,000 catalog images
+      for 20 epochs (curator.stages.pretrain); every fine-tuning starts from it (12 epochs at lr 0.001, batch 16).'
+    - 'Policies: PPO, 500,000 environment steps each on 54 `train` houses (8 environments, 128x128, 500-step episodes); EITS
+      n=2 and n=3 train a new policy of the same budget with the previous round''s fine-tuned detector.'
+    - 'The paper''s Table I compares a source model of COCO''s 80 classes (its Pre-trained) with the same model re-trained
+      with only the six categories labeled (its Re-trained). Here "Pre-trained, 6 + 16 classes" is the first: pre-trained
+      on the same catalog images with the 16 other furniture kinds (tables, cabinets, shelves, ...) labeled as classes of
+      their own, folded into background at inference; "Pre-trained" (six categories only, the start of every fine-tuning)
+      is the second.'
   inputs:
   - evaluate_s0
   - select_random_s0

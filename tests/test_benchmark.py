@@ -23,10 +23,18 @@ def test_generated_benchmark_pipelines_are_fresh_and_valid():
         selects = [s for s in p.stages if s.type.name == "select"]
         assert all(s.params.budget == preset.budget for s in selects if "delta" not in s.name)
         assert all(s.params.budget is None for s in selects if "delta" in s.name)
-        # one shared pretrain and evaluation set; one evaluate per seed
-        assert sum(s.type.name == "pretrain" for s in p.stages) == 1
-        assert sum(s.type.name == "evaluate" for s in p.stages) == len(preset.seeds) >= 3
-        assert all("eval_label" in s.inputs for s in p.stages if s.type.name == "evaluate")
+        # one shared pretrain (and its extra-classes twin, evaluated only) and evaluation set; one evaluate per seed
+        pretrains = {s.name: s.params for s in p.stages if s.type.name == "pretrain"}
+        assert set(pretrains) == {"pretrain", "pretrain_extra"}
+        assert pretrains["pretrain_extra"].extra_classes and not pretrains["pretrain"].extra_classes
+        assert pretrains["pretrain_extra"].images == pretrains["pretrain"].images  # the same images, more labels
+        assert not any("pretrain_extra" in s.inputs for s in p.stages if s.type.name not in ("evaluate",))
+        evaluates = [s for s in p.stages if s.type.name == "evaluate"]
+        assert len(evaluates) == len(preset.seeds) >= 3
+        assert all("eval_label" in s.inputs and s.params.names["pretrain_extra"] == pipeline_files.EXTRA_CLASSES_ROW for s in evaluates)
+        report = p.stages[-1].params
+        assert report.tables[0].methods[:2] == [pipeline_files.EXTRA_CLASSES_ROW, "Pre-trained"]
+        assert any("Re-trained" in n for n in report.notes) and any(f"{preset.policy['env_steps']:,}" in n for n in report.notes)
 
 
 def _metrics_stage(workdir, name, rows):
@@ -66,9 +74,10 @@ def test_report_means_stds_and_plots(tmp_path):
                        inputs={f"ev{i}": InputStage(f"ev{i}", work / f"ev{i}", read_manifest(work / f"ev{i}")) for i in range(3)})
     (work / "report").mkdir()
     params = report_mod.ReportParams(tables=[{"title": "T", "methods": ["A", "B"]}], reference="A",
-                                     publish_dir=str(tmp_path / "pub"))
+                                     publish_dir=str(tmp_path / "pub"), notes=["Detector: A and B."])
     summary = report_mod.report(ctx, params)
     assert summary["seeds"] == 3 and "32.00 ± 2.00" in summary["report"] and "config hash `abc`" in summary["report"]
+    assert "\nDetector: A and B.\n" in summary["report"]
     for f in ("report.md", "ap50_by_method.png", "ap50_vs_images.png"):
         assert (tmp_path / "pub" / f).stat().st_size > 0
 

@@ -39,6 +39,8 @@ class ReportParams(StageParams):
     budget: int | None = Field(None, ge=1, description="The label budget, for the text.")
     reference: str | None = Field(None, description="Row the others are compared with.")
     publish_dir: str | None = Field(None, description="Also copy report.md and the plots here (e.g. benchmarks/results).")
+    notes: list[str] = Field(default_factory=list, description="Paragraphs under the heading: which detector and policies "
+                             "the rows used, what a row stands for.", json_schema_extra={"cache": "when_set"})
 
 
 def _commit() -> str:
@@ -170,7 +172,8 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     parts = [f"# {params.title}\n",
              f"Commit `{commit}`, config hash `{ctx.cache_key}`, {n_seeds} seed(s) per row; AP50 in percent, "
              f"mean ± standard deviation over seeds, on the same held-out `test`-house frames for every row."
-             + (f" Label budget: {params.budget} frames per method (except Table III)." if params.budget else "") + "\n"]
+             + (f" Label budget: {params.budget} frames per method (except Table III)." if params.budget else "") + "\n",
+             *(f"{note}\n" for note in params.notes)]
     for t in params.tables:
         parts.append(markdown_table(stats, t, counts))
     all_methods = list(dict.fromkeys(m for t in params.tables for m in t.methods))
