@@ -30,6 +30,9 @@ from typing import Any
 
 import yaml
 
+from curator.categories import NUM_CLASSES
+from curator.sim.catalog import EXTRA_CLASSES
+
 PIPELINES = Path(__file__).resolve().parent.parent / "pipelines"
 
 
@@ -100,14 +103,17 @@ def _stage(name: str, type_: str, params: dict | None = None, inputs: list[str] 
     return s
 
 
-EXTRA_CLASSES_ROW = "Pre-trained, 6 + 16 classes"
+EXTRA_CLASSES_ROW = f"Pre-trained, {NUM_CLASSES} + {len(EXTRA_CLASSES)} classes"
 """The row of the source detector pre-trained on the catalog's other furniture too (pretrain
 ``extra_classes``), read as one of the six."""
 
 
 def benchmark_notes(preset: Preset) -> list[str]:
     """What the report says about its detector and policies (the paper's Table I rows included)."""
-    images, epochs = preset.pretrain.get("images", 2000), preset.pretrain.get("epochs", 20)
+    from curator.stages.pretrain import PretrainParams
+
+    pretrain = PretrainParams(**preset.pretrain)
+    images, epochs = pretrain.images, pretrain.epochs
     pol = preset.policy
     return [
         f"Detector: the built-in curator-fcn (RGB-D and height above the floor), pre-trained from nothing on {images:,} "
@@ -118,7 +124,7 @@ def benchmark_notes(preset: Preset) -> list[str]:
         "new policy of the same budget with the previous round's fine-tuned detector.",
         f"The paper's Table I compares a source model of COCO's 80 classes (its Pre-trained) with the same model re-trained "
         f"with only the six categories labeled (its Re-trained). Here \"{EXTRA_CLASSES_ROW}\" is the first: pre-trained on "
-        "the same catalog images with the 16 other furniture kinds (tables, cabinets, shelves, ...) labeled as classes of "
+        f"the same catalog images with the {len(EXTRA_CLASSES)} other furniture kinds (tables, cabinets, shelves, ...) labeled as classes of "
         "their own, folded into background at inference; \"Pre-trained\" (six categories only, the start of every "
         "fine-tuning) is the second.",
     ]
@@ -320,8 +326,8 @@ class LabelEfficiencyPreset:
     """Labeled-frame presentations per fine-tuning: epochs = this / budget (within min_epochs and
     max_epochs). Every fine-tuning at a budget takes the same number of steps whatever the rule,
     and the cost per fine-tuning stays flat as the budget grows. 1,200 labeled and as many replayed
-    images keeps the preset's 114 fine-tunings under 2 hours on two cores in fp32 even on a Zen 4
-    EPYC (about 19 ms per training image; a Zen 5 one takes 7.5 ms). More steps gain more at the
+    images keeps the preset under 2 hours on two cores in fp32 even on a Zen 4 EPYC (1 h 32 min
+    from an empty workdir there, about 33 s per fine-tuning; a Zen 5 one trains 2x faster). More steps gain more at the
     fixed 1e-4 (150 frames: 20 epochs +0.7 AP50, 40 epochs +2.6, curator.training.finetune), so
     raise it where the CPU allows; the demo trains 6,000 presentations."""
     min_epochs: int

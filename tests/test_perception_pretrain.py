@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 
 import curator.perception.train as train_mod
 from curator.perception import load_detector
@@ -52,6 +51,7 @@ def test_pretrain_writes_model_and_card_and_resumes(tmp_path, monkeypatch):
 def test_pretrain_with_extra_classes_reads_them_as_background(tmp_path):
     import numpy as np
 
+    from curator.perception.model import depth_to_tensor, images_to_tensor
     from curator.sim.catalog import EXTRA_CLASSES, catalog_samples
 
     params = {"images": 16, "val_images": 4, "epochs": 1, "batch_size": 8, "extra_classes": True}
@@ -65,8 +65,7 @@ def test_pretrain_with_extra_classes_reads_them_as_background(tmp_path):
     sample = next(catalog_samples(1, 0, width=64, height=48, context=1.0))
     (frame,) = detector.predict(sample.rgb[None], sample.depth[None])
     assert frame.probs.shape[1:] == (7,) or len(frame.probs) == 0
-    raw = detector.net(*[t for t in (torch.from_numpy(sample.rgb[None]).permute(0, 3, 1, 2).float() / 255,
-                                     torch.from_numpy(sample.depth[None]))], fold=False)
+    raw = detector.net(images_to_tensor(sample.rgb[None]), depth_to_tensor(sample.depth[None]), fold=False)
     assert raw.class_logits.shape[1] == 7 + len(EXTRA_CLASSES) and np.isfinite(raw.class_logits.detach().numpy()).all()
 
 

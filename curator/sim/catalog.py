@@ -42,7 +42,7 @@ from functools import lru_cache
 import numpy as np
 from scipy import ndimage
 
-from curator.categories import CATEGORIES, CATEGORY_IDS
+from curator.categories import CATEGORIES, CATEGORY_IDS, NUM_CLASSES
 from curator.geometry import Intrinsics, camera_to_world, intrinsics_from_hfov
 from curator.sim.furniture import BUILDERS, Furniture
 from curator.sim.house import House, add_window, build_house
@@ -76,7 +76,7 @@ def extra_class_id(kind: str) -> int:
     name = _KIND_CLASS.get(kind, kind)
     if name not in EXTRA_CLASSES:
         raise KeyError(f"furniture kind {kind!r} is neither a target nor one of the extra classes {', '.join(EXTRA_CLASSES)}")
-    return len(CATEGORIES) + 1 + EXTRA_CLASSES.index(name)
+    return NUM_CLASSES + 1 + EXTRA_CLASSES.index(name)
 
 _AGAINST_WALL = {"cabinet", "bookshelf", "wardrobe", "counter", "sink", "desk", "bathtub", "fridge"}
 WINDOW_SHARE = 0.6
@@ -143,7 +143,7 @@ def catalog_scene(split: str, seed: int, index: int, aspect: float = 4 / 3, cont
     """
     scene, T, categories = _catalog_scene(split, seed, index, aspect, context, homes)
     if not extra_classes:
-        categories = {i: c for i, c in categories.items() if c <= len(CATEGORIES)}
+        categories = {i: c for i, c in categories.items() if c <= NUM_CLASSES}
     return scene, T, categories
 
 
