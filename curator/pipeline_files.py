@@ -52,6 +52,7 @@ class Preset:
     comment: str = ""
     deltas: tuple[float, ...] = (0.1, 0.2, 0.3)
     extra: dict[str, Any] = field(default_factory=dict)
+    publish_dir: str | None = None
 
 
 SMALL = Preset(
@@ -68,6 +69,7 @@ SMALL = Preset(
     eval_collect={"scene_set": "test", "scenes": 3, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
     eval_frames=200,
     comment="two CPU cores, 1 to 2 hours by the CPU (run it in the background)",
+    publish_dir="benchmarks/results",
 )
 
 PAPER = Preset(
@@ -209,6 +211,7 @@ def build(preset: Preset) -> dict[str, Any]:
         ],
         "reference": "EITS (n=1)",
         "notes": benchmark_notes(preset),
+        **({"publish_dir": preset.publish_dir} if preset.publish_dir else {}),
     }, [s for seed in preset.seeds for s in evaluate_inputs[seed]]))
     return {"workdir": preset.workdir, "seed": 0,
             "settings": {"device": "auto", "image_width": 160, "image_height": 120}, "stages": stages}

@@ -2230,6 +2230,7 @@ stages:
       on the same catalog images with the 16 other furniture kinds (tables, cabinets, shelves, ...) labeled as classes of
       their own, folded into background at inference; "Pre-trained" (six categories only, the start of every fine-tuning)
       is the second.'
+    publish_dir: benchmarks/results
   inputs:
   - evaluate_s0
   - select_random_s0

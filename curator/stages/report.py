@@ -8,6 +8,7 @@ no spread, and is not judged). Input ``select`` stages give the number of labele
 
 from __future__ import annotations
 
+import datetime
 import json
 import shutil
 import subprocess
@@ -17,6 +18,7 @@ import numpy as np
 import pandas as pd
 from pydantic import Field
 
+from curator.benchmarks.detect import cpu_model
 from curator.categories import CATEGORIES
 from curator.pipeline import StageContext, StageParams, stage
 from curator.strict_model import StrictModel
@@ -170,7 +172,8 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     n_seeds = int(stats["n"].max()) if len(stats) else 0
     commit = _commit()
     parts = [f"# {params.title}\n",
-             f"Commit `{commit}`, config hash `{ctx.cache_key}`, {n_seeds} seed(s) per row; AP50 in percent, "
+             f"{datetime.date.today().isoformat()}, commit `{commit}`, config hash `{ctx.cache_key}`, CPU {cpu_model()}, "
+             f"{n_seeds} seed(s) per row; AP50 in percent, "
              f"mean ± standard deviation over seeds, on the same held-out `test`-house frames for every row."
              + (f" Label budget: {params.budget} frames per method (except Table III)." if params.budget else "") + "\n",
              *(f"{note}\n" for note in params.notes)]
