@@ -66,8 +66,10 @@ SMALL = Preset(
     budget=60,
     min_frame_gap=2,
     finetune={"epochs": 40, "batch_size": 16, "lr": 0.0001, "holdout_fraction": 0.0},  # as the demo
-    eval_collect={"scene_set": "test", "scenes": 3, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
-    eval_frames=200,
+    # the label-efficiency pipeline's evaluation set: 640 frames of 8 `test` houses, all six categories
+    # (3 houses and 200 frames held no bed and 2 toilets)
+    eval_collect={"scene_set": "test", "scenes": 8, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
+    eval_frames=640,
     comment="two CPU cores, 1 to 2 hours by the CPU (run it in the background)",
     publish_dir="benchmarks/results",
 )
@@ -116,8 +118,11 @@ def benchmark_notes(preset: Preset) -> list[str]:
 
     pretrain = PretrainParams(**preset.pretrain)
     images, epochs = pretrain.images, pretrain.epochs
-    pol = preset.policy
+    pol, ev = preset.policy, preset.eval_collect
     return [
+        f"Evaluation: {preset.eval_frames:,} frames drawn from {ev['policy'].replace('_', '-')} walks "
+        f"({ev['episodes_per_scene']} episodes of {ev['steps']} steps) in {ev['scenes']} `{ev['scene_set']}` houses, "
+        "the same frames for every row and seed.",
         f"Detector: the built-in curator-fcn (RGB-D and height above the floor), pre-trained from nothing on {images:,} "
         f"catalog images for {epochs} epochs (curator.stages.pretrain); every fine-tuning starts from it "
         f"({preset.finetune['epochs']} epochs at lr {preset.finetune['lr']:g}, batch {preset.finetune['batch_size']}).",

@@ -39,7 +39,7 @@ stages:
   type: collect
   params:
     scene_set: test
-    scenes: 3
+    scenes: 8
     episodes_per_scene: 2
     steps: 100
     policy: random_goal
@@ -48,7 +48,7 @@ stages:
   params:
     source: simulator
     min_area: 25
-    sample_frames: 200
+    sample_frames: 640
   inputs:
   - eval_collect
 - name: policy_random_s0
@@ -2221,6 +2221,8 @@ stages:
       bbox_only: true
     reference: EITS (n=1)
     notes:
+    - 'Evaluation: 640 frames drawn from random-goal walks (2 episodes of 100 steps) in 8 `test` houses, the same frames for
+      every row and seed.'
     - 'Detector: the built-in curator-fcn (RGB-D and height above the floor), pre-trained from nothing on 2,000 catalog images
       for 20 epochs (curator.stages.pretrain); every fine-tuning starts from it (40 epochs at lr 0.0001, batch 16).'
     - 'Policies: PPO, 4,000 environment steps each on 8 `train` houses (4 environments, 128x128, 250-step episodes); EITS

@@ -2226,6 +2226,8 @@ stages:
       bbox_only: true
     reference: EITS (n=1)
     notes:
+    - 'Evaluation: 2,000 frames drawn from random-goal walks (4 episodes of 500 steps) in 10 `test` houses, the same frames
+      for every row and seed.'
     - 'Detector: the built-in curator-fcn (RGB-D and height above the floor), pre-trained from nothing on 20,000 catalog images
       for 20 epochs (curator.stages.pretrain); every fine-tuning starts from it (12 epochs at lr 0.001, batch 16).'
     - 'Policies: PPO, 500,000 environment steps each on 54 `train` houses (8 environments, 128x128, 500-step episodes); EITS
