@@ -96,13 +96,13 @@ model name\t: another CPU
 
 def test_cpu_model_names_family_and_vector_units(monkeypatch, tmp_path):
     """A bare "AMD EPYC" says too little: the figures of two such CPUs differed 2x."""
-    from curator.benchmarks import detect
+    import curator.benchmarks as machine
 
-    assert detect._cpuinfo_first_block(CPUINFO)["model name"] == "AMD EPYC"
+    assert machine._cpuinfo_first_block(CPUINFO)["model name"] == "AMD EPYC"
     fake = tmp_path / "cpuinfo"
     fake.write_text(CPUINFO)
-    real_path = detect.Path
-    monkeypatch.setattr(detect, "Path", lambda p: real_path(fake) if p == "/proc/cpuinfo" else real_path(p))
-    assert detect.cpu_model() == "AMD EPYC (family 26 model 2, AVX-512, no AMX)"
+    real_path = machine.Path
+    monkeypatch.setattr(machine, "Path", lambda p: real_path(fake) if p == "/proc/cpuinfo" else real_path(p))
+    assert machine.cpu_model() == "AMD EPYC (family 26 model 2, AVX-512, no AMX)"
     fake.write_text(CPUINFO.replace("avx512f avx512_bf16", "avx2 amx_tile").replace("AuthenticAMD", "GenuineIntel"))
-    assert detect.cpu_model() == "AMD EPYC (family 26 model 2, AVX2, AMX)"
+    assert machine.cpu_model() == "AMD EPYC (family 26 model 2, AVX2, AMX)"

@@ -26,7 +26,6 @@ of pre-training, in-domain training and fine-tuning. Quick mode (CI-sized) shrin
 from __future__ import annotations
 
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -34,42 +33,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from curator.benchmarks import peak_rss_mb
+from curator.benchmarks import cpu_model, peak_rss_mb
 
 WIDTH, HEIGHT = 160, 120
-
-
-def cpu_model() -> str:
-    """The CPU's model name, with its family/model numbers and vector units where /proc/cpuinfo
-    has them: virtual machines often report a bare "AMD EPYC", and two such CPUs (family 25 and
-    family 26, AVX2 and AVX-512) trained the built-in detector 2x apart."""
-    try:
-        info = _cpuinfo_first_block(Path("/proc/cpuinfo").read_text())
-    except OSError:
-        info = {}
-    name = info.get("model name") or platform.processor() or platform.machine()
-    flags = set(info.get("flags", "").split())
-    details = []
-    if "cpu family" in info and "model" in info:
-        details.append(f"family {info['cpu family']} model {info['model']}")
-    if flags:
-        details.append("AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2")
-        details.append("AMX" if "amx_tile" in flags else "no AMX")
-    return f"{name} ({', '.join(details)})" if details else name
-
-
-def _cpuinfo_first_block(text: str) -> dict[str, str]:
-    """``key: value`` pairs of the first processor in /proc/cpuinfo's text."""
-    info: dict[str, str] = {}
-    for line in text.splitlines():
-        if not line.strip():
-            if info:
-                break
-            continue
-        key, sep, value = line.partition(":")
-        if sep:
-            info.setdefault(key.strip(), value.strip())
-    return info
 
 
 def house_frames(split: str, houses: int, per_house: int, seed: int) -> list:

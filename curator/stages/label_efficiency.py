@@ -11,7 +11,6 @@ and CPU), ``label_efficiency.csv`` (one row per model and seed) and ``label_effi
 
 from __future__ import annotations
 
-import datetime
 import math
 from pathlib import Path
 
@@ -19,9 +18,8 @@ import numpy as np
 import pandas as pd
 from pydantic import Field
 
-from curator.benchmarks.detect import cpu_model
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.stages.report import _commit, publish
+from curator.stages.report import _commit, publish, run_stamp
 from curator.training.curves import labels_needed, paired_differences
 
 FILES = ("label_efficiency.md", "label_efficiency.csv", "label_efficiency.png")
@@ -203,7 +201,7 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
                               f"{params.reference!r} in the metrics of {params.evaluations}")
     commit = _commit()
     present, missing = categories_present(metrics[0])
-    header = (f"# {params.title}\n\n{datetime.date.today().isoformat()}, commit `{commit}`, config hash `{ctx.cache_key}`, CPU {cpu_model()}, "
+    header = (f"# {params.title}\n\n{run_stamp(ctx.cache_key, commit)}, "
               f"{len(params.evaluations)} seed(s); AP50 in percent on the same held-out `test`-house frames for every row. "
               + (f"The evaluation set has all {len(present)} categories.\n" if not missing and present else
                  f"The evaluation set lacks {', '.join(missing) or 'per-category rows'}: its average is over "

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 from pydantic import Field
 
-from curator.benchmarks.detect import cpu_model
+from curator.benchmarks import cpu_model
 from curator.categories import CATEGORIES
 from curator.pipeline import StageContext, StageParams, stage
 from curator.strict_model import StrictModel
@@ -52,6 +52,11 @@ def _commit() -> str:
                               timeout=10).stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def run_stamp(cache_key: str, commit: str) -> str:
+    """What every published report opens with, so a figure can be traced: date, commit, config hash, CPU."""
+    return f"{datetime.date.today().isoformat()}, commit `{commit}`, config hash `{cache_key}`, CPU {cpu_model()}"
 
 
 def summarize(metrics: pd.DataFrame) -> pd.DataFrame:
@@ -172,8 +177,7 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     n_seeds = int(stats["n"].max()) if len(stats) else 0
     commit = _commit()
     parts = [f"# {params.title}\n",
-             f"{datetime.date.today().isoformat()}, commit `{commit}`, config hash `{ctx.cache_key}`, CPU {cpu_model()}, "
-             f"{n_seeds} seed(s) per row; AP50 in percent, "
+             f"{run_stamp(ctx.cache_key, commit)}, {n_seeds} seed(s) per row; AP50 in percent, "
              f"mean ± standard deviation over seeds, on the same held-out `test`-house frames for every row."
              + (f" Label budget: {params.budget} frames per method (except Table III)." if params.budget else "") + "\n",
              *(f"{note}\n" for note in params.notes)]
