@@ -106,3 +106,29 @@ def test_cpu_model_names_family_and_vector_units(monkeypatch, tmp_path):
     assert machine.cpu_model() == "AMD EPYC (family 26 model 2, AVX-512, no AMX)"
     fake.write_text(CPUINFO.replace("avx512f avx512_bf16", "avx2 amx_tile").replace("AuthenticAMD", "GenuineIntel"))
     assert machine.cpu_model() == "AMD EPYC (family 26 model 2, AVX2, AMX)"
+
+
+def test_indomain_epochs_default_override_and_bad_value(monkeypatch):
+    import pytest
+
+    from curator.benchmarks.detect import indomain_epochs
+
+    monkeypatch.delenv("CURATOR_BENCH_INDOMAIN_EPOCHS", raising=False)
+    assert indomain_epochs(20) == 20
+    monkeypatch.setenv("CURATOR_BENCH_INDOMAIN_EPOCHS", " 60 ")
+    assert indomain_epochs(20) == 60
+    for bad in ("0", "-5", "sixty", "2.5"):
+        monkeypatch.setenv("CURATOR_BENCH_INDOMAIN_EPOCHS", bad)
+        with pytest.raises(ValueError, match="CURATOR_BENCH_INDOMAIN_EPOCHS.*positive whole number"):
+            indomain_epochs(20)
+
+
+def test_detector_bench_fine_tunes_as_the_demo_does():
+    """`bench detect`'s "what 150 labels buy" must measure the demo's own recipe."""
+    from pathlib import Path
+
+    from curator.benchmarks.detect import DEMO_FINETUNE
+
+    demo = load_pipeline(Path(__file__).resolve().parents[1] / "pipelines" / "demo.yaml")
+    params = next(s for s in demo.stages if s.name == "finetune").params
+    assert {k: getattr(params, k) for k in DEMO_FINETUNE} == DEMO_FINETUNE

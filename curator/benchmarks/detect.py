@@ -6,10 +6,15 @@ One run prints every figure the detector is judged by, on one machine:
   catalog AP50), with its default params;
 - ``houses_test_ap50_*``: that pre-trained model on 640 frames at random poses in the first 8
   `test` houses (80 each, the evaluation set of every detector figure in the README);
-- ``indomain_ap50_*``: the *in-domain ceiling*: the same network and schedule trained from
-  nothing on 2,000 frames of 50 `train` houses instead of the catalog;
-- ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (40 epochs, batch 16,
-  lr 1e-4, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
+- ``indomain_ap50_*``: the *in-domain ceiling*: the same network trained from nothing on 2,000
+  frames of 50 `train` houses instead of the catalog, with the pre-training's schedule for
+  ``indomain_epochs`` epochs (by default the pre-training's 20). That schedule binds it: 20, 40,
+  60 and 80 epochs score 30.6, 37.7, 41.5 and 42.0 AP50 bbox (fp32, AMD EPYC Zen 4;
+  benchmarks/results/detector_diagnosis.md section 0.4): what the network can learn from house
+  frames levels off after about 60 epochs (``CURATOR_BENCH_INDOMAIN_EPOCHS=60``, 25 minutes there
+  against 8 for 20);
+- ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (``DEMO_FINETUNE``: 40
+  epochs, batch 16, lr 1e-4 fixed, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
   3 seeds (which frames, data order, augmentation): AP50 gain on the 640 frames;
 - the diagnosis on the 640 frames: ground-truth semantics through the post-processing, with and
   without ground-truth boundaries (the grouping's ceiling); ground-truth instance masks with the
@@ -20,7 +25,8 @@ One run prints every figure the detector is judged by, on one machine:
   image, in the arithmetic ``auto`` picks here and in fp32, same run.
 
 ``CURATOR_BENCH_PRECISION`` (``auto``, ``fp32``, ``bf16``; default ``auto``) sets the arithmetic
-of pre-training, in-domain training and fine-tuning. Quick mode (CI-sized) shrinks every count.
+of pre-training, in-domain training and fine-tuning; ``CURATOR_BENCH_INDOMAIN_EPOCHS`` (a positive
+integer) the in-domain training's epochs. Quick mode (CI-sized) shrinks every count.
 """
 
 from __future__ import annotations
@@ -202,28 +208,47 @@ def train_in_domain(data, params, precision: str, seed: int = 0):
     return BuiltinDetector(net, precision=precision)
 
 
+DEMO_FINETUNE = {"epochs": 40, "batch_size": 16, "lr": 1e-4, "schedule": "constant", "warmup_steps": 10, "replay": 0.5}
+"""The demo's finetune params (pipelines/demo.yaml; a test keeps the two equal)."""
+
+
 def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precision: str, work: Path):
-    """The demo's fine-tuning on ``count`` frames drawn at random (oracle labels), replay included."""
+    """The demo's fine-tuning (DEMO_FINETUNE) on ``count`` frames drawn at random (oracle labels)."""
     import json
 
     from curator.perception import BuiltinDetector
     from curator.perception.train import TrainingSet
-    from curator.training.finetune import FinetuneConfig, FinetuneRun, concat, replay_set
+    from curator.training.finetune import FinetuneConfig, FinetuneRun, concat, replay_count, replay_set
 
     pick = np.random.default_rng([seed, 150]).choice(len(frames), size=min(count, len(frames)), replace=False)
-    labeled = TrainingSet.from_samples([frames[i] for i in sorted(pick)])
+    data = TrainingSet.from_samples([frames[i] for i in sorted(pick)])
     card = json.loads((model_dir / "model_card.json").read_text())
-    data = concat(labeled, replay_set(card["training_data"], len(labeled), WIDTH, HEIGHT))
+    replayed = replay_count(len(data), DEMO_FINETUNE["replay"], card["training_data"]["images"])
+    if replayed:
+        data = concat(data, replay_set(card["training_data"], replayed, WIDTH, HEIGHT))
     detector = BuiltinDetector.load(model_dir, precision=precision)
     net = detector.net
     folder = work / f"finetune-{seed}"
     folder.mkdir(parents=True, exist_ok=True)
-    config = FinetuneConfig(max_epochs=40, batch_size=16, lr=1e-4, seed=seed, precision=precision)
+    config = FinetuneConfig(max_epochs=DEMO_FINETUNE["epochs"], batch_size=DEMO_FINETUNE["batch_size"], lr=DEMO_FINETUNE["lr"],
+                            schedule=DEMO_FINETUNE["schedule"], warmup_steps=DEMO_FINETUNE["warmup_steps"], seed=seed,
+                            precision=precision)
     run = FinetuneRun(net, data, None, config, folder)
     for epoch in range(config.max_epochs):
         run.epoch(epoch)
     run.finish()
     return BuiltinDetector(net, detector.postprocess, precision=precision)
+
+
+def indomain_epochs(default: int) -> int:
+    """The in-domain training's epochs: ``CURATOR_BENCH_INDOMAIN_EPOCHS`` when set, else ``default``."""
+    value = os.environ.get("CURATOR_BENCH_INDOMAIN_EPOCHS", "").strip()
+    if not value:
+        return default
+    if not value.isdigit() or int(value) < 1:
+        raise ValueError(f"CURATOR_BENCH_INDOMAIN_EPOCHS={value!r}: give a positive whole number of epochs (e.g. 60), or unset it "
+                         f"for the pre-training's {default}")
+    return int(value)
 
 
 def run(quick: bool = False) -> dict:
@@ -238,6 +263,7 @@ def run(quick: bool = False) -> dict:
     precision = resolve_precision(requested, "cpu")
     pretrain_params = {"images": 200, "epochs": 1, "val_images": 50} if quick else {}
     params = PretrainParams(**pretrain_params)
+    indomain_params = params.model_copy(update={"epochs": indomain_epochs(params.epochs)})
     out: dict = {"cpu": cpu_model(), "amx_bf16_fast": bf16_is_fast("cpu"), "precision": precision,
                  "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
@@ -268,8 +294,8 @@ def run(quick: bool = False) -> dict:
 
         # in-domain ceiling
         t = time.perf_counter()
-        indomain = train_in_domain(TrainingSet.from_samples(train), params, precision)
-        out["indomain_train_s"] = round(time.perf_counter() - t, 1)
+        indomain = train_in_domain(TrainingSet.from_samples(train), indomain_params, precision)
+        out.update(indomain_epochs=indomain_params.epochs, indomain_train_s=round(time.perf_counter() - t, 1))
         out.update(_ap(indomain, test, "indomain"))
         probs = _dense_probs(indomain, test)
         out["indomain_gt_masks_ap50_bbox"] = round(classifier_ceiling(test, probs), 2)
