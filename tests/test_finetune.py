@@ -155,3 +155,27 @@ def test_replay_without_catalog_pretraining_is_a_clear_error(world):
     tmp, collect, train_labels, _, pretrain = world  # the fixture's model card names no training data
     with pytest.raises(StageFailed, match="names none from curator's catalog.*set replay: 0"):
         run_stage_fn(tmp, "ft_noreplay", "finetune", {"epochs": 1, "replay": 0.5}, [pretrain, collect, train_labels])
+
+
+@pytest.mark.parametrize("schedule, last_factor", [("constant", 1.0), ("cosine", 0.05)])
+def test_learning_rate_schedule_fixed_or_cosine_over_all_epochs(tmp_path, schedule, last_factor):
+    import numpy as np
+
+    from curator.perception.train import TrainingSet
+    from curator.training.finetune import FinetuneRun
+
+    rng = np.random.default_rng(0)
+    masks = [np.zeros((1, 24, 32), bool) for _ in range(4)]
+    for m in masks:
+        m[0, 4:12, 6:20] = True
+    data = TrainingSet.from_masks([rng.integers(0, 255, (24, 32, 3), np.uint8) for _ in range(4)], masks, [[1]] * 4)
+    torch.manual_seed(0)
+    config = FinetuneConfig(max_epochs=3, batch_size=2, lr=1e-3, warmup_steps=1, schedule=schedule, precision="fp32")
+    assert config.train_config().schedule == schedule
+    run = FinetuneRun(DenseDetectorNet(), data, None, config, tmp_path)
+    rates = []
+    for epoch in range(3):
+        run.epoch(epoch)
+        rates.append(run.trainer.optimizer.param_groups[0]["lr"])
+    assert rates[-1] == pytest.approx(1e-3 * last_factor)
+    assert (rates[0] > rates[1] > rates[2]) if schedule == "cosine" else (rates[0] == rates[2])

@@ -3,7 +3,7 @@
 Inputs: the starting model (an input stage of type ``pretrain`` or ``finetune``, or the
 ``checkpoint`` param), a ``labels`` table (label or import stage) and the ``frames`` table those
 labels refer to (collect or a robot-log source). The work is curator.training.finetune on top of
-curator.perception.train: fixed learning rate, seeded data order and augmentation, all
+curator.perception.train: a fixed or cosine learning rate, seeded data order and augmentation, all
 ``epochs`` by default, the labeled frames mixed with as many of the model's own pre-training
 images (``replay``); optionally the tail of each episode's labeled frames held out for early
 stopping, the best epoch kept.
@@ -22,6 +22,8 @@ One unit of work per epoch; a killed run resumes at the step of its last checkpo
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
@@ -36,9 +38,12 @@ class FinetuneParams(StageParams):
     )
     epochs: int = Field(60, ge=1, description="Most passes over the labeled training frames (early stopping may end sooner).")
     batch_size: int = Field(16, ge=1, description="Frames per optimisation step.")
-    lr: float = Field(1e-4, gt=0, description="Fixed AdamW learning rate (the built-in model's fine-tuning rate; see curator.training.finetune).")
+    lr: float = Field(1e-4, gt=0, description="AdamW learning rate after the warm-up: fixed, or the cosine schedule's peak "
+                                               "(the built-in model: a fixed 1e-4; see curator.training.finetune).")
+    schedule: Literal["constant", "cosine"] = Field(
+        "constant", description="'constant': a fixed rate; 'cosine': decay over all epochs to 5 % of lr (pre-training's schedule).")
     weight_decay: float = Field(1e-4, ge=0, description="AdamW weight decay.")
-    warmup_steps: int = Field(10, ge=0, description="Linear warm-up steps before the fixed rate.")
+    warmup_steps: int = Field(10, ge=0, description="Linear warm-up steps before the rate (or its cosine decay).")
     augment: bool = Field(True, description="Random flips, zoom, shifts and colour jitter (as in pre-training).")
     holdout_fraction: float = Field(
         0.0, ge=0, lt=1,
@@ -123,7 +128,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     torch.manual_seed(ctx.seed)
     config = FinetuneConfig(
         max_epochs=params.epochs, batch_size=params.batch_size, lr=params.lr, weight_decay=params.weight_decay,
-        warmup_steps=params.warmup_steps, patience=params.patience, augment=params.augment, seed=ctx.seed,
+        schedule=params.schedule, warmup_steps=params.warmup_steps, patience=params.patience, augment=params.augment, seed=ctx.seed,
         precision=ctx.precision,
     )
     units = [f"epoch-{e:03d}" for e in range(params.epochs)]

@@ -31,16 +31,20 @@ model forget what pre-training taught it about the rest. On 640 frames at random
 hold few TVs and couches, the gain shrinks from 5.8 -> 8.6 to 5.8 -> 7.5 (one seed each; the
 same frames fine-tuned with other seeds without replay scored 6.8-7.6 there). Replay is the
 usual remedy for this forgetting; it doubles the steps per epoch. With a stronger RGB
-pre-training (15.4 there) even 60 epochs with replay lose (12.2) while 20 gain (15.9; demo set
-11.8 -> 14.9), so the demo fine-tunes 20 epochs.
+pre-training (15.4 there) even 60 epochs with replay lost (12.2) while 20 gained (15.9; demo set
+11.8 -> 14.9).
 
 Why a fixed 1e-4 (AdamW) for the built-in model: about where pre-training's cosine schedule ends
-(5 % of its 3e-3 peak), so a hundred frames adapt the features without wrecking them. On 150
-random `train`-house frames with replay, AP50 bbox on 640 `test`-house frames (pre-trained 19.1,
-seed 0): 1e-3 for 20 epochs 16.4, 3e-4 19.8, 1e-4 19.9, 1e-4 for 40 epochs 21.7 (the demo's
-setting; seeds 0-2 in benchmarks/results/detector_diagnosis.md). The figures above the rate
-were measured with earlier networks; the paper fine-tunes Mask R-CNN at a fixed 1e-3 with SGD, a
-different optimiser on a different model.
+(5 % of its 3e-3 peak), so a hundred frames adapt the features without wrecking them, and the
+gain does not hang on which frames were drawn. On 150 random `train`-house frames with replay,
+AP50 bbox on 640 `test`-house frames (2-core AMD EPYC Zen 4, fp32; section 0.5 of
+benchmarks/results/detector_diagnosis.md), from a pre-trained model at 18.75: 40 epochs +4.05,
++3.91, +3.77 over three seeds (80 epochs +4.6; 2e-4: +4.6, +4.2, +1.3). A cosine schedule from
+1e-3 without replay (``schedule: cosine``) gains more on average but swings with the draw: 80
+epochs +9.1, +4.4, +0.5 (seed 2 lost the TVs it knew: 9.4 -> 3.1 AP50). With 2,000 labeled
+frames the same cosine schedule gains +13.4 in 10 epochs: the 150-frame gain is bound by the
+labels, not the schedule. The paper fine-tunes Mask R-CNN at a fixed 1e-3 with SGD, a different
+optimiser on a different model.
 """
 
 from __future__ import annotations
@@ -186,7 +190,9 @@ class FinetuneConfig:
     max_epochs: int = 60
     batch_size: int = 16
     lr: float = 1e-4
-    """Fixed AdamW learning rate (after ``warmup_steps``)."""
+    """AdamW learning rate after ``warmup_steps``: fixed, or the peak of a cosine decay (``schedule``)."""
+    schedule: str = "constant"
+    """'constant' (a fixed rate) or 'cosine' (decay over all ``max_epochs`` to 5 % of ``lr``)."""
     weight_decay: float = 1e-4
     warmup_steps: int = 10
     patience: int = 8
@@ -201,7 +207,7 @@ class FinetuneConfig:
     def train_config(self) -> TrainConfig:
         return TrainConfig(
             epochs=self.max_epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
-            warmup_steps=self.warmup_steps, schedule="constant", seed=self.seed, checkpoint_every=50, precision=self.precision,
+            warmup_steps=self.warmup_steps, schedule=self.schedule, seed=self.seed, checkpoint_every=50, precision=self.precision,
             augment=finetune_augmentation(self.augment),
         )
 
