@@ -126,12 +126,13 @@ def test_replay_mixes_the_models_own_pretraining_images_into_every_epoch(world):
     torch.manual_seed(0)
     BuiltinDetector(DenseDetectorNet()).save(tmp / "pretrain_catalog", training_data=CATALOG_CARD)
     pre = write_stage(tmp, "pretrain_catalog", "pretrain", {})
-    params = {"epochs": 2, "batch_size": 4, "warmup_steps": 1, "replay": 0.5}
+    params = {"epochs": 2, "batch_size": 4, "warmup_steps": 1, "replay": 0.5, "schedule": "cosine"}
     summary, tuned = run_stage_fn(tmp, "ft_replay", "finetune", params, [pre, collect, train_labels])
     assert summary["train_frames"] == 15 and summary["replay_images"] == 15 and summary["replay_same_images"]
     assert summary["steps"] == 2 * (30 // 4)  # labeled frames + as many catalog images, every epoch
     card = json.loads((tmp / "ft_replay" / "model_card.json").read_text())
     assert card["pretraining_data"] == CATALOG_CARD and card["training"]["replay"] == 0.5
+    assert card["training"]["schedule"] == "cosine"  # the card says how it was trained
     # a fine-tune of the fine-tuned model still knows what to replay
     again, _ = run_stage_fn(tmp, "ft_replay2", "finetune", {**params, "replay": 0.75}, [tuned, collect, train_labels])
     assert again["replay_images"] == 40  # 45 wanted, capped at the 40 images pre-training had

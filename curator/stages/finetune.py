@@ -168,7 +168,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
         input_size={"width": int(train.images.shape[2]), "height": int(train.images.shape[1])},
         training_data={"labels_sources": sources, "frames": len(labeled.keys), "objects": labeled.objects,
                        "inputs": sorted(ctx.inputs)},
-        training={**params.model_dump(), "schedule": "constant", "optimizer": "AdamW", "precision": ctx.precision},
+        training={**params.model_dump(), "optimizer": "AdamW", "precision": ctx.precision},
         parent_model_id=parent_id,
         pretraining_data=pretraining,
         seed=ctx.seed,
