@@ -218,21 +218,21 @@ def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precis
 
     from curator.perception import BuiltinDetector
     from curator.perception.train import TrainingSet
-    from curator.training.finetune import FinetuneConfig, FinetuneRun, concat, replay_count, replay_set
+    from curator.stages.finetune import FinetuneParams
+    from curator.training.finetune import FinetuneRun, concat, replay_count, replay_set
 
+    params = FinetuneParams(**DEMO_FINETUNE)
     pick = np.random.default_rng([seed, 150]).choice(len(frames), size=min(count, len(frames)), replace=False)
     data = TrainingSet.from_samples([frames[i] for i in sorted(pick)])
     card = json.loads((model_dir / "model_card.json").read_text())
-    replayed = replay_count(len(data), DEMO_FINETUNE["replay"], card["training_data"]["images"])
+    replayed = replay_count(len(data), params.replay, card["training_data"]["images"])
     if replayed:
         data = concat(data, replay_set(card["training_data"], replayed, WIDTH, HEIGHT))
     detector = BuiltinDetector.load(model_dir, precision=precision)
     net = detector.net
     folder = work / f"finetune-{seed}"
     folder.mkdir(parents=True, exist_ok=True)
-    config = FinetuneConfig(max_epochs=DEMO_FINETUNE["epochs"], batch_size=DEMO_FINETUNE["batch_size"], lr=DEMO_FINETUNE["lr"],
-                            schedule=DEMO_FINETUNE["schedule"], warmup_steps=DEMO_FINETUNE["warmup_steps"], seed=seed,
-                            precision=precision)
+    config = params.run_config(seed, precision)
     run = FinetuneRun(net, data, None, config, folder)
     for epoch in range(config.max_epochs):
         run.epoch(epoch)

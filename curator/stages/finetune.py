@@ -60,6 +60,17 @@ class FinetuneParams(StageParams):
                     "pretrain stage (0 for others). See curator.training.finetune for the measurement.",
     )
 
+    def run_config(self, seed: int, precision: str):
+        """The curator.training.finetune.FinetuneConfig these params describe (the stage and
+        ``bench detect``'s fine-tuning both train through it)."""
+        from curator.training.finetune import FinetuneConfig
+
+        return FinetuneConfig(
+            max_epochs=self.epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
+            schedule=self.schedule, warmup_steps=self.warmup_steps, patience=self.patience, augment=self.augment, seed=seed,
+            precision=precision,
+        )
+
 
 def _model_path(ctx: StageContext, params: FinetuneParams):
     if params.checkpoint is not None:
@@ -94,7 +105,7 @@ def _replay(ctx: StageContext, params: FinetuneParams, pretraining: dict | None,
 @stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="3", needs=("frames", "labels"),
        fingerprint=path_params_fingerprint("checkpoint"))
 def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
-    """Fine-tune the detector on labeled frames (fixed lr, seeded, held-out early stopping, resumable)."""
+    """Fine-tune the detector on labeled frames (fixed or cosine lr, seeded, held-out early stopping, resumable)."""
     import torch
 
     from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
@@ -103,7 +114,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     from curator.store.schemas import LOSS_CURVE
     from curator.store.tables import TableReader
     from curator.training.finetune import (
-        FinetuneConfig, FinetuneRun, concat, holdout_split, labeled_set, plot_loss_curve, pretraining_data, subset,
+        FinetuneRun, concat, holdout_split, labeled_set, plot_loss_curve, pretraining_data, subset,
     )
 
     start = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision)
@@ -126,11 +137,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
         train = concat(train, replayed)
 
     torch.manual_seed(ctx.seed)
-    config = FinetuneConfig(
-        max_epochs=params.epochs, batch_size=params.batch_size, lr=params.lr, weight_decay=params.weight_decay,
-        schedule=params.schedule, warmup_steps=params.warmup_steps, patience=params.patience, augment=params.augment, seed=ctx.seed,
-        precision=ctx.precision,
-    )
+    config = params.run_config(ctx.seed, ctx.precision)
     units = [f"epoch-{e:03d}" for e in range(params.epochs)]
     done = sum(u in ctx.done_units for u in units)
     net = start.net
