@@ -85,6 +85,35 @@ def test_extra_class_targets_are_kept_and_draw_no_seams():
     assert boundary[3, 4] == 1 and boundary[3, 8] == 0 and boundary[3, 9] == 0  # seams between the six only
 
 
+def test_small_instances_are_marked_and_weigh_more_in_the_loss():
+    from curator.perception.model import DenseOutput
+    from curator.perception.train import LossConfig, TrainingBatch, dense_loss, small_instance_map
+
+    ids = np.zeros((30, 40), np.int32)
+    ids[2:6, 2:6] = 1  # a 16 px chair: small
+    ids[8:28, 10:35] = 2  # a 500 px couch: not small
+    ids[2:5, 30:33] = 3  # a 9 px distractor: not a target, never marked
+    small = small_instance_map(ids, {1: 1, 2: 2}, max_area=400)
+    assert small[3, 3] == 1 and small[10, 20] == 0 and small[3, 31] == 0 and small[0, 0] == 0
+    assert small_instance_map(ids, {}).sum() == 0
+
+    semantic, boundary = make_targets(ids, {1: 1, 2: 2})
+    batch = TrainingBatch(images=torch.zeros(1, 3, 30, 40), semantic=torch.as_tensor(semantic).long()[None],
+                          boundary=torch.as_tensor(boundary).float()[None], small=torch.as_tensor(small).bool()[None])
+    logits = torch.zeros(1, 7, 30, 40)
+    logits[:, 0] = 2.0  # everything called background: the small chair is missed like the couch
+    output = DenseOutput(class_logits=logits, boundary_logits=torch.zeros(1, 1, 30, 40))
+    plain = dense_loss(output, batch, LossConfig(small_instance_weight=1.0))["loss_class"]
+    weighted = dense_loss(output, batch, LossConfig(small_instance_weight=3.0))["loss_class"]
+    # the weighted mean by hand: background 0.3, couch 1, chair 1 x 3
+    per_pixel = torch.nn.functional.cross_entropy(logits, batch.semantic, reduction="none")[0]
+    w = torch.where(batch.semantic[0] == 0, 0.3, 1.0) * torch.where(batch.small[0], 3.0, 1.0)
+    torch.testing.assert_close(weighted, (per_pixel * w).sum() / w.sum())
+    assert weighted > plain  # missed small-object pixels cost more
+    no_small = TrainingBatch(images=batch.images, semantic=batch.semantic, boundary=batch.boundary, small=torch.zeros_like(batch.small))
+    torch.testing.assert_close(dense_loss(output, no_small, LossConfig(small_instance_weight=3.0))["loss_class"], plain)
+
+
 def test_extra_classes_fold_into_background_at_inference_and_train_unfolded(tmp_path):
     from curator.perception.model import ModelConfig, fold_extra_classes
     from curator.perception.train import TrainConfig, TrainingSet, fit
@@ -130,6 +159,7 @@ def test_extra_classes_fold_into_background_at_inference_and_train_unfolded(tmp_
 
 def test_augment_is_seeded_and_keeps_targets_aligned():
     data = TrainingSet.from_samples(shapes(4, 0))
+    data.small = ((data.semantic % 2) == 1).astype(np.uint8)  # marks on some objects only, to follow through the warp
     batch = data.batch(np.arange(4))
     a = augment(batch, AugmentConfig(), torch.Generator().manual_seed(3))
     b = augment(batch, AugmentConfig(), torch.Generator().manual_seed(3))
@@ -144,6 +174,7 @@ def test_augment_is_seeded_and_keeps_targets_aligned():
         same = torch.allclose(flipped.images[i], batch.images[i], atol=1e-4)
         assert same or torch.allclose(flipped.images[i], batch.images[i].flip(-1), atol=1e-4)
         assert torch.equal(flipped.semantic[i], batch.semantic[i] if same else batch.semantic[i].flip(-1))
+        assert torch.equal(flipped.small[i], batch.small[i] if same else batch.small[i].flip(-1))
     # mosaics: image i's top-right quadrant is image i+1 at half size, labels alike
     m_img, m_sem, *_ = mosaic(batch.images, batch.semantic, batch.boundary, batch.depth, batch.height, 2)
     h2, w2 = batch.images.shape[-2] // 2, batch.images.shape[-1] // 2

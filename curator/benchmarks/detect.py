@@ -198,12 +198,13 @@ def train_in_domain(data, params, precision: str, seed: int = 0):
     """The pretrain stage's network and schedule, trained on house frames instead of the catalog."""
     from curator.perception import BuiltinDetector
     from curator.perception.model import DenseDetectorNet
-    from curator.perception.train import TrainConfig, augment_config, fit
+    from curator.perception.train import LossConfig, TrainConfig, augment_config, fit
 
     torch.manual_seed(seed)
     net = DenseDetectorNet()
     config = TrainConfig(epochs=params.epochs, batch_size=params.batch_size, lr=params.lr, weight_decay=params.weight_decay,
-                         seed=seed, precision=precision, augment=augment_config(params.augment))
+                         seed=seed, precision=precision, augment=augment_config(params.augment),
+                         loss=LossConfig(small_instance_weight=params.small_instance_weight))
     fit(net, data, config)
     return BuiltinDetector(net, precision=precision)
 

@@ -65,6 +65,24 @@ def make_targets(
     return semantic, boundary
 
 
+SMALL_INSTANCE_AREA = 400
+"""Target instances under this many pixels count as small (``small_instance_map``): at 160 x 120,
+a 20 x 20 px object, 2 % of the frame. 60 % of the objects in the 640 test-house frames of
+``curator bench detect`` are smaller, and they are most of what the detector misses."""
+
+
+def small_instance_map(instance_ids: np.ndarray, categories: Mapping[int, int], max_area: int = SMALL_INSTANCE_AREA) -> np.ndarray:
+    """(H, W) uint8: 1 on the pixels of target instances (ids in ``categories``, not 0) smaller than ``max_area`` pixels."""
+    ids = np.asarray(instance_ids)
+    targets = np.array([i for i in categories if i != 0], np.int64)
+    if targets.size == 0:
+        return np.zeros(ids.shape, np.uint8)
+    flat = ids.ravel().astype(np.int64)
+    counts = np.bincount(flat[flat >= 0], minlength=int(max(targets.max(), flat.max(initial=0))) + 1)
+    small_ids = targets[counts[targets] < max_area]
+    return (np.isin(ids, small_ids) & (ids != 0)).astype(np.uint8)
+
+
 def instance_ids_from_masks(masks: np.ndarray, height: int, width: int) -> np.ndarray:
     """(K, H, W) bool masks -> (H, W) int32 ids 1..K (later masks win where they overlap)."""
     ids = np.zeros((height, width), np.int32)
@@ -92,6 +110,10 @@ def sample_height(sample) -> np.ndarray | None:
     return height_above_floor(np.asarray(depth, np.float32), K, pose)
 
 
+TRAINING_ARRAYS = ("images", "semantic", "boundary", "depth", "height", "small")
+"""The per-image arrays of a TrainingSet, in its fields' order."""
+
+
 @dataclass
 class TrainingSet:
     """Images, depth and dense targets held in memory (160x120: ~120 kB per image)."""
@@ -106,12 +128,17 @@ class TrainingSet:
     """(N, H, W) float16 depth in metres (0 = no reading); None: RGB-only images."""
     height: np.ndarray | None = None
     """(N, H, W) float16 height above the floor in metres (NaN = unknown); None: unknown."""
+    small: np.ndarray | None = None
+    """(N, H, W) uint8 1 on pixels of small target instances (``small_instance_map``), which the
+    loss weighs more (LossConfig.small_instance_weight); None: none marked."""
 
     def __post_init__(self) -> None:
         if self.depth is None:
             self.depth = np.zeros(self.semantic.shape, np.float16)
         if self.height is None:
             self.height = np.full(self.semantic.shape, np.nan, np.float16)
+        if self.small is None:
+            self.small = np.zeros(self.semantic.shape, np.uint8)
         self.depth = np.asarray(self.depth, np.float16)
         self.height = np.asarray(self.height, np.float16)
 
@@ -123,7 +150,7 @@ class TrainingSet:
         """From objects with ``rgb``, ``instance_ids``, ``categories`` and optionally ``depth``,
         ``pose_matrix`` and ``intrinsics`` (CatalogSample, HouseFrame); a sample without depth
         gets "no reading" everywhere, one without a pose an unknown height."""
-        images, semantic, boundary, depth, height = [], [], [], [], []
+        images, semantic, boundary, depth, height, small = [], [], [], [], [], []
         for s in samples:
             sem, bnd = make_targets(s.instance_ids, s.categories, boundary_radius)
             images.append(np.asarray(s.rgb, np.uint8))
@@ -131,9 +158,10 @@ class TrainingSet:
             boundary.append(bnd)
             depth.append(_depth_or_none(getattr(s, "depth", None), sem.shape))
             height.append(_height_or_none(sample_height(s), sem.shape))
+            small.append(small_instance_map(s.instance_ids, {i: c for i, c in s.categories.items() if c <= NUM_CLASSES}))
         if not images:
             raise ValueError("no training samples")
-        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth), np.stack(height))
+        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth), np.stack(height), np.stack(small))
 
     @classmethod
     def from_catalog(
@@ -162,7 +190,7 @@ class TrainingSet:
         """From labeled frames: per frame an RGB image, (K, H, W) masks, K category ids 1..C and
         optionally a depth image (metres; None or a missing list: no reading) and a height image
         (metres above the floor; None or a missing list: unknown)."""
-        images, semantic, boundary, depth, height = [], [], [], [], []
+        images, semantic, boundary, depth, height, small = [], [], [], [], [], []
         rgbs = list(rgbs)
         depths = [None] * len(rgbs) if depths is None else list(depths)
         heights = [None] * len(rgbs) if heights is None else list(heights)
@@ -170,19 +198,21 @@ class TrainingSet:
             h, w = rgb.shape[:2]
             m = np.asarray(m, bool).reshape(-1, h, w)
             ids = instance_ids_from_masks(m, h, w)
-            sem, bnd = make_targets(ids, {k + 1: int(c) for k, c in enumerate(cats)}, boundary_radius)
+            by_id = {k + 1: int(c) for k, c in enumerate(cats)}
+            sem, bnd = make_targets(ids, by_id, boundary_radius)
             images.append(np.asarray(rgb, np.uint8))
             semantic.append(sem)
             boundary.append(bnd)
             depth.append(_depth_or_none(d, (h, w)))
             height.append(_height_or_none(hgt, (h, w)))
+            small.append(small_instance_map(ids, by_id))
         if not images:
             raise ValueError("no labeled frames")
-        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth), np.stack(height))
+        return cls(np.stack(images), np.stack(semantic), np.stack(boundary), np.stack(depth), np.stack(height), np.stack(small))
 
     def concat(self, other: TrainingSet) -> TrainingSet:
         """Both sets' images in one (e.g. labeled frames + replayed pre-training images)."""
-        return TrainingSet(*(np.concatenate([getattr(self, f), getattr(other, f)]) for f in ("images", "semantic", "boundary", "depth", "height")))
+        return TrainingSet(*(np.concatenate([getattr(self, f), getattr(other, f)]) for f in TRAINING_ARRAYS))
 
     def batch(self, indices: np.ndarray, device: torch.device | str = "cpu") -> TrainingBatch:
         return TrainingBatch(
@@ -191,6 +221,7 @@ class TrainingSet:
             boundary=torch.as_tensor(self.boundary[indices]).to(device).float(),
             depth=depth_to_tensor(self.depth[indices], device),
             height=depth_to_tensor(self.height[indices], device),
+            small=torch.as_tensor(self.small[indices]).to(device).bool(),
         )
 
 
@@ -208,6 +239,8 @@ class TrainingBatch:
     """(B, H, W) float depth in metres (0 = no reading)."""
     height: torch.Tensor | None = None
     """(B, H, W) float height above the floor in metres (NaN = unknown)."""
+    small: torch.Tensor | None = None
+    """(B, H, W) bool: pixels of small target instances (weighed more by the loss); None: none."""
 
 
 # -- augmentation ------------------------------------------------------------------------------
@@ -340,6 +373,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
     img, sem, bnd = batch.images, batch.semantic, batch.boundary
     depth = batch.depth if batch.depth is not None else torch.zeros_like(bnd)
     height = batch.height if batch.height is not None else torch.full_like(bnd, float("nan"))
+    small = batch.small.long() if batch.small is not None else torch.zeros_like(sem)
     b, device = img.shape[0], img.device
 
     def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
@@ -351,7 +385,9 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         n = 2 + int(torch.rand((), generator=generator) < config.mosaic3)
         if use.any():
             m_img, m_sem, m_bnd, m_depth, m_height = mosaic(img, sem, bnd, depth, height, n)
+            m_small = mosaic(img, small, bnd, depth, height, n)[1]  # tiled like the semantic map
             img = torch.where(use.view(b, 1, 1, 1), m_img, img)
+            small = torch.where(use.view(b, 1, 1), m_small, small)
             sem = torch.where(use.view(b, 1, 1), m_sem, sem)
             bnd = torch.where(use.view(b, 1, 1), m_bnd, bnd)
             depth = torch.where(use.view(b, 1, 1), m_depth, depth)
@@ -371,9 +407,10 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
     # depth and height warp like the targets (nearest: no blend across an object's silhouette);
     # zooming in by z brings the scene z times nearer, so depth is divided by the zoom (heights
     # above the floor stay)
-    targets = torch.stack([sem.float(), bnd, depth, height], 1)
+    targets = torch.stack([sem.float(), bnd, depth, height, small.float()], 1)
     targets = F.grid_sample(targets, grid, mode="nearest", padding_mode="reflection", align_corners=False)
     sem, bnd, depth, height = targets[:, 0].long(), targets[:, 1], targets[:, 2] / zoom.view(b, 1, 1), targets[:, 3]
+    small = targets[:, 4] > 0
 
     # random erasing: patterned rectangles that occlude objects and count as background
     if config.erase > 0:
@@ -404,7 +441,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         img = torch.where((uniform(0, 1) < config.grayscale).view(b, 1, 1, 1), grey, img)
     if config.noise > 0:
         img = img + torch.randn(img.shape, generator=generator).to(device) * config.noise
-    return TrainingBatch(images=img.clamp(0, 1), semantic=sem, boundary=bnd, depth=depth, height=height)
+    return TrainingBatch(images=img.clamp(0, 1), semantic=sem, boundary=bnd, depth=depth, height=height, small=small)
 
 
 # -- loss and one step -------------------------------------------------------------------------
@@ -420,6 +457,12 @@ class LossConfig:
     """Cross-entropy weight of background pixels (categories weigh 1): objects are ~10% of the
     pixels, and small ones are otherwise cheaper to miss than to learn (0.3 vs 1.0 raised
     in-domain house AP50 from 7.6 to 12.2 in a short run)."""
+    small_instance_weight: float = 3.0
+    """Cross-entropy weight of the pixels of small target instances (TrainingSet.small, under
+    SMALL_INSTANCE_AREA px), on top of their class's: Panoptic-DeepLab's remedy for small objects
+    (it weighs them 3x). Most of what the detector misses are small objects painted background;
+    3x raised in-domain house AP50 after 10 epochs from 15.65 to 19.9 (640 test-house frames,
+    2-core AMD EPYC, fp32). 1 = no extra weight."""
 
 
 def dense_loss(output: DenseOutput, batch: TrainingBatch, config: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
@@ -427,7 +470,12 @@ def dense_loss(output: DenseOutput, batch: TrainingBatch, config: LossConfig = L
     class_logits, boundary_logits = output.class_logits.float(), output.boundary_logits.float()  # fp32 under autocast
     weight = torch.ones(class_logits.shape[1], device=class_logits.device)
     weight[0] = config.background_weight
-    cls = F.cross_entropy(class_logits, batch.semantic, weight=weight)
+    if config.small_instance_weight == 1.0 or batch.small is None:
+        cls = F.cross_entropy(class_logits, batch.semantic, weight=weight)
+    else:  # the weighted mean F.cross_entropy takes, with per-pixel weights
+        pixel_weight = weight[batch.semantic] * torch.where(batch.small & (batch.semantic > 0), config.small_instance_weight, 1.0)
+        per_pixel = F.cross_entropy(class_logits, batch.semantic, reduction="none")
+        cls = (per_pixel * pixel_weight).sum() / pixel_weight.sum()
     pos_weight = torch.tensor(config.boundary_pos_weight, device=boundary_logits.device)
     bnd = F.binary_cross_entropy_with_logits(boundary_logits[:, 0], batch.boundary, pos_weight=pos_weight)
     return {"loss": cls + config.boundary_weight * bnd, "loss_class": cls, "loss_boundary": bnd}

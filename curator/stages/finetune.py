@@ -52,6 +52,11 @@ class FinetuneParams(StageParams):
     )
     patience: int = Field(8, ge=1, description="Stop after this many epochs without a better held-out loss.")
     boundary_radius: int = Field(1, ge=1, le=4, description="Half-width (px) of the seam targets between touching objects.")
+    small_instance_weight: float = Field(
+        3.0, ge=1.0, le=20.0,
+        description="Loss weight of the pixels of objects under 400 px (curator.perception.train.SMALL_INSTANCE_AREA), "
+                    "on top of their class's; 1 = none. Small objects are most of what the detector misses.",
+    )
     replay: float = Field(
         0.5, ge=0, le=0.9,
         description="Share of the training set made of the starting model's own pre-training images (catalog images "
@@ -68,7 +73,7 @@ class FinetuneParams(StageParams):
         return FinetuneConfig(
             max_epochs=self.epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
             schedule=self.schedule, warmup_steps=self.warmup_steps, patience=self.patience, augment=self.augment, seed=seed,
-            precision=precision,
+            precision=precision, small_instance_weight=self.small_instance_weight,
         )
 
 

@@ -67,6 +67,11 @@ class PretrainParams(StageParams):
                     "true/false mean 'full'/'off' (the older boolean form).",
     )
     boundary_radius: int = Field(1, ge=1, le=4, description="Half-width (px) of the seam targets between touching objects.")
+    small_instance_weight: float = Field(
+        3.0, ge=1.0, le=20.0,
+        description="Loss weight of the pixels of objects under 400 px (curator.perception.train.SMALL_INSTANCE_AREA), "
+                    "on top of their class's; 1 = none. Small objects are most of what the detector misses.",
+    )
     context: float = Field(
         0.2, ge=0, le=1,
         description="Share of catalog images that are lifestyle shots (targets among other furniture in a room corner) "
@@ -100,17 +105,18 @@ class PretrainParams(StageParams):
 
 
 def _save_data(path: Path, data) -> None:
+    from curator.perception.train import TRAINING_ARRAYS
     from curator.store.tables import atomic_path
 
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, images=data.images, semantic=data.semantic, boundary=data.boundary, depth=data.depth, height=data.height)
+        np.savez(f, **{k: getattr(data, k) for k in TRAINING_ARRAYS})
 
 
 def _load_data(path: Path):
-    from curator.perception.train import TrainingSet
+    from curator.perception.train import TRAINING_ARRAYS, TrainingSet
 
     with np.load(path) as z:
-        return TrainingSet(*(z[k] if k in z else None for k in ("images", "semantic", "boundary", "depth", "height")))
+        return TrainingSet(*(z[k] if k in z else None for k in TRAINING_ARRAYS))
 
 
 def save_loss_plot(losses: list[float], path: Path, title: str) -> None:
@@ -132,7 +138,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in)."""
     from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
     from curator.perception.model import DenseDetectorNet, ModelConfig
-    from curator.perception.train import TrainConfig, Trainer, TrainingSet, augment_config, sample_height
+    from curator.perception.train import LossConfig, TrainConfig, Trainer, TrainingSet, augment_config, sample_height
     from curator.sim.catalog import CATALOG_VERSION, EXTRA_CLASSES
     from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
 
@@ -166,6 +172,7 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
         seed=seed,
         precision=ctx.precision,
         augment=augment_config(params.augment),
+        loss=LossConfig(small_instance_weight=params.small_instance_weight),
         extra_class_targets=params.extra_classes,
     )
     trainer = Trainer(net, data, config, device=ctx.device, checkpoint_path=ctx.stage_dir / CHECKPOINT)

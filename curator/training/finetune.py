@@ -63,7 +63,7 @@ from curator.labeling.frames import FrameKey, iter_frames, key_of
 from curator.perception.detect import POSE_COLUMNS, frame_height
 from curator.perception.model import DenseDetectorNet
 from curator.perception.rle import rle_to_mask
-from curator.perception.train import AugmentConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
+from curator.perception.train import TRAINING_ARRAYS, AugmentConfig, LossConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
 from curator.store.codecs import decode_depth, decode_rgb
 from curator.store.tables import TableReader, atomic_path, atomic_write_bytes
 
@@ -131,7 +131,7 @@ def holdout_split(keys: Sequence[FrameKey], fraction: float) -> tuple[np.ndarray
 
 
 def subset(data: TrainingSet, idx: np.ndarray) -> TrainingSet:
-    return TrainingSet(data.images[idx], data.semantic[idx], data.boundary[idx], data.depth[idx], data.height[idx])
+    return TrainingSet(*(getattr(data, f)[idx] for f in TRAINING_ARRAYS))
 
 
 def concat(first: TrainingSet, second: TrainingSet) -> TrainingSet:
@@ -203,12 +203,14 @@ class FinetuneConfig:
     seed: int = 0
     precision: str = "auto"
     """Arithmetic of the training forward pass (curator.device: 'auto', 'fp32', 'bf16')."""
+    small_instance_weight: float = 3.0
+    """Loss weight of small objects' pixels (curator.perception.train.LossConfig), as in pre-training."""
 
     def train_config(self) -> TrainConfig:
         return TrainConfig(
             epochs=self.max_epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
             warmup_steps=self.warmup_steps, schedule=self.schedule, seed=self.seed, checkpoint_every=50, precision=self.precision,
-            augment=finetune_augmentation(self.augment),
+            augment=finetune_augmentation(self.augment), loss=LossConfig(small_instance_weight=self.small_instance_weight),
         )
 
 
