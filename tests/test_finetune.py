@@ -180,3 +180,21 @@ def test_learning_rate_schedule_fixed_or_cosine_over_all_epochs(tmp_path, schedu
         rates.append(run.trainer.optimizer.param_groups[0]["lr"])
     assert rates[-1] == pytest.approx(1e-3 * last_factor)
     assert (rates[0] > rates[1] > rates[2]) if schedule == "cosine" else (rates[0] == rates[2])
+
+
+def test_small_object_weight_reaches_the_loss_and_labeled_frames_mark_small_objects():
+    import numpy as np
+
+    from curator.perception.train import SMALL_INSTANCE_AREA, TrainingSet
+    from curator.stages.finetune import FinetuneParams
+
+    assert FinetuneParams().run_config(0, "fp32").train_config().loss.small_instance_weight == 3.0
+    assert FinetuneParams(small_instance_weight=1.0).run_config(0, "fp32").train_config().loss.small_instance_weight == 1.0
+    masks = np.zeros((2, 40, 60), bool)
+    masks[0, 2:8, 2:8] = True  # 36 px: small
+    masks[1, 10:35, 10:50] = True  # 1,000 px: not small
+    assert masks[1].sum() >= SMALL_INSTANCE_AREA > masks[0].sum()
+    data = TrainingSet.from_masks([np.zeros((40, 60, 3), np.uint8)], [masks], [[1, 2]])
+    assert data.small[0][masks[0]].all() and not data.small[0][~masks[0]].any()
+    both = data.concat(data)
+    assert both.small.shape == (2, 40, 60) and both.batch(np.arange(2)).small.dtype == torch.bool

@@ -8,11 +8,11 @@ One run prints every figure the detector is judged by, on one machine:
   `test` houses (80 each, the evaluation set of every detector figure in the README);
 - ``indomain_ap50_*``: the *in-domain ceiling*: the same network trained from nothing on 2,000
   frames of 50 `train` houses instead of the catalog, with the pre-training's schedule for
-  ``indomain_epochs`` epochs (by default the pre-training's 20). That schedule binds it: 20, 40,
-  60 and 80 epochs score 30.6, 37.7, 41.5 and 42.0 AP50 bbox (fp32, AMD EPYC Zen 4;
-  benchmarks/results/detector_diagnosis.md section 0.4): what the network can learn from house
-  frames levels off after about 60 epochs (``CURATOR_BENCH_INDOMAIN_EPOCHS=60``, 25 minutes there
-  against 8 for 20);
+  ``indomain_epochs`` epochs (by default the pre-training's 20: 30.8 AP50 bbox, fp32, AMD EPYC
+  Zen 4). That schedule binds it: before the loss weighed small objects, 20, 40, 60 and 80
+  epochs scored 30.6, 37.7, 41.5 and 42.0 (benchmarks/results/detector_diagnosis.md section
+  0.4): what the network can learn from house frames levels off after about 60 epochs
+  (``CURATOR_BENCH_INDOMAIN_EPOCHS=60``, 25 minutes there against 8 for 20);
 - ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (``DEMO_FINETUNE``: 40
   epochs, batch 16, lr 1e-4 fixed, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
   3 seeds (which frames, data order, augmentation): AP50 gain on the 640 frames;

@@ -43,11 +43,18 @@ What the design rests on (AP50 bbox on 640 frames at random poses in 8 `test` ho
 - A stride-32 stage with PSPNet's pyramid pooling gives every pixel the whole view's context,
   cheaply at 5x4 cells; the top-down path stops at stride 4 (the stride-2 decoder of the old
   network was two thirds of its cost).
+- **Small objects** are most of what it misses: of the objects it fails to find, most are
+  painted background, and 41 % of all objects are under 100 px (under 25 px, 18 %, none is ever
+  found); fragments and wrong classes are 2-5 % each. The loss therefore weighs the pixels of
+  objects under 400 px three times (curator.perception.train.LossConfig.small_instance_weight,
+  Panoptic-DeepLab's remedy): pre-trained 19.1 -> 23.7 AP50, 150 random labels +3.9 -> +5.4,
+  in-domain after 10 epochs 15.7 -> 19.9 (after 20: 30.6 -> 30.8). A 320x240 input instead did
+  not help at an equal schedule (13.5 against 13.9, at 4.2 times the training time).
 
 Size. Default ModelConfig: encoder 16-32-64-128-192 channels (strides 2-32, residual blocks
 0-1-1-2-1), decoder 48 channels, 1.84 M parameters, 168 M multiply-adds per 160x120 frame (the
-previous network: 351 M). fp32 on 2 AMD EPYC cores: 147 frames/s batched (network +
-post-processing), 19 ms per training image; pre-training 630-920 s (the machine's speed varies).
+previous network: 351 M). fp32 on 2 AMD EPYC cores (Zen 4): 237 frames/s batched (network +
+post-processing), 10 ms per training image; pre-training 524 s.
 
 What it trades away against Mask R-CNN: no overlapping instances (every pixel belongs to at most
 one object, so an occluded object is only its visible part, as in the ground truth); two touching
