@@ -74,13 +74,9 @@ a 20 x 20 px object, 2 % of the frame. 60 % of the objects in the 640 test-house
 def small_instance_map(instance_ids: np.ndarray, categories: Mapping[int, int], max_area: int = SMALL_INSTANCE_AREA) -> np.ndarray:
     """(H, W) uint8: 1 on the pixels of target instances (ids in ``categories``, not 0) smaller than ``max_area`` pixels."""
     ids = np.asarray(instance_ids)
-    targets = np.array([i for i in categories if i != 0], np.int64)
-    if targets.size == 0:
-        return np.zeros(ids.shape, np.uint8)
-    flat = ids.ravel().astype(np.int64)
-    counts = np.bincount(flat[flat >= 0], minlength=int(max(targets.max(), flat.max(initial=0))) + 1)
-    small_ids = targets[counts[targets] < max_area]
-    return (np.isin(ids, small_ids) & (ids != 0)).astype(np.uint8)
+    present, areas = np.unique(ids, return_counts=True)
+    small_ids = [i for i, a in zip(present.tolist(), areas.tolist()) if i != 0 and i in categories and a < max_area]
+    return np.isin(ids, small_ids).astype(np.uint8)
 
 
 def instance_ids_from_masks(masks: np.ndarray, height: int, width: int) -> np.ndarray:
