@@ -48,7 +48,7 @@ What the design rests on (AP50 bbox on 640 frames at random poses in 8 `test` ho
   found); fragments and wrong classes are 2-5 % each. The loss therefore weighs the pixels of
   objects under 400 px three times (curator.perception.train.LossConfig.small_instance_weight,
   Panoptic-DeepLab's remedy): pre-trained 19.1 -> 23.7 AP50, 150 random labels +3.9 -> +5.4,
-  in-domain after 10 epochs 15.7 -> 19.9 (after 20: 30.6 -> 30.8). A 320x240 input instead did
+  in-domain after 10 epochs 15.7 -> 19.9 (after 20: 30.6 -> 30.8; after 60: 41.5 -> 47.5). A 320x240 input instead did
   not help at an equal schedule (13.5 against 13.9, at 4.2 times the training time).
 
 Size. Default ModelConfig: encoder 16-32-64-128-192 channels (strides 2-32, residual blocks

@@ -457,8 +457,8 @@ class LossConfig:
     """Cross-entropy weight of the pixels of small target instances (TrainingSet.small, under
     SMALL_INSTANCE_AREA px), on top of their class's: Panoptic-DeepLab's remedy for small objects
     (it weighs them 3x). Most of what the detector misses are small objects painted background;
-    3x raised in-domain house AP50 after 10 epochs from 15.65 to 19.9 (640 test-house frames,
-    2-core AMD EPYC, fp32). 1 = no extra weight."""
+    3x raised in-domain house AP50 after 10 epochs from 15.65 to 19.9, after 60 from 41.5 to 47.5
+    (640 test-house frames, 2-core AMD EPYC, fp32). 1 = no extra weight."""
 
 
 def dense_loss(output: DenseOutput, batch: TrainingBatch, config: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
