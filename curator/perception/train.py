@@ -301,12 +301,14 @@ def augment_config(level: str) -> AugmentConfig:
 
 
 def mosaic(
-    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, height: torch.Tensor, n: int = 2
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    img: torch.Tensor, sem: torch.Tensor, bnd: torch.Tensor, depth: torch.Tensor, height: torch.Tensor, n: int = 2,
+    small_map: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, ...]:
     """n x n mosaics of 1/n-size images: output i tiles inputs i, i+1, ..., i+n*n-1 (mod batch).
 
-    Returns the mosaics of (image, semantic, boundary, depth, height); a shrunk view keeps its
-    depths and heights (its objects look smaller, as in a wider view)."""
+    Returns the mosaics of (image, semantic, boundary, depth, height), and of ``small_map`` (the
+    small-instance map, tiled like the semantic map) when given; a shrunk view keeps its depths
+    and heights (its objects look smaller, as in a wider view)."""
     h, w = img.shape[-2:]
     th, tw = h // n, w // n
     small = F.interpolate(img, size=(th, tw), mode="bilinear", align_corners=False, antialias=True)
@@ -322,8 +324,12 @@ def mosaic(
     m_img = tile(small, img.clone())  # sizes not divisible by n keep a strip of the original
     m_sem = tile(small_sem, torch.zeros_like(sem, dtype=torch.float32)).long()
     m_bnd = tile(small_bnd, torch.zeros_like(bnd))
-    small = F.interpolate(torch.stack([depth, height], 1), size=(th, tw), mode="nearest")
-    return m_img, m_sem, m_bnd, tile(small[:, 0], depth.clone()), tile(small[:, 1], height.clone())
+    shrunk = F.interpolate(torch.stack([depth, height], 1), size=(th, tw), mode="nearest")
+    out = (m_img, m_sem, m_bnd, tile(shrunk[:, 0], depth.clone()), tile(shrunk[:, 1], height.clone()))
+    if small_map is None:
+        return out
+    shrunk_map = F.interpolate(small_map[:, None].float(), size=(th, tw), mode="nearest")[:, 0]
+    return (*out, tile(shrunk_map, torch.zeros_like(small_map, dtype=torch.float32)).to(small_map.dtype))
 
 
 def random_erase(
@@ -380,8 +386,7 @@ def augment(batch: TrainingBatch, config: AugmentConfig, generator: torch.Genera
         use = uniform(0, 1) < config.mosaic
         n = 2 + int(torch.rand((), generator=generator) < config.mosaic3)
         if use.any():
-            m_img, m_sem, m_bnd, m_depth, m_height = mosaic(img, sem, bnd, depth, height, n)
-            m_small = mosaic(img, small, bnd, depth, height, n)[1]  # tiled like the semantic map
+            m_img, m_sem, m_bnd, m_depth, m_height, m_small = mosaic(img, sem, bnd, depth, height, n, small)
             img = torch.where(use.view(b, 1, 1, 1), m_img, img)
             small = torch.where(use.view(b, 1, 1), m_small, small)
             sem = torch.where(use.view(b, 1, 1), m_sem, sem)
