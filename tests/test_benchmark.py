@@ -108,6 +108,18 @@ def test_cpu_model_names_family_and_vector_units(monkeypatch, tmp_path):
     assert machine.cpu_model() == "AMD EPYC (family 26 model 2, AVX2, AMX)"
 
 
+def test_steal_share_between_two_proc_stat_readings():
+    """Benchmarks report the hypervisor's steal share: a shared VM's figures swing with it."""
+    from curator.benchmarks import cpu_times, steal_percent
+
+    first = cpu_times("cpu  100 0 50 800 10 0 0 40 0 0\ncpu0 50 0 25 400 5 0 0 20 0 0\nintr 1 2\n")
+    second = cpu_times("cpu  200 0 100 1500 20 0 0 180 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n")
+    assert first == (40, 1000) and second == (180, 2000)
+    assert steal_percent(first, second) == 14.0
+    assert cpu_times("cpu  1 2 3 4\n") is None  # a kernel without a steal column
+    assert steal_percent(None, second) is None and steal_percent(second, first) is None
+
+
 def test_indomain_epochs_default_override_and_bad_value(monkeypatch):
     import pytest
 

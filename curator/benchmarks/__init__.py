@@ -32,9 +32,40 @@ def available() -> list[str]:
 def run_benchmark(name: str, quick: bool = False) -> dict[str, Any]:
     if name not in BENCHMARKS:
         raise KeyError(f"unknown benchmark {name!r}; available: {', '.join(available())}")
+    before = _read_cpu_times()
     result = importlib.import_module(BENCHMARKS[name]).run(quick=quick)
+    steal = steal_percent(before, _read_cpu_times())
+    if steal is not None:
+        result["cpu_steal_percent"] = steal
     json.dumps(result)  # must be JSON-serialisable
     return result
+
+
+def cpu_times(stat_text: str) -> tuple[int, int] | None:
+    """(steal, total) CPU time in ticks, all cores, from /proc/stat's text; None without a
+    steal column."""
+    for line in stat_text.splitlines():
+        fields = line.split()
+        if fields and fields[0] == "cpu" and len(fields) >= 9:
+            ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+            return ticks[7], sum(ticks)
+    return None
+
+
+def steal_percent(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """Share of the CPU time between two readings that the hypervisor gave to other machines.
+    A shared virtual machine's speed swings with it: the same fine-tuning took 117 s with little
+    steal and 271 s with 15-45 % on one 2-core AMD EPYC, so a speed figure means little without it."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 1)
+
+
+def _read_cpu_times() -> tuple[int, int] | None:
+    try:
+        return cpu_times(Path("/proc/stat").read_text())
+    except OSError:
+        return None
 
 
 def peak_rss_mb() -> float:

@@ -7,12 +7,12 @@ One run prints every figure the detector is judged by, on one machine:
 - ``houses_test_ap50_*``: that pre-trained model on 640 frames at random poses in the first 8
   `test` houses (80 each, the evaluation set of every detector figure in the README);
 - ``indomain_ap50_*``: the *in-domain ceiling*: the same network trained from nothing on 2,000
-  frames of 50 `train` houses instead of the catalog, with the pre-training's schedule for
-  ``indomain_epochs`` epochs (by default the pre-training's 20: 30.8 AP50 bbox, fp32, AMD EPYC
-  Zen 4). That schedule binds it: before the loss weighed small objects, 20, 40, 60 and 80
-  epochs scored 30.6, 37.7, 41.5 and 42.0 (benchmarks/results/detector_diagnosis.md section
-  0.4): what the network can learn from house frames levels off after about 60 epochs
-  (``CURATOR_BENCH_INDOMAIN_EPOCHS=60``, 25 minutes there against 8 for 20);
+  frames of 50 `train` houses instead of the catalog, with the pre-training's schedule
+  stretched to ``INDOMAIN_EPOCHS`` (60) epochs: 47.5 AP50 bbox, 29 minutes (fp32, 2-core AMD
+  EPYC Zen 4). The schedule's length binds it: the pre-training's own 20 epochs score 30.8
+  there, and before the loss weighed small objects 20, 40, 60 and 80 epochs scored 30.6, 37.7,
+  41.5 and 42.0 (benchmarks/results/detector_diagnosis.md section 0.4): what the network can
+  learn from house frames levels off after about 60;
 - ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (``DEMO_FINETUNE``: 40
   epochs, batch 16, lr 1e-4 fixed, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
   3 seeds (which frames, data order, augmentation): AP50 gain on the 640 frames;
@@ -26,7 +26,7 @@ One run prints every figure the detector is judged by, on one machine:
 
 ``CURATOR_BENCH_PRECISION`` (``auto``, ``fp32``, ``bf16``; default ``auto``) sets the arithmetic
 of pre-training, in-domain training and fine-tuning; ``CURATOR_BENCH_INDOMAIN_EPOCHS`` (a positive
-integer) the in-domain training's epochs. Quick mode (CI-sized) shrinks every count.
+integer) the in-domain training's epochs (20 takes 8 minutes instead of 29). Quick mode (CI-sized) shrinks every count.
 """
 
 from __future__ import annotations
@@ -42,6 +42,8 @@ import torch
 from curator.benchmarks import cpu_model, peak_rss_mb
 
 WIDTH, HEIGHT = 160, 120
+INDOMAIN_EPOCHS = 60
+"""The in-domain training's default epochs: where the ceiling levels off (module docstring)."""
 
 
 def house_frames(split: str, houses: int, per_house: int, seed: int) -> list:
@@ -247,8 +249,8 @@ def indomain_epochs(default: int) -> int:
     if not value:
         return default
     if not value.isdigit() or int(value) < 1:
-        raise ValueError(f"CURATOR_BENCH_INDOMAIN_EPOCHS={value!r}: give a positive whole number of epochs (e.g. 60), or unset it "
-                         f"for the pre-training's {default}")
+        raise ValueError(f"CURATOR_BENCH_INDOMAIN_EPOCHS={value!r}: give a positive whole number of epochs (e.g. 20), or unset it "
+                         f"for {default}")
     return int(value)
 
 
@@ -264,7 +266,7 @@ def run(quick: bool = False) -> dict:
     precision = resolve_precision(requested, "cpu")
     pretrain_params = {"images": 200, "epochs": 1, "val_images": 50} if quick else {}
     params = PretrainParams(**pretrain_params)
-    indomain_params = params.model_copy(update={"epochs": indomain_epochs(params.epochs)})
+    indomain_params = params.model_copy(update={"epochs": indomain_epochs(params.epochs if quick else INDOMAIN_EPOCHS)})
     out: dict = {"cpu": cpu_model(), "amx_bf16_fast": bf16_is_fast("cpu"), "precision": precision,
                  "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
