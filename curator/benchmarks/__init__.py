@@ -32,9 +32,9 @@ def available() -> list[str]:
 def run_benchmark(name: str, quick: bool = False) -> dict[str, Any]:
     if name not in BENCHMARKS:
         raise KeyError(f"unknown benchmark {name!r}; available: {', '.join(available())}")
-    before = _read_cpu_times()
+    before = read_cpu_times()
     result = importlib.import_module(BENCHMARKS[name]).run(quick=quick)
-    steal = steal_percent(before, _read_cpu_times())
+    steal = steal_percent(before, read_cpu_times())
     if steal is not None:
         result["cpu_steal_percent"] = steal
     json.dumps(result)  # must be JSON-serialisable
@@ -61,7 +61,8 @@ def steal_percent(before: tuple[int, int] | None, after: tuple[int, int] | None)
     return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 1)
 
 
-def _read_cpu_times() -> tuple[int, int] | None:
+def read_cpu_times() -> tuple[int, int] | None:
+    """This machine's (steal, total) CPU ticks now; None off Linux."""
     try:
         return cpu_times(Path("/proc/stat").read_text())
     except OSError:

@@ -8,7 +8,7 @@ One run prints every figure the detector is judged by, on one machine:
   `test` houses (80 each, the evaluation set of every detector figure in the README);
 - ``indomain_ap50_*``: the *in-domain ceiling*: the same network trained from nothing on 2,000
   frames of 50 `train` houses instead of the catalog, with the pre-training's schedule
-  stretched to ``INDOMAIN_EPOCHS`` (60) epochs: 47.5 AP50 bbox, 29 minutes (fp32, 2-core AMD
+  stretched to ``INDOMAIN_EPOCHS`` (60) epochs: 47.5 AP50 bbox, 29-36 minutes (fp32, 2-core AMD
   EPYC Zen 4). The schedule's length binds it: the pre-training's own 20 epochs score 30.8
   there, and before the loss weighed small objects 20, 40, 60 and 80 epochs scored 30.6, 37.7,
   41.5 and 42.0 (benchmarks/results/detector_diagnosis.md section 0.4): what the network can
@@ -22,11 +22,14 @@ One run prints every figure the detector is judged by, on one machine:
   semantic segmentation (IoU per class, pixel recall of objects by size), for the pre-trained and
   the in-domain model;
 - frames/s at 160x120 (network + post-processing, batch 1 and batched) and training ms per
-  image, in the arithmetic ``auto`` picks here and in fp32, same run.
+  image, in the arithmetic ``auto`` picks here and in fp32, same run;
+- ``*_cpu_steal_percent``: the share of CPU time the hypervisor gave elsewhere during
+  pre-training, in-domain training and the speed figures (``cpu_steal_percent``: the whole run).
+  Speeds from a run with much steal are not the machine's.
 
 ``CURATOR_BENCH_PRECISION`` (``auto``, ``fp32``, ``bf16``; default ``auto``) sets the arithmetic
 of pre-training, in-domain training and fine-tuning; ``CURATOR_BENCH_INDOMAIN_EPOCHS`` (a positive
-integer) the in-domain training's epochs (20 takes 8 minutes instead of 29). Quick mode (CI-sized) shrinks every count.
+integer) the in-domain training's epochs (20 take a third of the time). Quick mode (CI-sized) shrinks every count.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from curator.benchmarks import cpu_model, peak_rss_mb
+from curator.benchmarks import cpu_model, peak_rss_mb, read_cpu_times, steal_percent
 
 WIDTH, HEIGHT = 160, 120
 INDOMAIN_EPOCHS = 60
@@ -271,14 +274,15 @@ def run(quick: bool = False) -> dict:
                  "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        t0 = time.perf_counter()
+        t0, ticks = time.perf_counter(), read_cpu_times()
         pipeline = validate_pipeline({"workdir": str(tmp / "work"), "seed": 0, "settings": {"precision": requested},
                                       "stages": [{"name": "pretrain", "type": "pretrain", "params": pretrain_params}]})
         result = run_pipeline(pipeline, plan(pipeline))[0]
         if result.status == "failed":
             raise RuntimeError(result.error)
         summary = result.summary
-        out.update(pretrain_s=round(time.perf_counter() - t0, 1), pretrain_images=params.images, pretrain_epochs=params.epochs,
+        out.update(pretrain_s=round(time.perf_counter() - t0, 1), pretrain_cpu_steal_percent=steal_percent(ticks, read_cpu_times()),
+                   pretrain_images=params.images, pretrain_epochs=params.epochs,
                    catalog_val_ap50_bbox=summary.get("catalog_val_ap50_bbox"))
         model_dir = tmp / "work" / "pretrain"
         pretrained = BuiltinDetector.load(model_dir, precision=precision)
@@ -296,9 +300,10 @@ def run(quick: bool = False) -> dict:
         out.update(semantic_figures(test, probs, "pretrained"))
 
         # in-domain ceiling
-        t = time.perf_counter()
+        t, ticks = time.perf_counter(), read_cpu_times()
         indomain = train_in_domain(TrainingSet.from_samples(train), indomain_params, precision)
-        out.update(indomain_epochs=indomain_params.epochs, indomain_train_s=round(time.perf_counter() - t, 1))
+        out.update(indomain_epochs=indomain_params.epochs, indomain_train_s=round(time.perf_counter() - t, 1),
+                   indomain_cpu_steal_percent=steal_percent(ticks, read_cpu_times()))
         out.update(_ap(indomain, test, "indomain"))
         probs = _dense_probs(indomain, test)
         out["indomain_gt_masks_ap50_bbox"] = round(classifier_ceiling(test, probs), 2)
@@ -314,6 +319,7 @@ def run(quick: bool = False) -> dict:
                    finetune_gain_bbox_mean=round(float(np.mean(gains)), 2))
 
         # speed
+        ticks = read_cpu_times()
         inputs = _inputs(test[:64])
         fp32 = BuiltinDetector(pretrained.net, pretrained.postprocess, precision="fp32")
         out["fps_160x120_batch1_fp32"] = round(_fps(fp32, *inputs, 1), 1)
@@ -324,5 +330,6 @@ def run(quick: bool = False) -> dict:
             auto = BuiltinDetector(pretrained.net, pretrained.postprocess, precision=precision)
             out[f"fps_160x120_batched_{precision}"] = round(_fps(auto, *inputs, 32), 1)
             out[f"train_ms_per_image_160x120_{precision}"] = round(_train_ms_per_image(pretrained.net, data, precision), 2)
+        out["speed_cpu_steal_percent"] = steal_percent(ticks, read_cpu_times())
     out["peak_rss_mb"] = round(peak_rss_mb(), 1)
     return out
