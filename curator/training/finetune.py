@@ -45,9 +45,11 @@ epochs +9.1, +4.4, +0.5 (seed 2 lost the TVs it knew: 9.4 -> 3.1 AP50). With 2,0
 frames the same cosine schedule gains +13.4 in 10 epochs (150 frames, as many steps: +7.1): the
 150-frame gain is bound more by the labels than by the schedule. Those figures predate the
 loss's small-object weight (``small_instance_weight``, 3 in pre-training and fine-tuning alike);
-with it the same recipe lifts a pre-trained model at 23.67 by +6.04, +5.22 and +5.03, to within
-2 points of the 20-epoch in-domain ceiling (30.78). The paper fine-tunes Mask R-CNN at a fixed
-1e-3 with SGD, a different optimiser on a different model.
+with it the same recipe lifts a pre-trained model at 23.67 by +6.04, +5.22 and +5.03 (the
+60-epoch in-domain ceiling: 47.49). On that model and the bench's first draw (the demo's recipe:
++6.04), 3e-4 gains +3.47, a background weight of 0.15 +4.37, a small-object weight of 6 +4.69 and
+a frozen stem and first three encoder stages +1.71 (section 0.8). The paper fine-tunes Mask
+R-CNN at a fixed 1e-3 with SGD, a different optimiser on a different model.
 """
 
 from __future__ import annotations
