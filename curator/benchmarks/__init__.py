@@ -54,8 +54,9 @@ def cpu_times(stat_text: str) -> tuple[int, int] | None:
 
 def steal_percent(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
     """Share of the CPU time between two readings that the hypervisor gave to other machines.
-    A shared virtual machine's speed swings with it: the same fine-tuning took 117 s with little
-    steal and 271 s with 15-45 % on one 2-core AMD EPYC, so a speed figure means little without it."""
+    A shared virtual machine's speed swings with it: the same fine-tuning took 117 s and,
+    later that morning, 271 s on one 2-core AMD EPYC, with steal sampled at up to 45 % in
+    between, so a speed figure means little without it."""
     if before is None or after is None or after[1] <= before[1]:
         return None
     return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 1)
