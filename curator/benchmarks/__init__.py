@@ -32,11 +32,11 @@ def available() -> list[str]:
 def run_benchmark(name: str, quick: bool = False) -> dict[str, Any]:
     if name not in BENCHMARKS:
         raise KeyError(f"unknown benchmark {name!r}; available: {', '.join(available())}")
-    before = read_cpu_times()
+    steal = CpuSteal()
     result = importlib.import_module(BENCHMARKS[name]).run(quick=quick)
-    steal = steal_percent(before, read_cpu_times())
-    if steal is not None:
-        result["cpu_steal_percent"] = steal
+    share = steal.percent()
+    if share is not None:
+        result["cpu_steal_percent"] = share
     json.dumps(result)  # must be JSON-serialisable
     return result
 
@@ -68,6 +68,16 @@ def read_cpu_times() -> tuple[int, int] | None:
         return cpu_times(Path("/proc/stat").read_text())
     except OSError:
         return None
+
+
+class CpuSteal:
+    """The steal share since this object was made: ``percent()`` reads the clock again."""
+
+    def __init__(self) -> None:
+        self._start = read_cpu_times()
+
+    def percent(self) -> float | None:
+        return steal_percent(self._start, read_cpu_times())
 
 
 def peak_rss_mb() -> float:

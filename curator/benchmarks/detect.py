@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from curator.benchmarks import cpu_model, peak_rss_mb, read_cpu_times, steal_percent
+from curator.benchmarks import CpuSteal, cpu_model, peak_rss_mb
 
 WIDTH, HEIGHT = 160, 120
 INDOMAIN_EPOCHS = 60
@@ -274,14 +274,14 @@ def run(quick: bool = False) -> dict:
                  "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        t0, ticks = time.perf_counter(), read_cpu_times()
+        t0, steal = time.perf_counter(), CpuSteal()
         pipeline = validate_pipeline({"workdir": str(tmp / "work"), "seed": 0, "settings": {"precision": requested},
                                       "stages": [{"name": "pretrain", "type": "pretrain", "params": pretrain_params}]})
         result = run_pipeline(pipeline, plan(pipeline))[0]
         if result.status == "failed":
             raise RuntimeError(result.error)
         summary = result.summary
-        out.update(pretrain_s=round(time.perf_counter() - t0, 1), pretrain_cpu_steal_percent=steal_percent(ticks, read_cpu_times()),
+        out.update(pretrain_s=round(time.perf_counter() - t0, 1), pretrain_cpu_steal_percent=steal.percent(),
                    pretrain_images=params.images, pretrain_epochs=params.epochs,
                    catalog_val_ap50_bbox=summary.get("catalog_val_ap50_bbox"))
         model_dir = tmp / "work" / "pretrain"
@@ -300,10 +300,10 @@ def run(quick: bool = False) -> dict:
         out.update(semantic_figures(test, probs, "pretrained"))
 
         # in-domain ceiling
-        t, ticks = time.perf_counter(), read_cpu_times()
+        t, steal = time.perf_counter(), CpuSteal()
         indomain = train_in_domain(TrainingSet.from_samples(train), indomain_params, precision)
         out.update(indomain_epochs=indomain_params.epochs, indomain_train_s=round(time.perf_counter() - t, 1),
-                   indomain_cpu_steal_percent=steal_percent(ticks, read_cpu_times()))
+                   indomain_cpu_steal_percent=steal.percent())
         out.update(_ap(indomain, test, "indomain"))
         probs = _dense_probs(indomain, test)
         out["indomain_gt_masks_ap50_bbox"] = round(classifier_ceiling(test, probs), 2)
@@ -319,7 +319,7 @@ def run(quick: bool = False) -> dict:
                    finetune_gain_bbox_mean=round(float(np.mean(gains)), 2))
 
         # speed
-        ticks = read_cpu_times()
+        steal = CpuSteal()
         inputs = _inputs(test[:64])
         fp32 = BuiltinDetector(pretrained.net, pretrained.postprocess, precision="fp32")
         out["fps_160x120_batch1_fp32"] = round(_fps(fp32, *inputs, 1), 1)
@@ -330,6 +330,6 @@ def run(quick: bool = False) -> dict:
             auto = BuiltinDetector(pretrained.net, pretrained.postprocess, precision=precision)
             out[f"fps_160x120_batched_{precision}"] = round(_fps(auto, *inputs, 32), 1)
             out[f"train_ms_per_image_160x120_{precision}"] = round(_train_ms_per_image(pretrained.net, data, precision), 2)
-        out["speed_cpu_steal_percent"] = steal_percent(ticks, read_cpu_times())
+        out["speed_cpu_steal_percent"] = steal.percent()
     out["peak_rss_mb"] = round(peak_rss_mb(), 1)
     return out
