@@ -1,4 +1,4 @@
-# The main job: the whole EITS loop on the built-in simulator, on a CPU: 12-16 minutes on a 2-core AMD EPYC without AMX (fp32).
+# The main job: the whole EITS loop on the built-in simulator, on a CPU: 12-17 minutes on a 2-core AMD EPYC without AMX (fp32).
 #
 #   curator run pipelines/demo.yaml
 #
