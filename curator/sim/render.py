@@ -14,6 +14,7 @@ import torch  # noqa: F401  (must precede the EGL context, see the module docstr
 import torchvision  # noqa: F401
 
 import math
+import os
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,10 +38,23 @@ class RenderError(RuntimeError):
     """OpenGL could not be started or used."""
 
 
+def llvmpipe_threads() -> int:
+    """Rasteriser threads for Mesa's software renderer (llvmpipe): twice the cores.
+
+    llvmpipe starts one thread per core by default; the exploration loop shares those cores with
+    torch, and with twice as many the full loop (8 envs, 128x128, detector in it) ran at 106.8
+    steps/s on average over four alternating runs against 99.2 with one per core (best runs:
+    114.4 against 104.2; 2-core AMD EPYC family 25 model 1, fp32). ``LP_NUM_THREADS`` set by the
+    user wins.
+    """
+    return 2 * (os.cpu_count() or 1)
+
+
 def gl_context() -> moderngl.Context:
     """The process-wide EGL context (created on first use)."""
     global _CONTEXT
     if _CONTEXT is None:
+        os.environ.setdefault("LP_NUM_THREADS", str(llvmpipe_threads()))  # read when Mesa starts
         try:
             _CONTEXT = moderngl.create_context(standalone=True, backend="egl")
         except Exception as e:  # noqa: BLE001 - any failure here means "no EGL"
