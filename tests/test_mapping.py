@@ -425,3 +425,30 @@ def test_rle_round_trip():
     decoded = decode_masks([encode_mask(mask), encode_mask(~mask)], 5, 7)
     assert decoded.shape == (2, 5, 7) and np.array_equal(decoded[0], mask) and np.array_equal(decoded[1], ~mask)
     assert decode_masks([], 5, 7).shape == (0, 5, 7)
+
+
+def _paint_by_ranking(masks, probs, scores):
+    """The painting rule spelled out pixel by pixel: the covering instance of highest score wins,
+    ties to the lower index; no cover: background."""
+    n, h, w = masks.shape
+    dense = np.zeros((probs.shape[1], h, w), np.float32)
+    dense[0] = 1.0
+    for y in range(h):
+        for x in range(w):
+            cover = [i for i in range(n) if masks[i, y, x]]
+            if cover:
+                best = min(cover, key=lambda i: (-scores[i], i))
+                dense[:, y, x] = probs[best]
+    return dense
+
+
+def test_dense_from_instances_equals_the_painting_rule_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for trial in range(30):
+        n = int(rng.integers(1, 6))
+        masks = rng.random((n, 9, 11)) < 0.45
+        probs = rng.random((n, 7)).astype(np.float32)
+        probs /= probs.sum(axis=1, keepdims=True)
+        scores = np.round(probs[:, 1:].max(axis=1), 1) if trial % 2 else probs[:, 1:].max(axis=1)  # ties too
+        got = dense_from_instances(masks, probs, 9, 11, scores=scores if trial % 2 else None).numpy()
+        assert np.array_equal(got, _paint_by_ranking(masks, probs, scores))

@@ -142,3 +142,24 @@ def test_validate_names_the_broken_field():
         bad.validate()
     with pytest.raises(DetectionError, match="uint8"):
         BuiltinDetector().predict(np.zeros((1, 8, 8, 3), np.float32))
+
+
+def test_components_per_class_equal_full_frame_labelling():
+    """Labelling each class inside its seeds' bounding box gives the components (and numbering)
+    that labelling it on the whole frame gives."""
+    from scipy import ndimage
+
+    from curator.perception.postprocess import _components_per_class
+
+    rng = np.random.default_rng(5)
+    eight = np.ones((3, 3), bool)
+    for _ in range(20):
+        classes = ndimage.zoom(rng.integers(0, 4, (6, 8)), 4, order=0)[:23, :29]
+        seeds = (classes > 0) & (rng.random(classes.shape) < 0.8)
+        expected, n = np.zeros(classes.shape, np.int32), 0
+        for k in np.unique(classes[seeds]):
+            labels, count = ndimage.label(seeds & (classes == k), structure=eight)
+            expected[labels > 0] = labels[labels > 0] + n
+            n += count
+        got, m = _components_per_class(seeds, classes)
+        assert m == n and np.array_equal(got, expected)
