@@ -1,128 +1,121 @@
-"""Speed of the exploration policy's full loop and of one PPO update.
+"""Speed of the exploration policy's loop, phase by phase, and of training a policy with it.
 
-The timed loop is what training pays per environment step (curator.policy.rollout.run_episode):
-render (curator.sim.VectorEnv, batched) + detect (the built-in detector, batched, frozen) + map
-(SemanticVoxelMap update with r_d, coverage and inconsistency) + reward terms (r_u from the
-detections) + Fast Marching planner (per env) + global policy (every 25 steps).
+The timed loop is what training pays per environment step (curator.policy.rollout.run_episode),
+for N environments at once:
 
-The detector is briefly pre-trained on catalog images first (``PRETRAIN_IMAGES`` images,
-``PRETRAIN_EPOCHS`` epochs, 240 steps; about a minute) so that it finds what a pre-trained model
-finds: post-processing, map painting and the reward's instance terms cost in proportion to the
-instances, and an untrained network labels scattered pixels as objects that post-processing
-drops as specks (0 instances per frame), while 48 steps of training predict all background.
-This one finds about 7 instances per 128x128 house frame, as the default 36-epoch pre-trained
-model does (8.6; the demo's fine-tuned model 2.4).
-``detector_instances_per_frame`` is what it found during the timed episodes, so the load the
-figures carry is on record.
+- ``render``: the simulator (curator.sim.VectorEnv: actions, batched RGB-D render, depth noise);
+- ``height``: each pixel's height above the floor, the detector's third input;
+- ``detector_network`` and ``detector_postprocess``: the built-in detector's network and its
+  instance extraction (curator.perception.postprocess);
+- ``paint``: per-pixel distributions painted from the instances (curator.mapping.paint);
+- ``map``: the 3D semantic distribution map's fusion with r_d, coverage and inconsistency;
+- ``rewards``: the reward terms (r_u from the instances);
+- ``planner``: the Fast Marching local planner, per env;
+- ``policy``: the global policy and its map observation, every 25 steps;
+- ``ppo_update_amortised``: one PPO update (20 global steps x N envs, 4 epochs x 8 minibatches,
+  the paper's settings) spread over the 500 local steps of its rollout.
 
-The detector runs in the precision settings' ``auto`` picks on this machine (``precision``: bf16 on
-AMX CPUs, else fp32); ``*_fp32`` keys are the same loop in fp32, alternating with it episode by
-episode in the same run (each figure: the fastest of 3 episodes).
+Every ``ms_*`` figure is milliseconds per loop step of all N envs (N env steps). The detector
+is the pre-trained built-in model that ships with curator (curator.perception.bundle), so the
+load the figures carry (instances per frame, ``detector_instances_per_frame``) is today's.
 
-``ppo_update_s``: one update on a full rollout (20 global steps x N envs, 4 epochs x 8
-minibatches, the paper's settings) of the 15 x 15-goal network on 60 x 60 map inputs.
+Precision: fp32, whatever the machine (``precision``), so figures compare across CPUs; where
+``auto`` resolves to bf16 here (AMX CPUs, CUDA), the full loop is timed in it too
+(``*_auto``), alternating with fp32 episode by episode in the same run. Each figure is the
+fastest of ``episodes_per_figure`` episodes (the least disturbed one on a shared machine).
 
-Torch keeps its default thread count (one per core), as train_policy does by default: on an idle
-2-core machine two threads ran the full loop at 106 steps/s against 72 on one thread (one thread
-only wins when other jobs contend for the cores). ``curator bench rollout --json``
+``train_policy_steps_per_s_*``: ``curator.policy.train.train`` with reward ``eits`` for one PPO
+update from scratch, PPO update included (what the ``train_policy`` stage runs), and the
+minutes a 300k-step policy would take at that speed.
+
+Torch keeps its default thread count (one per core), as train_policy does.
+``curator bench rollout --json``; quick mode (CI-sized) times 4 envs for 50 steps.
 """
 
 from __future__ import annotations
 
+import tempfile
 import time
+from pathlib import Path
 
 import torch
 
-from curator.benchmarks import peak_rss_mb
+from curator.benchmarks import cpu_model, peak_rss_mb
 from curator.device import resolve_precision
 
 WIDTH = HEIGHT = 128
-PRETRAIN_IMAGES = 400
-PRETRAIN_EPOCHS = 20
+PHASES = ("render", "height", "detector_network", "detector_postprocess", "paint", "map", "rewards", "planner", "policy")
+"""The loop's phases, in the order a step runs them (module docstring)."""
 
 
-def _briefly_pretrained_weights(images: int, epochs: int) -> tuple[dict[str, torch.Tensor], float]:
-    """State dict of the default network after a short catalog pre-training, and its seconds."""
-    from curator.perception.model import DenseDetectorNet
-    from curator.perception.train import TrainConfig, TrainingSet, fit
+def _detector(precision: str):
+    from curator.perception.bundle import load_bundled
 
-    t0 = time.perf_counter()
-    torch.manual_seed(0)
-    net = DenseDetectorNet()
-    data = TrainingSet.from_catalog(images, seed=0, width=160, height=120, split="train", boundary_radius=1)
-    fit(net, data, TrainConfig(epochs=epochs, warmup_steps=10))
-    return {k: v.detach().clone() for k, v in net.state_dict().items()}, time.perf_counter() - t0
+    return load_bundled(precision=precision)
 
 
-def _loop(num_envs: int, steps: int, weights: dict[str, torch.Tensor] | None, seed: int = 0,
-          precisions: tuple[str, ...] = ("auto",), repeats: int = 1) -> dict[str, dict[str, float]]:
-    """Timed episodes on one set of envs; per detector precision, the fastest of ``repeats`` episodes.
+class _TimedEnv:
+    """A VectorEnv whose ``step`` time is summed (the render phase)."""
 
-    The precisions alternate episode by episode on the same envs, agent and detector weights, so a
-    slow spell of a shared machine hits both; the best episode is the least disturbed one.
-    ``weights``: the detector's state dict; None runs the loop without a detector.
-    """
-    from curator.perception.builtin import BuiltinDetector
+    def __init__(self, env) -> None:
+        self.env, self.seconds = env, 0.0
+
+    def step(self, actions):
+        t0 = time.perf_counter()
+        out = self.env.step(actions)
+        self.seconds += time.perf_counter() - t0
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+
+def _loop(num_envs: int, steps: int, with_detector: bool, precisions: tuple[str, ...], repeats: int, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Timed episodes on one set of envs: per precision, the fastest of ``repeats`` episodes."""
     from curator.policy.rewards import RewardConfig
     from curator.policy.rollout import ExplorationAgent, LoopConfig, RandomGoals, run_episode
     from curator.sim import VectorEnv, scene_ids
 
-    env = VectorEnv(scene_ids("train", num_envs), WIDTH, HEIGHT, seed, max_steps=steps)
-    render = {"s": 0.0}
-    step = env.step
-
-    def timed_step(actions):
-        t0 = time.perf_counter()
-        out = step(actions)
-        render["s"] += time.perf_counter() - t0
-        return out
-
-    env.step = timed_step  # type: ignore[method-assign]
-    det, found = None, {"instances": 0, "frames": 0}
-    if weights is not None:
-        det = BuiltinDetector()
-        det.net.load_state_dict(weights)
-        predict = det.predict
-
-        def counted_predict(frames):
-            dets = predict(frames)
-            found["instances"] += sum(len(d.scores) for d in dets)
-            found["frames"] += len(dets)
-            return dets
-
-        det.predict = counted_predict  # type: ignore[method-assign]
+    env = _TimedEnv(VectorEnv(scene_ids("train", num_envs), WIDTH, HEIGHT, seed, max_steps=steps))
+    det = _detector("fp32") if with_detector else None
     loop = LoopConfig(episode_steps=steps)
     agent = ExplorationAgent(num_envs, RandomGoals(225, torch.Generator().manual_seed(seed)), det, loop=loop, reward=RewardConfig(name="eits"))
-    best: dict[str, dict[str, float]] = {}
 
     def use(precision: str) -> None:
         if det is not None:
-            det.precision = resolve_precision(precision, "cpu")
+            det.precision = precision
 
     for precision in precisions:  # warm-up: house meshes, shaders, caches, kernels of each precision
         use(precision)
         run_episode(env, agent, seed=seed)
+    best: dict[str, dict[str, float]] = {}
     for rep in range(repeats):
         for precision in precisions:
             use(precision)
             agent.timings = dict.fromkeys(agent.timings, 0.0)
-            render["s"] = 0.0
-            found.update(instances=0, frames=0)
-            ep = run_episode(env, agent, seed=seed + 1 + rep)
-            n = ep.env_steps
-            result = {
-                "steps_per_s": n / ep.seconds,
-                "ms_render": 1000 * render["s"] / (n / num_envs),
-                **{f"ms_{k}": 1000 * v / (n / num_envs) for k, v in agent.timings.items()},
-            }
+            agent.counts = dict.fromkeys(agent.counts, 0)
+            env.seconds = 0.0
             if det is not None:
-                result["detector_instances_per_frame"] = found["instances"] / max(found["frames"], 1)
+                det.timings = dict.fromkeys(det.timings, 0.0)
+            ep = run_episode(env, agent, seed=seed + 1 + rep)
+            loop_steps = ep.env_steps / num_envs
+            seconds = {"render": env.seconds, **agent.timings}
+            if det is not None:
+                seconds["detector_network"] = det.timings["network"]
+                seconds["detector_postprocess"] = det.timings["postprocess"]
+            seconds.pop("detect")
+            result = {"steps_per_s": ep.env_steps / ep.seconds, **{f"ms_{k}": 1000 * seconds.get(k, 0.0) / loop_steps for k in PHASES}}
+            result["ms_other"] = 1000 * ep.seconds / loop_steps - sum(result[f"ms_{k}"] for k in PHASES)
+            result["instances_per_frame"] = agent.counts["instances"] / max(agent.counts["frames"], 1)
+            result["r_d_per_episode"] = float(ep.term_totals["r_d"].mean())
+            result["r_u_per_episode"] = float(ep.term_totals["r_u"].mean())
             if precision not in best or result["steps_per_s"] > best[precision]["steps_per_s"]:
                 best[precision] = result
     return best
 
 
 def _ppo_update(num_envs: int) -> float:
+    """Seconds of one PPO update on a full rollout of random observations."""
     from curator.policy.network import GlobalPolicyNet, NetworkConfig, observation_shapes
     from curator.policy.ppo import PPOConfig, RolloutBuffer, ppo_update
 
@@ -142,39 +135,59 @@ def _ppo_update(num_envs: int) -> float:
     return time.perf_counter() - t0
 
 
+def _train_policy_speed(num_envs: int, episode_steps: int) -> float:
+    """env steps/s of one PPO update of ``train`` with reward eits, from scratch."""
+    from curator.policy.ppo import PPOConfig
+    from curator.policy.rewards import RewardConfig
+    from curator.policy.rollout import LoopConfig
+    from curator.policy.train import TrainConfig, train
+    from curator.sim import VectorEnv, scene_ids
+
+    loop = LoopConfig(episode_steps=episode_steps)
+    cfg = TrainConfig(total_env_steps=1, scenes=tuple(scene_ids("train", num_envs)), num_envs=num_envs, width=WIDTH, height=HEIGHT,
+                      loop=loop, ppo=PPOConfig(num_steps=loop.global_steps), reward=RewardConfig(name="eits"))
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = train(cfg, lambda ids, seed: VectorEnv(ids, WIDTH, HEIGHT, seed, max_steps=episode_steps), _detector("fp32"), Path(tmp))
+    return rows[-1]["steps_per_s"]
+
+
 def run(quick: bool = False) -> dict:
     threads = torch.get_num_threads()
-    try:
-        steps, repeats = (50, 1) if quick else (200, 3)
-        images, epochs = (64, 1) if quick else (PRETRAIN_IMAGES, PRETRAIN_EPOCHS)
-        weights, pretrain_s = _briefly_pretrained_weights(images, epochs)
-        out: dict[str, float | str] = {
-            "precision": resolve_precision("auto", "cpu"),
-            "episodes_per_figure": repeats,
-            "detector_pretrain_images": images,
-            "detector_pretrain_epochs": epochs,
-            "detector_pretrain_s": round(pretrain_s, 1),
-        }
-        for n in (4,) if quick else (4, 8):
-            runs = _loop(n, steps, weights, precisions=("auto", "fp32"), repeats=repeats)
-            for k, v in runs["auto"].items():
-                if k == "steps_per_s":
-                    out[f"{k}_{WIDTH}x{HEIGHT}_{n}env_full_loop"] = round(v, 2)
-                elif k.startswith("ms_"):
-                    out[f"{k}_per_step_{n}env"] = round(v, 2)
-                else:
-                    out[f"{k}_{n}env"] = round(v, 2)
-            out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_full_loop_fp32"] = round(runs["fp32"]["steps_per_s"], 2)
-            out[f"ms_detect_per_step_{n}env_fp32"] = round(runs["fp32"]["ms_detect"], 2)
-            nodet = _loop(n, steps, None)["auto"]
-            out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_no_detector"] = round(nodet["steps_per_s"], 2)
-        for n in (4,) if quick else (4, 8):
-            out[f"ppo_update_s_20x{n}_4epochs_8minibatches"] = round(_ppo_update(n), 3)
-        out["torch_threads"] = threads
-        out["peak_rss_mb"] = round(peak_rss_mb(), 1)
-        return out
-    finally:
-        torch.set_num_threads(threads)
+    steps, repeats = (50, 1) if quick else (200, 3)
+    sizes = (4,) if quick else (4, 8)
+    auto = resolve_precision("auto", "cpu")
+    precisions = ("fp32",) if auto == "fp32" else ("fp32", auto)
+    out: dict[str, float | str] = {
+        "cpu_model": cpu_model(),
+        "precision": "fp32",
+        "auto_precision": auto,
+        "torch_threads": threads,
+        "episodes_per_figure": repeats,
+        "loop_steps_per_episode": steps,
+    }
+    for n in sizes:
+        runs = _loop(n, steps, True, precisions, repeats)
+        fp32 = runs["fp32"]
+        out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_full_loop"] = round(fp32["steps_per_s"], 2)
+        if auto != "fp32":
+            out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_full_loop_{auto}"] = round(runs[auto]["steps_per_s"], 2)
+        nodet = _loop(n, steps, False, ("fp32",), repeats)["fp32"]
+        out[f"steps_per_s_{WIDTH}x{HEIGHT}_{n}env_no_detector"] = round(nodet["steps_per_s"], 2)
+        ppo_s = _ppo_update(n)
+        out[f"ppo_update_s_20x{n}_4epochs_8minibatches"] = round(ppo_s, 3)
+        for k in (*PHASES, "other"):
+            out[f"ms_{k}_per_step_{n}env"] = round(fp32[f"ms_{k}"], 2)
+        out[f"ms_ppo_update_amortised_per_step_{n}env"] = round(1000 * ppo_s / (20 * 25), 2)
+        out[f"detector_instances_per_frame_{n}env"] = round(fp32["instances_per_frame"], 2)
+        out[f"r_d_per_episode_{n}env"] = round(fp32["r_d_per_episode"], 3)
+        out[f"r_u_per_episode_{n}env"] = round(fp32["r_u_per_episode"], 3)
+    n_train = sizes[-1]
+    speed = _train_policy_speed(n_train, 50 if quick else 500)
+    out[f"train_policy_steps_per_s_{n_train}env_eits"] = round(speed, 2)
+    out["train_policy_minutes_per_300k_steps"] = round(300_000 / speed / 60, 1)
+    torch.set_num_threads(threads)
+    out["peak_rss_mb"] = round(peak_rss_mb(), 1)
+    return out
 
 
 if __name__ == "__main__":

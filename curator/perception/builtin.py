@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from dataclasses import asdict, fields
 from pathlib import Path
 
@@ -72,6 +73,8 @@ class BuiltinDetector:
         self.postprocess = postprocess or PostprocessConfig()
         self.card = dict(card or {})
         self.batch_size = batch_size
+        self.timings: dict[str, float] = {"network": 0.0, "postprocess": 0.0}
+        """Seconds :meth:`predict` spent in the network and in post-processing (for benchmarks)."""
 
     @property
     def model_id(self) -> str:
@@ -104,8 +107,12 @@ class BuiltinDetector:
         results: list[FrameDetections] = []
         for start in range(0, len(frames), self.batch_size):
             chunk = slice(start, start + self.batch_size)
+            t0 = time.perf_counter()
             output = self.forward(frames[chunk], None if depth is None else depth[chunk], None if height is None else height[chunk])
+            t1 = time.perf_counter()
             results.extend(postprocess_batch(output, self.postprocess))
+            self.timings["network"] += t1 - t0
+            self.timings["postprocess"] += time.perf_counter() - t1
         return results
 
     # -- persistence -------------------------------------------------------------------------

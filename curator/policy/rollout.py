@@ -69,6 +69,12 @@ class LoopConfig(LoopSettings):
     planner: PlannerConfig = Field(default_factory=PlannerConfig, description="The local planner's knobs.")
 
 
+PHASES = ("height", "detect", "paint", "map", "rewards", "planner", "policy")
+"""The agent's timed phases per step: height above the floor (the detector's input), the
+detector (network + post-processing), painting per-pixel distributions from its instances, the
+3D map update with its measures, the reward terms, the local planner and the goal policy (with
+its observation)."""
+
 GoalPolicy = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 """Maps the policy observation to ``(N,)`` goal indices (see :class:`RandomGoals`)."""
 
@@ -133,7 +139,10 @@ class ExplorationAgent:
         self.last_terms: dict[str, torch.Tensor] = {}
         self.last_detections: list | None = None
         self.goals = torch.zeros(num_envs, dtype=torch.long)
-        self.timings: dict[str, float] = dict.fromkeys(("detect", "map", "planner", "policy"), 0.0)
+        self.timings: dict[str, float] = dict.fromkeys(PHASES, 0.0)
+        """Seconds spent in each phase of :data:`PHASES` since the last reset of this dict."""
+        self.counts: dict[str, int] = {"frames": 0, "instances": 0}
+        """Frames the detector saw and instances it found (the load the timings carry)."""
         self._pose = np.zeros((num_envs, 3))
 
     # ------------------------------------------------------------------ episode
@@ -164,32 +173,39 @@ class ExplorationAgent:
         h, w = depth.shape[1:]
         camera_poses = np.stack([camera_to_world(x, y, yaw, self.loop.camera_height_m) for x, y, yaw in self._pose])
         intrinsics = np.asarray(obs["intrinsics"], dtype=np.float32)
-        t0 = time.perf_counter()
+        clock = time.perf_counter
+        t0 = clock()
+        heights = None
+        if self.detector is not None and takes_height(self.detector):
+            heights = np.stack([height_above_floor(d, Intrinsics(*k, w, h), T) for d, k, T in zip(depth.numpy(), intrinsics, camera_poses)])
+        t1 = clock()
         if self.detector is not None:
-            heights = (np.stack([height_above_floor(d, Intrinsics(*k, w, h), T) for d, k, T in zip(depth.numpy(), intrinsics, camera_poses)])
-                       if takes_height(self.detector) else None)
             dets = predict_with_depth(self.detector, np.array(obs["rgb"]), depth.numpy(), heights)  # type: ignore[arg-type]
+            t2 = clock()
             # Per-pixel distributions painted from the instances (background outside masks), as
             # the offline score stage does: both see the same input (curator.mapping.paint).
             dense = torch.stack([dense_from_instances(d.masks, d.probs, h, w) for d in dets])
             instance_probs = [d.probs for d in dets]
+            self.counts["instances"] += sum(len(d) for d in dets)
         else:
-            dets = None
+            dets, t2 = None, clock()
             dense = torch.zeros(n, NUM_CLASSES_WITH_BG, h, w)
             dense[:, 0] = 1.0
             instance_probs = [np.zeros((0, NUM_CLASSES_WITH_BG), np.float32)] * n
-        t1 = time.perf_counter()
+        self.counts["frames"] += n
+        t3 = clock()
         poses = torch.as_tensor(camera_poses, dtype=torch.float32)
         measures = self.vmap.update(depth, dense, poses, torch.as_tensor(intrinsics))
         cells = self.agent_cells()
         ix = np.clip(cells[:, 0].astype(np.int64), 0, self.cells - 1)
         iy = np.clip(cells[:, 1].astype(np.int64), 0, self.cells - 1)
         self.visited[np.arange(n), ix, iy] = True
-        t2 = time.perf_counter()
-        self.timings["detect"] += t1 - t0
-        self.timings["map"] += t2 - t1
+        t4 = clock()
         self.last_detections = dets
         self.last_terms = reward_terms(measures, instance_probs, self.reward)
+        t5 = clock()
+        for phase, seconds in (("height", t1 - t0), ("detect", t2 - t1), ("paint", t3 - t2), ("map", t4 - t3), ("rewards", t5 - t4)):
+            self.timings[phase] += seconds
         return self.last_terms
 
     def policy_obs(self) -> dict[str, torch.Tensor]:

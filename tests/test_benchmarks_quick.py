@@ -1,0 +1,45 @@
+"""Every `curator bench NAME` runs in quick mode and prints one JSON object of numbers.
+
+A benchmark that only runs by hand rots: `bench rollout` crashed for weeks once the detector
+gained depth inputs, and nobody saw it. These runs are CI-sized; they check that each benchmark
+works and reports what it promises, never how fast anything is.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from curator.benchmarks import available, run_benchmark
+from curator.cli import app
+
+
+def _numbers(result: dict) -> dict:
+    return {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("name", [n for n in available() if n != "rollout"])
+def test_bench_quick_runs_and_reports_numbers(name):
+    result = run_benchmark(name, quick=True)
+    assert json.loads(json.dumps(result)) == result
+    assert _numbers(result), f"bench {name} reported no figure"
+
+
+@pytest.mark.timeout(600)
+def test_bench_rollout_quick_through_the_cli():
+    res = CliRunner().invoke(app, ["bench", "rollout", "--json", "--quick"])
+    assert res.exit_code == 0, res.output
+    result = json.loads(res.output)
+    from curator.benchmarks.rollout import PHASES
+
+    for phase in (*PHASES, "ppo_update_amortised", "other"):
+        assert result[f"ms_{phase}_per_step_4env"] >= 0
+    assert result["ms_detector_network_per_step_4env"] > 0 and result["ms_render_per_step_4env"] > 0
+    assert result["steps_per_s_128x128_4env_full_loop"] > 0 and result["steps_per_s_128x128_4env_no_detector"] > 0
+    assert result["train_policy_steps_per_s_4env_eits"] > 0
+    assert result["precision"] == "fp32" and result["cpu_model"] and result["torch_threads"] >= 1
+    # the detector in the loop is today's pre-trained one: it finds objects
+    assert result["detector_instances_per_frame_4env"] > 0
