@@ -267,7 +267,8 @@ def run(quick: bool = False) -> dict:
 
     requested = os.environ.get("CURATOR_BENCH_PRECISION", "auto")
     precision = resolve_precision(requested, "cpu")
-    pretrain_params = {"images": 200, "epochs": 1, "val_images": 50} if quick else {}
+    # bundled: false, so the pre-training is timed rather than copied from the shipped model
+    pretrain_params = {"images": 200, "epochs": 1, "val_images": 50, "bundled": False} if quick else {"bundled": False}
     params = PretrainParams(**pretrain_params)
     indomain_params = params.model_copy(update={"epochs": indomain_epochs(params.epochs if quick else INDOMAIN_EPOCHS)})
     out: dict = {"cpu": cpu_model(), "amx_bf16_fast": bf16_is_fast("cpu"), "precision": precision,

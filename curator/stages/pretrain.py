@@ -92,6 +92,13 @@ class PretrainParams(StageParams):
         json_schema_extra={"cache": "when_set"},
     )
 
+    bundled: bool = Field(
+        True,
+        description="Reuse the pre-trained detector that ships with curator when these params, the seed, the image size and "
+                    "this stage's version equal the ones that made it (curator.perception.bundle); it saves the 11-13 minutes "
+                    "of training on two CPU cores. false: train anyway (pipelines/pretrain.yaml, which re-creates the bundle).",
+    )
+
     @field_validator("augment", mode="before")
     @classmethod
     def _boolean_augment(cls, value):
@@ -133,9 +140,35 @@ def save_loss_plot(losses: list[float], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-@stage("pretrain", params=PretrainParams, outputs=(), version="4")
+VERSION = "4"
+
+
+def _bundle_fingerprint(params: PretrainParams) -> str:
+    """The shipped bundle's weights digest, in the cache key of every stage that may reuse it."""
+    from curator.perception.bundle import bundle_digest
+
+    return f"bundle:{bundle_digest()}" if params.bundled else ""
+
+
+@stage("pretrain", params=PretrainParams, outputs=(), version=VERSION, fingerprint=_bundle_fingerprint)
 def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
-    """Pre-train the built-in detector on simulator catalog images (source-domain stand-in)."""
+    """Pre-train the built-in detector on simulator catalog images (source-domain stand-in),
+    or reuse the shipped pre-trained one where it was made with these params."""
+    from curator.perception import bundle
+    from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
+
+    wanted = bundle.recipe(params.model_dump(mode="json"), ctx.seed, ctx.settings.image_width, ctx.settings.image_height, VERSION)
+    if params.bundled and bundle.matches(wanted):
+        bundle.copy_bundle_to(ctx.stage_dir)
+        ctx.declare_output("model", WEIGHTS_FILE)
+        card = bundle.bundle_card()
+        return {"model_id": BuiltinDetector.load(ctx.stage_dir).model_id, "reused": "the bundled pre-trained detector",
+                "bundle_commit": card["bundle"]["commit"], **{k: round(v, 4) for k, v in card.get("metrics", {}).items()}}
+    return _train(ctx, params)
+
+
+def _train(ctx: StageContext, params: PretrainParams) -> dict:
+    """Train from nothing: catalog images, epochs, held-out catalog AP50, weights + card."""
     from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
     from curator.perception.model import DenseDetectorNet, ModelConfig
     from curator.perception.train import LossConfig, TrainConfig, Trainer, TrainingSet, augment_config, sample_height

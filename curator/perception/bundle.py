@@ -1,0 +1,141 @@
+"""The pre-trained built-in detector that ships with curator, and how a pretrain stage reuses it.
+
+The paper starts from a COCO-pretrained detector, a download; curator has none to download, so
+it pre-trains its own on the simulator's catalog: 20 epochs, 645-785 s in fp32 on two Zen 3 EPYC
+cores. The result ships as package data (``curator/perception/bundled/``: ``model.safetensors``
+in fp32, 7.4 MB, and its ``model_card.json``), so a first run starts from it in a second.
+
+A ``pretrain`` stage reuses the bundle when everything that decides the weights equals what made
+it: the stage's params (``bundled`` itself aside), the seed, the image size and the stage's code
+version, all recorded in the card's ``bundle`` entry. Otherwise it trains. The stage's cache key
+covers the bundle's weights digest, so a new bundle reruns what depends on it.
+
+``python -m curator.perception.bundle STAGE_DIR`` writes a new bundle from a pretrain stage's
+output (``pipelines/pretrain.yaml`` makes one); tests/test_perception_bundle.py fails when the
+code's architecture, the pretrain stage's version or its default params no longer match the
+bundle, so a detector change comes with a new bundle.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+BUNDLE_DIR = Path(__file__).parent / "bundled"
+"""Where the shipped model lies (a built-in model folder: weights + card)."""
+MAX_BUNDLE_BYTES = 8 * 1024 * 1024
+"""The shipped weights stay under 8 MB: package data, not a model hub."""
+
+
+def bundle_weights() -> Path:
+    from curator.perception.builtin import WEIGHTS_FILE
+
+    return BUNDLE_DIR / WEIGHTS_FILE
+
+
+def bundle_card() -> dict[str, Any]:
+    """The shipped model's card ({} when no bundle is installed)."""
+    from curator.perception.builtin import CARD_FILE
+
+    path = BUNDLE_DIR / CARD_FILE
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def bundle_digest() -> str:
+    """SHA-256 of the shipped weights ('' without a bundle): part of the pretrain stage's cache key."""
+    weights = bundle_weights()
+    if not weights.is_file():
+        return ""
+    return hashlib.sha256(weights.read_bytes()).hexdigest()
+
+
+def load_bundled(device: str = "cpu", precision: str = "auto", batch_size: int = 32):
+    """The shipped pre-trained detector, ready to predict."""
+    from curator.perception.builtin import BuiltinDetector, ModelLoadError
+
+    if not bundle_weights().is_file():
+        raise ModelLoadError(f"{BUNDLE_DIR}: no bundled detector installed; run pipelines/pretrain.yaml and "
+                             f"`python -m curator.perception.bundle runs/pretrain/pretrain`")
+    return BuiltinDetector.load(BUNDLE_DIR, device=device, batch_size=batch_size, precision=precision)
+
+
+def recipe(params: dict[str, Any], seed: int, width: int, height: int, stage_version: str) -> dict[str, Any]:
+    """What decides a pretrain stage's weights: its params (``bundled`` aside), seed, image size
+    and code version. The bundle reuses when this equals its card's ``bundle.recipe``."""
+    return {
+        "params": {k: v for k, v in sorted(params.items()) if k != "bundled"},
+        "seed": int(seed),
+        "image_size": [int(width), int(height)],
+        "stage_version": str(stage_version),
+    }
+
+
+def matches(wanted: dict[str, Any]) -> bool:
+    """Whether the shipped bundle was made by exactly this recipe."""
+    card = bundle_card()
+    return bool(card) and bundle_weights().is_file() and card.get("bundle", {}).get("recipe") == json.loads(json.dumps(wanted))
+
+
+def copy_bundle_to(folder: Path) -> Path:
+    """Copy the shipped weights and card into a stage folder; returns the weights' path there."""
+    from curator.perception.builtin import CARD_FILE, WEIGHTS_FILE
+    from curator.store.tables import atomic_write_bytes
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in (WEIGHTS_FILE, CARD_FILE):
+        atomic_write_bytes(folder / name, (BUNDLE_DIR / name).read_bytes())
+    return folder / WEIGHTS_FILE
+
+
+def _git_commit() -> str:
+    """The checkout's commit, ``-dirty`` when curator/ had uncommitted changes."""
+    here = Path(__file__).parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, check=True, cwd=here).stdout.strip()
+        changes = subprocess.run(["git", "status", "--porcelain", "--", str(here.parent)], capture_output=True, text=True, check=True, cwd=here).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit + ("-dirty" if changes.strip() else "")
+
+
+def write_bundle(stage_dir: Path, dest: Path = BUNDLE_DIR) -> Path:
+    """Make the bundle from a finished pretrain stage folder (weights, card and manifest)."""
+    from curator.benchmarks import cpu_model
+    from curator.perception.builtin import CARD_FILE, WEIGHTS_FILE, BuiltinDetector
+    from curator.pipeline.manifest import read_manifest
+    from curator.pipeline.registry import get_stage_type
+
+    stage_dir = Path(stage_dir)
+    manifest = read_manifest(stage_dir)
+    if manifest is None or manifest.type != "pretrain":
+        raise ValueError(f"{stage_dir}: not a finished pretrain stage (no pretrain manifest.json)")
+    card = json.loads((stage_dir / CARD_FILE).read_text())
+    if card.get("bundle"):
+        raise ValueError(f"{stage_dir}: this model was itself copied from the bundle; run the pretrain stage with bundled: false")
+    version = get_stage_type("pretrain").version
+    if manifest.code_version != version:
+        raise ValueError(f"{stage_dir}: written by pretrain version {manifest.code_version}, this code is version {version}")
+    size = card["input_size"]
+    bundle = {
+        "recipe": recipe(manifest.params, card["seed"], size["width"], size["height"], version),
+        "commit": _git_commit(),
+        "config_hash": manifest.cache_key,
+        "cpu": cpu_model(),
+        "precision": card.get("training", {}).get("precision"),
+        "catalog_val_ap50_bbox": card.get("metrics", {}).get("catalog_val_ap50_bbox"),
+        "catalog_val_ap50_segm": card.get("metrics", {}).get("catalog_val_ap50_segm"),
+        "train_seconds": card.get("training", {}).get("seconds_this_run"),
+    }
+    if (stage_dir / WEIGHTS_FILE).stat().st_size > MAX_BUNDLE_BYTES:
+        raise ValueError(f"{stage_dir / WEIGHTS_FILE}: over {MAX_BUNDLE_BYTES} bytes, too large to ship")
+    detector = BuiltinDetector.load(stage_dir, precision="fp32")
+    return detector.save(dest, bundle=bundle)
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2:
+        sys.exit("usage: python -m curator.perception.bundle PRETRAIN_STAGE_DIR")
+    print(f"wrote {write_bundle(Path(sys.argv[1]))}")
