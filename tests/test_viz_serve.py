@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import psutil
 import pytest
@@ -45,3 +51,51 @@ def test_serve_listens_on_loopback_only_and_prints_the_real_url(tmp_path):
     finally:
         result.viewer.stop()
     assert result.viewer.process.poll() is not None
+
+
+def _alive(pids: set[int]) -> set[int]:
+    """The pids that still run (zombies count as gone: nothing of them listens or computes)."""
+    alive = set()
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                alive.add(pid)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+@pytest.mark.timeout(120)
+def test_stop_ends_the_viewers_whole_process_tree(tmp_path):
+    """``python -m rerun`` starts the server binary as a child; stopping the parent alone left it
+    listening, orphaned. After stop() nothing of the tree runs."""
+    run = write_synthetic_run(tmp_path / "work", episodes=1, frames=2)
+    result = inspect_run(run, mode="serve", grpc_port=_free_port(), web_port=_free_port())
+    tree = {p.pid for p in result.viewer.processes()}
+    result.viewer.stop()
+    assert len(tree) >= 1 and not _alive(tree)
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_signal_to_curator_inspect_serve_ends_the_server(tmp_path, sig):
+    run = write_synthetic_run(tmp_path / "work", episodes=1, frames=2)
+    grpc_port = _free_port()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-c", "from curator.cli import app; app()", "inspect", str(run), "--serve", "--port", str(grpc_port),
+                             "--web-port", str(_free_port())], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        tree: set[int] = set()
+        while time.monotonic() < deadline and ("127.0.0.1", grpc_port) not in _listening(proc.pid):
+            assert proc.poll() is None, proc.stdout.read()
+            time.sleep(0.3)
+        tree = {proc.pid, *(c.pid for c in psutil.Process(proc.pid).children(recursive=True))}
+        assert len(tree) >= 2, "the viewer never started"
+        proc.send_signal(sig)
+        proc.wait(30)
+        time.sleep(0.5)
+        assert not _alive(tree), f"left running after {sig.name}: {_alive(tree)}; curator said: {proc.stdout.read()[-1500:]}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()

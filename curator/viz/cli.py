@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from curator.cli import _fail, _State, app, console, out
-from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, is_loopback
+from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, is_loopback, signals_interrupt, wait_then_stop
 
 
 @app.command("inspect")
@@ -42,10 +41,14 @@ def inspect_command(
             console.print(f"inspect: episode {done}/{total} logged", highlight=False, soft_wrap=True)
 
     try:
-        result = inspect_run(workdir, episode or None, mode=mode, save_path=save, on_episode=progress, replay=replay,
-                             host=host, grpc_port=port, web_port=web_port)
+        with signals_interrupt():  # SIGTERM / SIGHUP while the viewer starts or episodes log: stop it too
+            result = inspect_run(workdir, episode or None, mode=mode, save_path=save, on_episode=progress, replay=replay,
+                                 host=host, grpc_port=port, web_port=web_port)
     except InspectError as e:
         _fail(str(e))
+    except KeyboardInterrupt as e:
+        console.print(f"inspect: stopped ({e or 'SIGINT'}) before every episode was logged", highlight=False)
+        raise typer.Exit(130) from None
     meta = result.meta
     shown = ", ".join(f"{e['episode']} ({e['frames']} frames)" for e in meta["episodes"])
     if mode == "save":
@@ -54,15 +57,11 @@ def inspect_command(
                   highlight=False, soft_wrap=True)
         out.print(f"open it with: rerun {rrd}", highlight=False, soft_wrap=True)
     elif mode == "spawn":
-        out.print(f"sent episodes {shown} to a Rerun viewer listening on {meta['server_uri']}", highlight=False, soft_wrap=True)
+        out.print(f"sent episodes {shown} to a Rerun viewer listening on {meta['server_uri']}; close it or press Ctrl-C to stop",
+                  highlight=False, soft_wrap=True)
+        wait_then_stop(result.viewer)
     else:
         uri = meta["server_uri"]
         out.print(f"serving episodes {shown} at {uri}; web viewer on {meta['web_viewer_url']} "
                   f"(or `rerun --connect {uri}`); Ctrl-C stops", highlight=False, soft_wrap=True)
-        try:
-            while result.viewer.process.poll() is None:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            result.viewer.stop()
+        wait_then_stop(result.viewer)

@@ -114,10 +114,20 @@ def inspect_run(
             viewer = start_rerun("viewer" if mode == "spawn" else "server", host, grpc_port, web_port)
         except ViewerStartError as exc:
             raise InspectError(f"--{mode}: {exc}") from None
-        rec.connect_grpc(viewer.grpc_url, default_blueprint=blueprint)
     else:
         raise ValueError(f"unknown mode {mode!r}; use save, spawn or serve")
+    try:
+        if viewer is not None:
+            rec.connect_grpc(viewer.grpc_url, default_blueprint=blueprint)
+        return _log_run(rec, stages, chosen, keys, recording_id, workdir, target, viewer, replay, on_episode)
+    except BaseException:  # a failure or Ctrl-C while logging: the viewer must not outlive curator
+        if viewer is not None:
+            viewer.stop()
+        raise
 
+
+def _log_run(rec, stages, chosen, keys, recording_id, workdir, target, viewer, replay, on_episode) -> Inspection:
+    """Log the chosen episodes into the open recording; the Inspection of ``inspect_run``."""
     log_static_context(rec)
     logged = []
     for i, info in enumerate(chosen):

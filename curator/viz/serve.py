@@ -8,11 +8,19 @@ streams the recording to it over gRPC:
 - ``viewer``: the native viewer (``rerun --bind HOST --port P``);
 - ``server``: a gRPC proxy plus the web viewer (``rerun --serve-web --bind HOST --port P
   --web-viewer-port W``), for a browser or ``rerun --connect``.
+
+``python -m rerun`` starts the ``rerun`` binary as a child of its own, which outlives its parent
+when only that parent is terminated (a server was found still listening on loopback, orphaned,
+after a test run). The process therefore starts in a session of its own, and ``stop()`` ends
+every process of that tree: the process group first, then any descendant that left it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -20,6 +28,8 @@ import tempfile
 import time
 from dataclasses import dataclass
 from typing import Literal
+
+import psutil
 
 LOOPBACK = "127.0.0.1"
 """Default bind address of everything ``curator inspect`` serves."""
@@ -71,13 +81,38 @@ class ViewerProcess:
         return f"http://{_url_host(self.host)}:{self.web_port}/?url={self.grpc_url}"
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
+        """End the viewer and every process it started (SIGTERM, then SIGKILL after ``timeout_s``)."""
+        try:
+            tree = [psutil.Process(self.process.pid), *psutil.Process(self.process.pid).children(recursive=True)]
+        except psutil.NoSuchProcess:
+            tree = []
+        try:
+            os.killpg(self.process.pid, signal.SIGTERM)  # its own session: the group id is its pid
+        except (ProcessLookupError, PermissionError):
+            pass
+        for proc in tree:
             try:
-                self.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+                proc.terminate()
+            except psutil.NoSuchProcess:
+                pass
+        _, alive = psutil.wait_procs(tree, timeout=timeout_s)
+        for proc in alive:
+            try:
+                proc.kill()
+            except psutil.NoSuchProcess:
+                pass
+        psutil.wait_procs(alive, timeout=timeout_s)
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait()
+
+    def processes(self) -> list[psutil.Process]:
+        """The viewer's process and its descendants that are still running."""
+        try:
+            root = psutil.Process(self.process.pid)
+            return [p for p in (root, *root.children(recursive=True)) if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+        except psutil.NoSuchProcess:
+            return []
 
 
 def _port_open(host: str, port: int) -> bool:
@@ -100,16 +135,59 @@ def start_rerun(
     if kind == "server":
         args += ["--serve-web", "--web-viewer-port", str(web_port)]
     log = tempfile.TemporaryFile()  # a file, not a pipe: a long-lived process never blocks on a full pipe
-    process = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    process = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     viewer = ViewerProcess(process, host, grpc_port, web_port if kind == "server" else None)
     deadline = time.monotonic() + timeout_s
-    while not _port_open(_url_host(host), grpc_port):
-        if process.poll() is not None:
-            log.seek(0)
-            err = log.read().decode(errors="replace").strip()
-            raise ViewerStartError(f"rerun {kind} exited with status {process.returncode}: {err[-600:] or 'no output'}")
-        if time.monotonic() > deadline:
-            viewer.stop()
-            raise ViewerStartError(f"rerun {kind} did not listen on {host}:{grpc_port} within {timeout_s:.0f} s")
-        time.sleep(0.2)
+    try:
+        while not _port_open(_url_host(host), grpc_port):
+            if process.poll() is not None:
+                log.seek(0)
+                err = log.read().decode(errors="replace").strip()
+                raise ViewerStartError(f"rerun {kind} exited with status {process.returncode}: {err[-600:] or 'no output'}")
+            if time.monotonic() > deadline:
+                raise ViewerStartError(f"rerun {kind} did not listen on {host}:{grpc_port} within {timeout_s:.0f} s")
+            time.sleep(0.2)
+    except BaseException:  # failed, timed out or interrupted while starting: nothing may stay behind
+        viewer.stop()
+        raise
     return viewer
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived while curator runs a viewer: handled like Ctrl-C."""
+
+
+@contextlib.contextmanager
+def signals_interrupt():
+    """Within the block SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread, as
+    SIGINT raises KeyboardInterrupt, so ``finally`` clauses (the viewer's ``stop()``) run
+    whichever way curator is asked to end."""
+
+    def _raise(signum, _frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, _raise) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def wait_then_stop(viewer: ViewerProcess, poll_s: float = 0.5) -> str:
+    """Block until the viewer exits (its window closed) or curator is asked to stop (Ctrl-C,
+    SIGTERM, SIGHUP), then end the viewer's whole process tree; returns what ended the wait.
+
+    curator stays in the foreground while its viewer runs, so ending curator ends the viewer:
+    nothing it started keeps listening after it is gone.
+    """
+    reason = "viewer exited"
+    with signals_interrupt():
+        try:
+            while viewer.process.poll() is None:
+                time.sleep(poll_s)
+        except KeyboardInterrupt as stop:
+            reason = str(stop) or "SIGINT"
+        finally:
+            viewer.stop()
+    return reason
