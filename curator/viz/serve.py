@@ -167,6 +167,8 @@ def signals_interrupt():
         raise Interrupted(signal.Signals(signum).name)
 
     previous = {sig: signal.signal(sig, _raise) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    # Ctrl-C too, even where curator started with SIGINT ignored (a shell's background job)
+    previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
