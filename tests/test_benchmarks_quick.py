@@ -24,7 +24,7 @@ def _numbers(result: dict) -> dict:
 @pytest.mark.parametrize("name", [n for n in available() if n != "rollout"])
 def test_bench_quick_runs_and_reports_numbers(name):
     result = run_benchmark(name, quick=True)
-    assert json.loads(json.dumps(result)) == result
+    assert json.loads(json.dumps(result, allow_nan=False)) == result  # strict JSON: no NaN
     assert _numbers(result), f"bench {name} reported no figure"
 
 

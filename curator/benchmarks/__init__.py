@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 import platform
 from pathlib import Path
 from typing import Any
@@ -37,8 +38,18 @@ def run_benchmark(name: str, quick: bool = False) -> dict[str, Any]:
     share = steal.percent()
     if share is not None:
         result["cpu_steal_percent"] = share
-    json.dumps(result)  # must be JSON-serialisable
+    result = {k: _finite(v) for k, v in result.items()}
+    json.dumps(result, allow_nan=False)  # one strict JSON object
     return result
+
+
+def _finite(value: Any) -> Any:
+    """NaN and infinities (an AP over a category with no object) as None: JSON has no NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value
 
 
 def cpu_times(stat_text: str) -> tuple[int, int] | None:
