@@ -1,9 +1,11 @@
-# The main job: the whole EITS loop on the built-in simulator, on a CPU: 12-17 minutes on a 2-core AMD EPYC without AMX (fp32).
+# The main job: the whole EITS loop on the built-in simulator, on a CPU.
 #
 #   curator run pipelines/demo.yaml
 #
-# pretrain   the built-in RGB-D detector on simulator "catalog" home photos and lifestyle shots (the paper's COCO stand-in)
-# collect    an agent walks to random goals in `train` houses (random_goal policy)
+# pretrain      the built-in RGB-D detector pre-trained on simulator "catalog" images (the paper's COCO stand-in):
+#               these are the shipped model's params, so the stage copies it instead of training for 10 minutes
+# train_policy  a short PPO run of the EITS exploration policy (reward r_d + r_u from that detector's 3D semantic map)
+# collect       the agent explores `train` houses with that policy (long-term goals every 25 steps, Fast Marching between)
 # detect     the pre-trained detector's instances and class distributions on every frame
 # score      3D semantic distribution map per episode; per-frame uncertainty u (second-max)
 # select     frames with u > delta (0.1, as in the paper), best first, a labeling budget
@@ -22,11 +24,18 @@ settings: {device: auto, image_width: 160, image_height: 120}
 stages:
   - name: pretrain
     type: pretrain
-    params: {val_images: 100}
+
+  - name: train_policy
+    type: train_policy
+    # 4,000 env steps (2 PPO updates of 4 envs): enough to run the stage, far too few to differ from random goals
+    # (pipelines/exploration.yaml trains to 300k)
+    params: {reward: eits, env_steps: 4000, scenes: 4, num_envs: 4, episode_steps: 250, learning_rate: 0.001}
+    inputs: [pretrain]
 
   - name: collect
     type: collect
-    params: {scene_set: train, scenes: 4, episodes_per_scene: 2, steps: 150, policy: random_goal}
+    params: {scene_set: train, scenes: 4, episodes_per_scene: 2, steps: 150, policy: learned}
+    inputs: [train_policy]
 
   - name: detect
     type: detect

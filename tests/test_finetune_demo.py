@@ -17,6 +17,8 @@ DEMO = Path(__file__).resolve().parents[1] / "pipelines" / "demo.yaml"
 
 TINY = [
     "pretrain.images=48", "pretrain.val_images=0", "pretrain.epochs=1", "pretrain.batch_size=16",
+    "train_policy.env_steps=1", "train_policy.episode_steps=50", "train_policy.num_steps=2", "train_policy.num_envs=2",
+    "train_policy.scenes=2", "train_policy.width=64", "train_policy.height=64",
     "collect.scenes=1", "collect.episodes_per_scene=1", "collect.steps=30",
     # a one-epoch detector finds few uncertain objects: draw the frames at random so the rest of
     # the loop always has labels to work with (the real file keeps u > 0.1, checked below)
@@ -40,9 +42,13 @@ def test_demo_file_is_valid_and_shaped_like_the_paper_loop():
     _spec()
     p = load_pipeline(DEMO)
     assert [s.type.name for s in p.stages] == [
-        "pretrain", "collect", "detect", "score", "select", "label", "export", "finetune", "collect", "label", "evaluate"]
+        "pretrain", "train_policy", "collect", "detect", "score", "select", "label", "export", "finetune", "collect", "label",
+        "evaluate"]
     assert p.stage("collect").params.scene_set == "train" and p.stage("collect_test").params.scene_set == "test"
-    assert p.stage("collect").params.policy == "random_goal"
+    # the design's whole loop: the shipped detector (default params), an EITS policy, exploration with it
+    assert p.stage("pretrain").params == type(p.stage("pretrain").params)()
+    assert p.stage("train_policy").params.reward == "eits" and p.stage("collect").params.policy == "learned"
+    assert p.stage("collect").inputs == ["train_policy"]
     assert p.stage("label_test").params.sample_frames and p.stage("select").params.u_threshold == 0.1
 
 
@@ -59,6 +65,7 @@ def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
     report = by["evaluate"].summary["report"]
     assert "Pre-trained" in report and "Fine-tuned" in report and "Bbox" in report and "Segm" in report
     assert str(work / "export" / "coco") in by["export"].summary["report"]
+    assert "eits policy trained" in by["train_policy"].summary["report"] and "frames chosen" in by["select"].summary["report"]
     metrics = read_table(work, "evaluate", "metrics")
     assert set(metrics.column("task").to_pylist()) == {"bbox", "segm"}
 

@@ -45,7 +45,9 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     )
     ctx.write("selections", table)
     rule = f" {params.combine} ".join(r.description for r in rules) + (" spread over places" if params.spread else "")
-    summary = {"scored": len(scores), "selected": table.num_rows, "rule": rule}
+    summary = {"scored": len(scores), "selected": table.num_rows, "rule": rule,
+               "report": f"{ctx.stage_name}: {table.num_rows:,} of {len(scores):,} frames chosen by {rule}"
+                         + (f", budget {params.budget}" if params.budget is not None else "")}
     if table.num_rows == 0:
         summary["warning"] = "empty selection (allow_empty is set): nothing will be labeled"
     return summary

@@ -174,7 +174,10 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     plot_curves(rows, ctx.stage_dir / PLOT_FILE, f"{ctx.stage_name}: reward {params.reward}")
     ctx.declare_output("policy", POLICY_FILE)
     last = rows[-1]
+    speed = last["env_steps"] / max(last["wall_s"], 1e-9)
     return {
+        "report": f"{ctx.stage_name}: a {params.reward} policy trained for {int(last['env_steps']):,} env steps "
+                  f"({len(rows)} PPO updates, {speed:.1f} steps/s)",
         "reward": params.reward,
         "updates": len(rows),
         "env_steps": int(last["env_steps"]),
