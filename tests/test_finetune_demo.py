@@ -65,7 +65,7 @@ def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
     report = by["evaluate"].summary["report"]
     assert "Pre-trained" in report and "Fine-tuned" in report and "Bbox" in report and "Segm" in report
     assert str(work / "export" / "coco") in by["export"].summary["report"]
-    assert "eits policy trained" in by["train_policy"].summary["report"] and "frames chosen" in by["select"].summary["report"]
+    assert "eits policy trained for" in by["train_policy"].summary["report"] and "frames chosen" in by["select"].summary["report"]
     metrics = read_table(work, "evaluate", "metrics")
     assert set(metrics.column("task").to_pylist()) == {"bbox", "segm"}
 

@@ -176,7 +176,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     last = rows[-1]
     speed = last["env_steps"] / max(last["wall_s"], 1e-9)
     return {
-        "report": f"{ctx.stage_name}: a {params.reward} policy trained for {int(last['env_steps']):,} env steps "
+        "report": f"{ctx.stage_name}: {params.reward} policy trained for {int(last['env_steps']):,} env steps "
                   f"({len(rows)} PPO updates, {speed:.1f} steps/s)",
         "reward": params.reward,
         "updates": len(rows),
