@@ -7,6 +7,7 @@ works and reports what it promises, never how fast anything is.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import pytest
@@ -23,6 +24,8 @@ def _numbers(result: dict) -> dict:
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("name", [n for n in available() if n != "rollout"])
 def test_bench_quick_runs_and_reports_numbers(name):
+    if name == "scale" and importlib.util.find_spec("ray") is None:
+        pytest.skip("bench scale compares against Ray: the [ray] extra is not installed")
     result = run_benchmark(name, quick=True)
     assert json.loads(json.dumps(result, allow_nan=False)) == result  # strict JSON: no NaN
     assert _numbers(result), f"bench {name} reported no figure"
