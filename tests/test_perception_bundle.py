@@ -57,3 +57,9 @@ def test_pretrain_with_default_params_reuses_the_bundle(tmp_path):
 
     assert get_stage_type("pretrain").fingerprint(PretrainParams()) == f"bundle:{bundle.bundle_digest()}"
     assert get_stage_type("pretrain").fingerprint(PretrainParams(bundled=False)) == ""
+    # packing it again as a bundle is refused with the fix; so is a folder that is no pretrain stage
+    with pytest.raises(ValueError, match="bundled: false"):
+        bundle.write_bundle(tmp_path / "work" / "pretrain", dest=tmp_path / "new_bundle")
+    with pytest.raises(ValueError, match="not a finished pretrain stage"):
+        bundle.write_bundle(tmp_path, dest=tmp_path / "new_bundle")
+    assert not (tmp_path / "new_bundle").exists()

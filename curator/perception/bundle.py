@@ -138,4 +138,7 @@ def write_bundle(stage_dir: Path, dest: Path = BUNDLE_DIR) -> Path:
 if __name__ == "__main__":
     if len(sys.argv) != 2:
         sys.exit("usage: python -m curator.perception.bundle PRETRAIN_STAGE_DIR")
-    print(f"wrote {write_bundle(Path(sys.argv[1]))}")
+    try:
+        print(f"wrote {write_bundle(Path(sys.argv[1]))}")
+    except (ValueError, OSError) as exc:  # ModelLoadError is a ValueError
+        sys.exit(f"error: {exc}")
