@@ -84,9 +84,9 @@ def test_a_signal_to_curator_inspect_serve_ends_the_server(tmp_path, sig):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-c", "from curator.cli import app; app()", "inspect", str(run), "--serve", "--port", str(grpc_port),
                              "--web-port", str(_free_port())], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+    tree: set[int] = set()
     try:
         deadline = time.monotonic() + 90
-        tree: set[int] = set()
         while time.monotonic() < deadline and ("127.0.0.1", grpc_port) not in _listening(proc.pid):
             assert proc.poll() is None, proc.stdout.read()
             time.sleep(0.3)
@@ -96,6 +96,10 @@ def test_a_signal_to_curator_inspect_serve_ends_the_server(tmp_path, sig):
         proc.wait(30)
         time.sleep(0.5)
         assert not _alive(tree), f"left running after {sig.name}: {_alive(tree)}; curator said: {proc.stdout.read()[-1500:]}"
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    finally:  # whatever failed, the test leaves nothing of the tree behind
+        for pid in _alive(tree | {proc.pid}):
+            try:
+                psutil.Process(pid).kill()
+            except psutil.NoSuchProcess:
+                pass
+        proc.wait(10)
