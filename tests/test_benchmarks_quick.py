@@ -21,14 +21,31 @@ def _numbers(result: dict) -> dict:
     return {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
+QUICK = ["detect", "map", "scale", "sim", "store"]
+"""Every bench but rollout (tested below, through the CLI, with its keys)."""
+
+
+def test_every_bench_is_run_here():
+    assert sorted([*QUICK, "rollout"]) == available()
+
+
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize("name", [n for n in available() if n != "rollout"])
+@pytest.mark.parametrize("name", QUICK)
 def test_bench_quick_runs_and_reports_numbers(name):
+    """``curator bench detect|map|scale|sim|store --quick``."""
     if name == "scale" and importlib.util.find_spec("ray") is None:
         pytest.skip("bench scale compares against Ray: the [ray] extra is not installed")
     result = run_benchmark(name, quick=True)
     assert json.loads(json.dumps(result, allow_nan=False)) == result  # strict JSON: no NaN
     assert _numbers(result), f"bench {name} reported no figure"
+
+
+def test_bench_map_and_sim_quick_through_the_cli():
+    """What a user types, for the two cheapest benches: one JSON object on the last line."""
+    for name in ("map", "sim"):
+        res = CliRunner().invoke(app, ["bench", name, "--json", "--quick"])
+        assert res.exit_code == 0, res.output
+        assert _numbers(json.loads(res.output.strip().splitlines()[-1]))
 
 
 @pytest.mark.timeout(600)
