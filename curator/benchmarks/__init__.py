@@ -12,6 +12,7 @@ import importlib
 import json
 import math
 import platform
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +97,22 @@ def peak_rss_mb() -> float:
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def code_commit(mark_dirty: bool = False) -> str:
+    """The checkout's short commit ('unknown' outside git); with ``mark_dirty``, ``-dirty`` when
+    curator/ has uncommitted changes (a model or figure made from them is not that commit's)."""
+    package = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(package.parent), *args], capture_output=True, text=True, timeout=10).stdout.strip()
+
+    try:
+        commit = git("rev-parse", "--short", "HEAD") or "unknown"
+        dirty = mark_dirty and commit != "unknown" and bool(git("status", "--porcelain", "--", str(package)))
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return commit + ("-dirty" if dirty else "")
 
 
 def cpu_model() -> str:

@@ -18,9 +18,7 @@ bundle, so a detector change comes with a new bundle.
 
 from __future__ import annotations
 
-import hashlib
 import json
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -46,11 +44,12 @@ def bundle_card() -> dict[str, Any]:
 
 
 def bundle_digest() -> str:
-    """SHA-256 of the shipped weights ('' without a bundle): part of the pretrain stage's cache key."""
+    """SHA-256 of the shipped weights ('' without a bundle): part of the pretrain stage's cache
+    key, read through the workdir's digest cache (curator.pipeline.digests) like any outside file."""
+    from curator.pipeline.digests import file_digest
+
     weights = bundle_weights()
-    if not weights.is_file():
-        return ""
-    return hashlib.sha256(weights.read_bytes()).hexdigest()
+    return file_digest(weights) if weights.is_file() else ""
 
 
 def load_bundled(device: str = "cpu", precision: str = "auto", batch_size: int = 32):
@@ -91,20 +90,9 @@ def copy_bundle_to(folder: Path) -> Path:
     return folder / WEIGHTS_FILE
 
 
-def _git_commit() -> str:
-    """The checkout's commit, ``-dirty`` when curator/ had uncommitted changes."""
-    here = Path(__file__).parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, check=True, cwd=here).stdout.strip()
-        changes = subprocess.run(["git", "status", "--porcelain", "--", str(here.parent)], capture_output=True, text=True, check=True, cwd=here).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return commit + ("-dirty" if changes.strip() else "")
-
-
 def write_bundle(stage_dir: Path, dest: Path = BUNDLE_DIR) -> Path:
     """Make the bundle from a finished pretrain stage folder (weights, card and manifest)."""
-    from curator.benchmarks import cpu_model
+    from curator.benchmarks import code_commit, cpu_model
     from curator.perception.builtin import CARD_FILE, WEIGHTS_FILE, BuiltinDetector
     from curator.pipeline.manifest import read_manifest
     from curator.pipeline.registry import get_stage_type
@@ -122,7 +110,7 @@ def write_bundle(stage_dir: Path, dest: Path = BUNDLE_DIR) -> Path:
     size = card["input_size"]
     bundle = {
         "recipe": recipe(manifest.params, card["seed"], size["width"], size["height"], version),
-        "commit": _git_commit(),
+        "commit": code_commit(mark_dirty=True),
         "config_hash": manifest.cache_key,
         "cpu": cpu_model(),
         "precision": card.get("training", {}).get("precision"),

@@ -18,8 +18,9 @@ import numpy as np
 import pandas as pd
 from pydantic import Field
 
+from curator.benchmarks import code_commit
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.stages.report import _commit, publish, run_stamp
+from curator.stages.report import publish, run_stamp
 from curator.training.curves import labels_needed, paired_differences
 
 FILES = ("label_efficiency.md", "label_efficiency.csv", "label_efficiency.png")
@@ -199,7 +200,7 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     if stats.empty or params.reference not in set(stats.rule):
         raise StageInputError(f"stage {ctx.stage_name!r}: no '<rule>@<budget>' models of the reference rule "
                               f"{params.reference!r} in the metrics of {params.evaluations}")
-    commit = _commit()
+    commit = code_commit()
     present, missing = categories_present(metrics[0])
     header = (f"# {params.title}\n\n{run_stamp(ctx.cache_key, commit)}, "
               f"{len(params.evaluations)} seed(s); AP50 in percent on the same held-out `test`-house frames for every row. "

@@ -11,14 +11,13 @@ from __future__ import annotations
 import datetime
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from pydantic import Field
 
-from curator.benchmarks import cpu_model
+from curator.benchmarks import code_commit, cpu_model
 from curator.categories import CATEGORIES
 from curator.pipeline import StageContext, StageParams, stage
 from curator.strict_model import StrictModel
@@ -43,15 +42,6 @@ class ReportParams(StageParams):
     publish_dir: str | None = Field(None, description="Also copy report.md and the plots here (e.g. benchmarks/results).")
     notes: list[str] = Field(default_factory=list, description="Paragraphs under the heading: which detector and policies "
                              "the rows used, what a row stands for.", json_schema_extra={"cache": "when_set"})
-
-
-def _commit() -> str:
-    try:
-        repo = Path(__file__).resolve().parents[2]
-        return subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              timeout=10).stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def run_stamp(cache_key: str, commit: str) -> str:
@@ -175,7 +165,7 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     for method, selects in params.images.items():
         counts[method] = [ctx.inputs[s].manifest.rows("selections") for s in selects if s in ctx.inputs]
     n_seeds = int(stats["n"].max()) if len(stats) else 0
-    commit = _commit()
+    commit = code_commit()
     parts = [f"# {params.title}\n",
              f"{run_stamp(ctx.cache_key, commit)}, {n_seeds} seed(s) per row; AP50 in percent, "
              f"mean ± standard deviation over seeds, on the same held-out `test`-house frames for every row."
