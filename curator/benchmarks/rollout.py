@@ -135,6 +135,14 @@ def _ppo_update(num_envs: int) -> float:
     return time.perf_counter() - t0
 
 
+def _loop_steps_per_update() -> int:
+    """Local steps (of all envs at once) in one PPO rollout: the horizon's global steps x 25."""
+    from curator.policy.ppo import PPOConfig
+    from curator.policy.rollout import LoopConfig
+
+    return PPOConfig().num_steps * LoopConfig().local_steps
+
+
 def _train_policy_speed(num_envs: int, episode_steps: int) -> float:
     """env steps/s of one PPO update of ``train`` with reward eits, from scratch."""
     from curator.policy.ppo import PPOConfig
@@ -165,6 +173,7 @@ def run(quick: bool = False) -> dict:
         "episodes_per_figure": repeats,
         "loop_steps_per_episode": steps,
     }
+    loop_steps_per_update = _loop_steps_per_update()
     for n in sizes:
         runs = _loop(n, steps, True, precisions, repeats)
         fp32 = runs["fp32"]
@@ -177,7 +186,7 @@ def run(quick: bool = False) -> dict:
         out[f"ppo_update_s_20x{n}_4epochs_8minibatches"] = round(ppo_s, 3)
         for k in (*PHASES, "other"):
             out[f"ms_{k}_per_step_{n}env"] = round(fp32[f"ms_{k}"], 2)
-        out[f"ms_ppo_update_amortised_per_step_{n}env"] = round(1000 * ppo_s / (20 * 25), 2)
+        out[f"ms_ppo_update_amortised_per_step_{n}env"] = round(1000 * ppo_s / loop_steps_per_update, 2)
         out[f"detector_instances_per_frame_{n}env"] = round(fp32["instances_per_frame"], 2)
         out[f"r_d_per_episode_{n}env"] = round(fp32["r_d_per_episode"], 3)
         out[f"r_u_per_episode_{n}env"] = round(fp32["r_u_per_episode"], 3)

@@ -155,14 +155,14 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in),
     or reuse the shipped pre-trained one where it was made with these params."""
     from curator.perception import bundle
-    from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
+    from curator.perception.builtin import WEIGHTS_FILE
 
     wanted = bundle.recipe(params.model_dump(mode="json"), ctx.seed, ctx.settings.image_width, ctx.settings.image_height, VERSION)
     if params.bundled and bundle.matches(wanted):
         bundle.copy_bundle_to(ctx.stage_dir)
         ctx.declare_output("model", WEIGHTS_FILE)
-        card = bundle.bundle_card()
-        return {"model_id": BuiltinDetector.load(ctx.stage_dir).model_id, "reused": "the bundled pre-trained detector",
+        card = bundle.bundle_card()  # the card's model_id is the weights' own hash (BuiltinDetector.model_id)
+        return {"model_id": card["model_id"], "reused": "the bundled pre-trained detector",
                 "bundle_commit": card["bundle"]["commit"], **{k: round(v, 4) for k, v in card.get("metrics", {}).items()}}
     return _train(ctx, params)
 
