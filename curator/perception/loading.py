@@ -2,7 +2,9 @@
 
 - a folder holding ``model.safetensors`` (a pretrain / finetune stage folder), or that file:
   the built-in model (curator.perception.builtin);
-- any other file: a torchvision Faster/Mask R-CNN state dict (curator.perception.torchvision_adapter).
+- a folder holding ``model.pt`` (a finetune stage folder of a torchvision model), or any other
+  file: a torchvision Faster/Mask R-CNN state dict (curator.perception.torchvision_adapter), with
+  the model card beside it when curator's finetune wrote one.
 
 Anything else raises ModelLoadError saying what was found and what was expected.
 """
@@ -28,8 +30,15 @@ def load_detector(path: str | Path, device: torch.device | str = "cpu", precisio
     if path.is_dir():
         if (path / WEIGHTS_FILE).is_file():
             return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
-        found = sorted(p.name for p in path.iterdir())[:10]
-        raise ModelLoadError(f"{path}: folder without {WEIGHTS_FILE} (found: {', '.join(found) or 'nothing'})")
+        from curator.perception.torchvision_adapter import TORCHVISION_WEIGHTS
+
+        if (path / TORCHVISION_WEIGHTS).is_file():
+            path = path / TORCHVISION_WEIGHTS
+        else:
+            found = sorted(p.name for p in path.iterdir())[:10]
+            raise ModelLoadError(
+                f"{path}: folder without {WEIGHTS_FILE} or {TORCHVISION_WEIGHTS} (found: {', '.join(found) or 'nothing'})"
+            )
     if path.suffix == ".safetensors":
         return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
     from curator.perception.torchvision_adapter import load_torchvision_detector

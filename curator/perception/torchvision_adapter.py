@@ -34,6 +34,7 @@ two-stage detector has no dense semantic output of its own.
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,9 +43,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 import torchvision
+from torch import nn
 from torchvision.models._meta import _COCO_CATEGORIES
 from torchvision.models.detection.roi_heads import maskrcnn_inference
 from torchvision.ops import boxes as box_ops
+from torchvision.ops.misc import FrozenBatchNorm2d
 
 from curator.categories import CATEGORIES, COCO_NAMES, NUM_CLASSES_WITH_BG, category_id
 from curator.perception.builtin import ModelLoadError
@@ -208,8 +211,13 @@ class TorchvisionDetector:
         min_size: int | None = None,
         max_size: int | None = None,
         score_threshold: float | None = None,
+        architecture: str | None = None,
+        card: Mapping | None = None,
     ) -> None:
         self.device = torch.device(device)
+        self.architecture = architecture
+        self.card = dict(card or {})
+        """The model card beside the checkpoint (written by curator's finetune), else empty."""
         self.model = model.to(self.device).eval()
         num = model.roi_heads.box_predictor.cls_score.out_features
         self.class_map = class_map if isinstance(class_map, ClassMap) else ClassMap.for_model(num, class_map)
@@ -275,6 +283,23 @@ def _to_frame_detections(result: dict, kept: KeptDetections, size: tuple[int, in
     return FrameDetections(boxes=boxes, masks=masks, scores=scores, labels=labels, probs=probs, dense_probs=dense)
 
 
+CARD_FILE = "model_card.json"
+TORCHVISION_WEIGHTS = "model.pt"
+CARD_KIND = "torchvision"
+
+
+def read_card(path: Path) -> dict:
+    """The model card curator's finetune writes beside a torchvision checkpoint ({} when none)."""
+    card_path = path.parent / CARD_FILE
+    if not card_path.is_file():
+        return {}
+    try:
+        card = json.loads(card_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ModelLoadError(f"{card_path}: not valid JSON ({exc}); delete it or restore it from the finetune stage") from None
+    return card if isinstance(card, dict) and card.get("kind") == CARD_KIND else {}
+
+
 def load_torchvision_detector(
     path: str | Path,
     architecture: str = "auto",
@@ -282,20 +307,79 @@ def load_torchvision_detector(
     device: torch.device | str = "cpu",
     **kwargs,
 ) -> TorchvisionDetector:
-    """Build the architecture with random weights (no download) and load the checkpoint into it."""
+    """Build the architecture with random weights (no download) and load the checkpoint into it.
+
+    Batch norm becomes FrozenBatchNorm2d first (the same outputs in eval mode), so checkpoints
+    with or without ``num_batches_tracked`` load, fine-tuned ones included. A model card beside
+    the file (curator's finetune writes one) supplies the architecture, class map and input size
+    unless they are given here.
+    """
     path = Path(path)
     state = _read_state_dict(path)
-    arch = recognise_architecture(state) if architecture == "auto" else architecture
+    card = read_card(path)
+    if architecture == "auto":
+        architecture = card.get("architecture") or recognise_architecture(state)
+    if class_map is None and card.get("class_map") is not None:
+        class_map = {int(k): int(v) for k, v in card["class_map"].items()}
+    for key in ("min_size", "max_size"):
+        if kwargs.get(key) is None and card.get("input", {}).get(key) is not None:
+            kwargs[key] = card["input"][key]
+    arch = architecture
     if arch not in _ARCHITECTURES:
         raise ModelLoadError(f"unknown architecture {arch!r}; known: {', '.join(_ARCHITECTURES)}")
     num_classes = int(state["roi_heads.box_predictor.cls_score.weight"].shape[0])
-    model = _ARCHITECTURES[arch](weights=None, weights_backbone=None, num_classes=num_classes)
+    model = freeze_batch_norm(_ARCHITECTURES[arch](weights=None, weights_backbone=None, num_classes=num_classes))
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:
         raise ModelLoadError(f"{path}: does not fit {arch}: {str(exc)[:500]}") from None
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
-    return TorchvisionDetector(model, class_map, device=device, model_id=f"torchvision-{arch}-{digest}", **kwargs)
+    return TorchvisionDetector(model, class_map, device=device, model_id=f"torchvision-{arch}-{digest}",
+                               architecture=arch, card=card, **kwargs)
+
+
+def save_torchvision_detector(detector: TorchvisionDetector, folder: str | Path, **card: object) -> str:
+    """Write ``model.pt`` (the state dict) and ``model_card.json`` into ``folder``; the model id
+    (what ``load_torchvision_detector`` gives the saved file). ``card`` adds entries to the card."""
+    from curator.store.tables import atomic_path, atomic_write_bytes
+
+    if detector.architecture is None:
+        raise ValueError("the detector's architecture is unknown: load it with load_torchvision_detector to save it")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_path(folder / TORCHVISION_WEIGHTS) as tmp:
+        torch.save(detector.model.state_dict(), tmp)
+    digest = hashlib.sha256((folder / TORCHVISION_WEIGHTS).read_bytes()).hexdigest()
+    transform = detector.model.transform
+    model_card = {
+        "kind": CARD_KIND,
+        "architecture": detector.architecture,
+        "model_id": f"torchvision-{detector.architecture}-{digest[:12]}",
+        "weights": {"file": TORCHVISION_WEIGHTS, "sha256": digest},
+        "num_classes": int(detector.class_map.num_model_classes),
+        "class_map": {str(k): int(v) for k, v in sorted(detector.class_map.to_curator.items())},
+        "input": {"min_size": int(transform.min_size[0]), "max_size": int(transform.max_size)},
+        **card,
+    }
+    atomic_write_bytes(folder / CARD_FILE, json.dumps(model_card, indent=1, default=str).encode())
+    return model_card["model_id"]
+
+
+def freeze_batch_norm(module: nn.Module) -> nn.Module:
+    """Replace every BatchNorm2d below ``module`` by a FrozenBatchNorm2d with its statistics (in
+    place; eval outputs are unchanged). A FrozenBatchNorm2d loads state dicts with or without
+    ``num_batches_tracked``, so checkpoints of either kind load into the result."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.BatchNorm2d):
+            frozen = FrozenBatchNorm2d(child.num_features, eps=child.eps)
+            frozen.weight.copy_(child.weight.detach())
+            frozen.bias.copy_(child.bias.detach())
+            frozen.running_mean.copy_(child.running_mean)
+            frozen.running_var.copy_(child.running_var)
+            setattr(module, name, frozen)
+        else:
+            freeze_batch_norm(child)
+    return module
 
 
 # -- fine-tuning -------------------------------------------------------------------------------

@@ -1,8 +1,13 @@
-"""``finetune``: fine-tune the built-in detector on labeled frames, starting from a checkpoint.
+"""``finetune``: fine-tune a detector on labeled frames, starting from a checkpoint.
 
 Inputs: the starting model (an input stage of type ``pretrain`` or ``finetune``, or the
-``checkpoint`` param), a ``labels`` table (label or import stage) and the ``frames`` table those
-labels refer to (collect or a robot-log source). The work is curator.training.finetune on top of
+``checkpoint`` param), one or more ``labels`` tables (label or import stages: every round's labels
+train together) and the ``frames`` table those labels refer to (collect or a robot-log source).
+
+A torchvision Faster / Mask R-CNN checkpoint trains with torchvision's recipe
+(curator.training.torchvision_finetune; params under ``torchvision:``) and writes ``model.pt`` +
+``model_card.json``, which detect, evaluate and a further finetune load. The built-in model's
+work is curator.training.finetune on top of
 curator.perception.train: a fixed or cosine learning rate, seeded data order and augmentation, all
 ``epochs`` by default, the labeled frames mixed with as many of the model's own pre-training
 images (``replay``); optionally the tail of each episode's labeled frames held out for early
@@ -12,7 +17,8 @@ Stage folder (the weights are its declared output ``model``, which detect / eval
 finetune load)::
 
     finetune/
-        model.safetensors, model_card.json     the fine-tuned weights (best held-out epoch)
+        model.safetensors, model_card.json     the fine-tuned weights (best held-out epoch);
+                                               a torchvision model: model.pt, model_card.json
         loss_curve/part-*.parquet              table loss_curve (train per step, holdout per epoch)
         loss_curve.png                         the same as a plot
         checkpoint.pt, best.pt, history.json   training state: a killed run resumes from these
@@ -28,8 +34,32 @@ from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
+from curator.strict_model import StrictModel
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
+
+
+class TorchvisionFinetuneParams(StrictModel):
+    """torchvision's detection recipe (curator.training.torchvision_finetune); the stage's
+    ``epochs``, ``batch_size``, ``warmup_steps``, ``schedule`` and ``augment`` (flips) apply too."""
+
+    optimizer: Literal["sgd", "adamw"] = Field("sgd", description="SGD with momentum (torchvision's recipe) or AdamW.")
+    lr: float = Field(0.005, gt=0, description="Learning rate (torchvision's fine-tuning tutorial: 0.005 with SGD; "
+                                                "about 1e-4 suits AdamW).")
+    momentum: float = Field(0.9, ge=0, lt=1, description="SGD momentum.")
+    weight_decay: float = Field(5e-4, ge=0, description="Weight decay.")
+    trainable_backbone_layers: int = Field(3, ge=0, le=6, description="Backbone stages left trainable, counted from "
+                                           "the top (torchvision's default 3; ResNet has 5, MobileNetV3 6).")
+    rois_per_image: int = Field(512, ge=16, description="Proposals sampled per image for the box head's loss "
+                                "(torchvision: 512; fewer train faster on CPU).")
+    proposals_per_image: int = Field(2000, ge=16, description="Proposals the RPN keeps per image in training "
+                                     "(torchvision: 2000).")
+    min_size: int | None = Field(None, ge=16, description="Resize the shorter side to this in training and in the saved "
+                                 "model (default: the model's, torchvision's 800 or the card's).")
+    max_size: int | None = Field(None, ge=16, description="Cap on the longer side after resizing (default: the model's).")
+    class_map: dict[int, int | str] | Literal["coco", "curator"] | None = Field(
+        None, description="Model class index -> curator category, for heads that are neither COCO (91) nor curator (7); "
+        "default: the card's or the head size's.")
 
 
 class FinetuneParams(StageParams):
@@ -57,12 +87,18 @@ class FinetuneParams(StageParams):
         description="Loss weight of the pixels of objects under 400 px (curator.perception.train.SMALL_INSTANCE_AREA), "
                     "on top of their class's; 1 = none. Small objects are most of what the detector misses.",
     )
+    torchvision: TorchvisionFinetuneParams = Field(
+        default_factory=TorchvisionFinetuneParams,
+        description="torchvision checkpoints only: optimiser, learning rate, frozen stages, proposals, input size, class map.",
+        json_schema_extra={"cache": "when_set"},
+    )
     replay: float = Field(
         0.5, ge=0, le=0.9,
         description="Share of the training set made of the starting model's own pre-training images (catalog images "
                     "rendered again from its model card), so that fine-tuning on a few hundred frames does not forget the "
                     "categories they lack; 0.5 doubles the steps per epoch. Needs a model pre-trained by curator's "
-                    "pretrain stage (0 for others). See curator.training.finetune for the measurement.",
+                    "pretrain stage (0 for others; torchvision models have no replay). See curator.training.finetune "
+                    "for the measurement.",
     )
 
     def run_config(self, seed: int, precision: str):
@@ -122,14 +158,11 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
         FinetuneRun, concat, holdout_split, labeled_set, plot_loss_curve, pretraining_data, subset,
     )
 
-    start = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision)
+    start = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision, **_load_options(params))
+    labels = _labels(ctx)
     if not isinstance(start, BuiltinDetector):
-        raise ValueError(
-            f"stage {ctx.stage_name!r}: fine-tuning supports the built-in model; {type(start).__name__} "
-            "checkpoints can be used by detect/evaluate but not trained here yet"
-        )
+        return _finetune_torchvision(ctx, params, start, labels)
     parent_id = start.model_id  # before training changes the weights in place
-    labels = ctx.input_table("labels").read().to_pylist()
     sources = sorted({r["label_source"] for r in labels})
     labeled = labeled_set(ctx.input_table("frames"), labels, params.boundary_radius)
     train_idx, hold_idx = holdout_split(labeled.keys, params.holdout_fraction)
@@ -188,3 +221,99 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     )
     ctx.declare_output("model", WEIGHTS_FILE)
     return {"model_id": detector.model_id, "parent_model_id": parent_id, "labeled_frames": len(labeled.keys), **metrics}
+
+
+def _load_options(params: FinetuneParams) -> dict:
+    """Loader options set under ``torchvision:`` (none for the built-in model)."""
+    block = params.torchvision
+    return {k: v for k, v in (("class_map", block.class_map), ("min_size", block.min_size), ("max_size", block.max_size))
+            if v is not None}
+
+
+def _labels(ctx: StageContext) -> list[dict]:
+    """The rows of every labels input (rounds of labels train together); a frame labeled by two
+    inputs is an error that names it and them."""
+    by_input = {name: s.table("labels").read().to_pylist() for name, s in ctx.inputs.items() if "labels" in s.manifest.tables}
+    owner: dict[tuple, str] = {}
+    for name, rows in by_input.items():
+        for key in {(r["scene_id"], r["episode_index"], r["frame_index"]) for r in rows}:
+            if key in owner:
+                raise StageInputError(
+                    f"stage {ctx.stage_name!r}: frame {key} is labeled by both {owner[key]!r} and {name!r}; keep one of "
+                    "them (select with the earlier round among its inputs never picks a labeled frame again)"
+                )
+            owner[key] = name
+    return [r for rows in by_input.values() for r in rows]
+
+
+def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labels: list[dict]) -> dict:
+    """Fine-tune a torchvision Faster / Mask R-CNN with torchvision's recipe; one unit per epoch."""
+    import time
+
+    import torch
+
+    from curator.perception.torchvision_adapter import TORCHVISION_WEIGHTS, save_torchvision_detector
+    from curator.store.schemas import LOSS_CURVE
+    from curator.store.tables import TableReader
+    from curator.training.finetune import labeled_frames, plot_loss_curve
+    from curator.training.torchvision_finetune import TorchvisionFinetune, TorchvisionFinetuneConfig, training_frames
+
+    if params.holdout_fraction > 0:
+        raise StageInputError(f"stage {ctx.stage_name!r}: holdout_fraction applies to the built-in model only; set it to 0")
+    block = params.torchvision
+    parent_id = start.model_id
+    labeled = labeled_frames(ctx.input_table("frames"), labels, columns=("rgb",))
+    frames = training_frames(labeled)
+    config = TorchvisionFinetuneConfig(
+        epochs=params.epochs, batch_size=params.batch_size, optimizer=block.optimizer, lr=block.lr, momentum=block.momentum,
+        weight_decay=block.weight_decay, warmup_steps=params.warmup_steps, schedule=params.schedule, hflip=params.augment,
+        trainable_backbone_layers=block.trainable_backbone_layers, rois_per_image=block.rois_per_image,
+        proposals_per_image=block.proposals_per_image, seed=ctx.seed,
+    )
+    torch.manual_seed(ctx.seed)
+    run = TorchvisionFinetune(start, frames, config, ctx.stage_dir / "checkpoint.pt")
+    units = [f"epoch-{e:03d}" for e in range(params.epochs)]
+    started, resumed_from = time.perf_counter(), run.step
+    with ctx.progress_task("fine-tuning", total=run.total_steps) as update:
+        update(run.step)
+        for unit in ctx.pending_units(units, label="epochs"):
+            epoch = units.index(unit)
+            run.train_epoch(epoch, on_step=lambda step, total, losses: update(1, loss=losses["loss"]))
+            spe = run.steps_per_epoch
+            rows = [{"split": "train", "epoch": epoch, "step": epoch * spe + i + 1, "loss": float(v)}
+                    for i, v in enumerate(run.step_losses[epoch * spe : (epoch + 1) * spe])]
+            with ctx.unit(unit) as out:
+                out.write("loss_curve", rows)
+    seconds = time.perf_counter() - started
+    trained_steps = run.step - resumed_from
+    curve = TableReader(ctx.stage_dir, LOSS_CURVE).read().to_pylist()
+    plot_loss_curve(curve, ctx.stage_dir / "loss_curve.png", f"{ctx.stage_name}: {len(frames)} labeled frames ({start.architecture})")
+    first = [r["loss"] for r in curve if r["epoch"] == 0]
+    last = [r["loss"] for r in curve if r["epoch"] == params.epochs - 1]
+    objects = sum(len(f.categories) for f in labeled)
+    metrics = {
+        "train_frames": len(frames),
+        "objects": objects,
+        "epochs_run": params.epochs,
+        "steps": run.step,
+        "first_epoch_loss": sum(first) / len(first) if first else None,
+        "final_train_loss": sum(last) / len(last) if last else None,
+        "frames_per_s": round(trained_steps * run.batch_size / seconds, 3) if trained_steps and seconds > 0 else None,
+    }
+    model_id = save_torchvision_detector(
+        start, ctx.stage_dir,
+        parent_model_id=parent_id,
+        training_data={"labels_sources": sorted({r["label_source"] for r in labels}), "frames": len(frames), "objects": objects,
+                       "inputs": sorted(ctx.inputs)},
+        training={**params.model_dump(exclude={"replay", "holdout_fraction", "patience", "boundary_radius", "small_instance_weight",
+                                               "lr", "weight_decay"}), "device": str(ctx.device), "precision": "fp32"},
+        seed=ctx.seed,
+        metrics=metrics,
+    )
+    ctx.declare_output("model", TORCHVISION_WEIGHTS)
+    return {"model_id": model_id, "parent_model_id": parent_id, "architecture": start.architecture, "labeled_frames": len(frames),
+            **metrics,
+            "report": f"{ctx.stage_name}: {start.architecture} fine-tuned on {len(frames)} labeled frames, {run.step} steps, "
+                      f"loss {metrics['first_epoch_loss']:.3f} -> {metrics['final_train_loss']:.3f}"
+                      + (f", {metrics['frames_per_s']:.2f} frames/s" if metrics["frames_per_s"] else "")}
+

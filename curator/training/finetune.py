@@ -81,6 +81,43 @@ HISTORY = "history.json"
 
 
 @dataclass
+class LabeledFrame:
+    """One labeled frame: its frames-table row (``columns`` asked for), object masks and categories."""
+
+    key: FrameKey
+    row: Mapping[str, Any]
+    masks: np.ndarray
+    """(K, H, W) bool, in annotation order; (0, H, W) for a frame labeled empty."""
+    categories: list[int]
+    """K curator category ids."""
+
+
+def labeled_frames(frames: TableReader, labels: Iterable[Mapping[str, Any]],
+                   columns: Sequence[str] = ("width", "height", "rgb")) -> list[LabeledFrame]:
+    """Labels rows + the frames table -> the labeled frames in key order (masks decoded from RLE).
+
+    Raises ValueError when there are no labels or a labeled frame is not in ``frames``.
+    """
+    by_key: dict[FrameKey, list[Mapping[str, Any]]] = {}
+    for r in labels:
+        by_key.setdefault(key_of(r), []).append(r)
+    if not by_key:
+        raise ValueError("the labels input is empty: nothing to fine-tune on")
+    columns = list(dict.fromkeys(["width", "height", *columns]))
+    rows = {key_of(f): f for f in iter_frames(frames, set(by_key), columns=columns)}
+    missing = set(by_key) - set(rows)
+    if missing:
+        raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
+    out = []
+    for k in sorted(by_key):
+        h, w = rows[k]["height"], rows[k]["width"]
+        objs = sorted((r for r in by_key[k] if int(r["category_id"]) != 0), key=lambda r: r["annotation_index"])
+        masks = np.stack([rle_to_mask(r["mask_rle"], h, w) for r in objs]) if objs else np.zeros((0, h, w), bool)
+        out.append(LabeledFrame(k, rows[k], masks, [int(r["category_id"]) for r in objs]))
+    return out
+
+
+@dataclass
 class LabeledSet:
     data: TrainingSet
     keys: list[FrameKey]
@@ -89,31 +126,18 @@ class LabeledSet:
 
 def labeled_set(frames: TableReader, labels: Iterable[Mapping[str, Any]], boundary_radius: int = 1) -> LabeledSet:
     """Labels rows + the frames table -> a TrainingSet of the labeled frames, in key order."""
-    by_key: dict[FrameKey, list[Mapping[str, Any]]] = {}
-    for r in labels:
-        by_key.setdefault(key_of(r), []).append(r)
-    if not by_key:
-        raise ValueError("the labels input is empty: nothing to fine-tune on")
-    rows = {key_of(f): f for f in iter_frames(frames, set(by_key), columns=("width", "height", "rgb", "depth", *POSE_COLUMNS))}
-    missing = set(by_key) - set(rows)
-    if missing:
-        raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
-    keys = sorted(by_key)
-    sizes = {(rows[k]["height"], rows[k]["width"]) for k in keys}
+    labeled = labeled_frames(frames, labels, columns=("rgb", "depth", *POSE_COLUMNS))
+    sizes = {(f.row["height"], f.row["width"]) for f in labeled}
     if len(sizes) > 1:
         raise ValueError(f"labeled frames come in several sizes {sorted(sizes)}; fine-tuning needs one size")
-    rgbs, depths, heights, masks, cats, objects = [], [], [], [], [], 0
-    for k in keys:
-        h, w = rows[k]["height"], rows[k]["width"]
-        objs = sorted((r for r in by_key[k] if int(r["category_id"]) != 0), key=lambda r: r["annotation_index"])
-        rgbs.append(decode_rgb(rows[k]["rgb"]))
-        depths.append(decode_depth(rows[k]["depth"]))
-        heights.append(frame_height(rows[k], depths[-1]) if depths[-1].shape == (h, w) else None)
-        masks.append(np.stack([rle_to_mask(r["mask_rle"], h, w) for r in objs]) if objs else np.zeros((0, h, w), bool))
-        cats.append([int(r["category_id"]) for r in objs])
-        objects += len(objs)
-    data = TrainingSet.from_masks(rgbs, masks, cats, boundary_radius=boundary_radius, depths=depths, heights=heights)
-    return LabeledSet(data=data, keys=keys, objects=objects)
+    rgbs, depths, heights = [], [], []
+    for f in labeled:
+        rgbs.append(decode_rgb(f.row["rgb"]))
+        depths.append(decode_depth(f.row["depth"]))
+        heights.append(frame_height(f.row, depths[-1]) if depths[-1].shape == (f.row["height"], f.row["width"]) else None)
+    data = TrainingSet.from_masks(rgbs, [f.masks for f in labeled], [f.categories for f in labeled],
+                                  boundary_radius=boundary_radius, depths=depths, heights=heights)
+    return LabeledSet(data=data, keys=[f.key for f in labeled], objects=sum(len(f.categories) for f in labeled))
 
 
 def holdout_split(keys: Sequence[FrameKey], fraction: float) -> tuple[np.ndarray, np.ndarray]:
