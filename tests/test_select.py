@@ -128,3 +128,102 @@ def test_spread_keeps_the_frame_gap():
     frames_a = sorted(f for s, f in zip(out.column("scene_id").to_pylist(), out.column("frame_index").to_pylist()) if s == "a")
     assert all(b - a >= 2 for a, b in zip(frames_a, frames_a[1:]))
     assert len(out) == 3
+
+
+# Ten frames of one episode: chairs confuse the detector most, so u alone gives the budget to them.
+# places_label: predicted category of each uncertain object (1 chair, 2 couch, 6 tv).
+BALANCE = pd.DataFrame(
+    {
+        "scene_id": ["s"] * 10,
+        "episode_index": [0] * 10,
+        "frame_index": list(range(10)),
+        "u_max": [0.50, 0.49, 0.48, 0.47, 0.46, 0.45, 0.30, 0.29, 0.20, 0.15],
+        "places": [[1]] * 10,
+        "places_u": [[0.5]] * 10,
+        "places_label": [[1], [1], [1], [1, 2, 2], [1, 1, 2], [1], [2], [6], [2, 6], []],
+    }
+)
+
+
+def test_class_share_caps_the_budget_of_one_predicted_class():
+    rules = resolve_rules(BALANCE, ("u",))
+    assert select_frames(BALANCE, rules, budget=5).column("frame_index").to_pylist() == [0, 1, 2, 3, 4]
+    from curator.scoring.select import choose_frames, frame_class
+
+    # frame 3's uncertain objects are mostly couches; frame 8 ties couch and tv: the first (most uncertain) wins
+    assert [frame_class(x) for x in BALANCE["places_label"]] == [1, 1, 1, 2, 1, 1, 2, 6, 2, 0]
+    out = choose_frames(BALANCE, rules, budget=5, max_class_share=0.4)  # at most 2 of 5 per class
+    assert out.table.column("frame_index").to_pylist() == [0, 1, 3, 6, 7]
+    assert out.capped == {1: 3}  # frames 2, 4 and 5 (chairs) passed over
+    # a tight cap leaves the budget unfilled rather than lifting itself; classless frames are never capped
+    tight = choose_frames(BALANCE, rules, budget=10, max_class_share=0.1)
+    # frame 9 passes u > 0.1 without a class (an object of unknown class here): not capped
+    assert tight.table.column("frame_index").to_pylist() == [0, 3, 7, 9]
+    assert tight.capped == {1: 4, 2: 2}
+    with pytest.raises(ValueError, match="set budget"):
+        choose_frames(BALANCE, rules, max_class_share=0.5)
+
+
+def test_frames_of_earlier_rounds_are_never_chosen_again_and_keep_the_gap():
+    from curator.scoring.select import choose_frames
+
+    rules = resolve_rules(SCORES, ("u",))
+    first = choose_frames(SCORES, rules, budget=2)
+    taken = {("s", e, f) for e, f in keys(first.table)}
+    second = choose_frames(SCORES, rules, budget=2, exclude=taken)
+    assert not set(keys(second.table)) & {(e, f) for _, e, f in taken} and second.excluded == 2
+    assert keys(second.table) == [(0, 6), (0, 5)]
+    gapped = choose_frames(SCORES, rules, budget=2, exclude=taken, min_frame_gap=3)  # (0,1),(0,2) taken: 5, 6 far enough
+    assert keys(gapped.table) == [(0, 6), (1, 0)]
+    with pytest.raises(EmptySelectionError, match="labeled in earlier rounds"):
+        choose_frames(SCORES, rules, exclude={("s", e, f) for e, f in keys(select_frames(SCORES, rules))})
+
+
+def _score_rows(table: pd.DataFrame) -> list[dict]:
+    zeros = {c: 0.0 for c in ("u_mean", "entropy_mean", "margin_max", "least_confidence_max", "coverage_gain_m2",
+                              "label_inconsistency")}
+    return [{**zeros, "scene_id": r.scene_id, "episode_index": int(r.episode_index), "frame_index": int(r.frame_index),
+             "n_objects": 1, "u_max": float(r.u_max), "u_count": 1, "entropy_max": float(r.entropy_max), "entropy_count": 0,
+             "disagreement": float(r.disagreement), "drivers": [0], "places": [], "places_u": [], "places_label": []}
+            for r in table.itertuples()]
+
+
+def _labels_of(selections) -> list[dict]:
+    return [{"scene_id": s, "episode_index": e, "frame_index": f, "annotation_index": 0, "category_id": 0,
+             "box": [0.0] * 4, "mask_rle": "", "area": 0.0, "label_source": "coco"}
+            for s, e, f in zip(*(selections.column(c).to_pylist() for c in ("scene_id", "episode_index", "frame_index")))]
+
+
+def test_two_rounds_through_the_stage_choose_disjoint_frames(tmp_path):
+    import json
+
+    from curator.pipeline.manifest import MANIFEST
+    from curator.pipeline.runner import StageFailed
+    from support.labeling import run_stage_fn, write_stage
+    from support.pipelines import read_table
+
+    collect = write_stage(tmp_path, "collect", "collect", {})
+    scores = write_stage(tmp_path, "score", "score", {"scores": _score_rows(SCORES)})
+    params = {"budget": 3}
+    first, _ = run_stage_fn(tmp_path, "select_r1", "select", params, [scores])
+    round1 = write_stage(tmp_path, "import_r1", "import", {"labels": _labels_of(read_table(tmp_path, "select_r1", "selections"))})
+    second, _ = run_stage_fn(tmp_path, "select_r2", "select", params, [scores, round1])
+    r1 = set(keys(read_table(tmp_path, "select_r1", "selections")))
+    r2 = set(keys(read_table(tmp_path, "select_r2", "selections")))
+    assert len(r1) == 3 and len(r2) == 3 and not r1 & r2
+    assert r2 == {(0, 5), (1, 0), (0, 3)}  # the next three by u (0.10 stored as float32 lies just above 0.1)
+    assert second["excluded"] == 3 and second["earlier_rounds"] == {"import_r1": 3} and "earlier rounds" in second["report"]
+
+    # an earlier round that labeled another collect's frames is refused (the keys would not name the same frames)
+    other = write_stage(tmp_path, "collect_other", "collect", {"frames": []})
+    write_stage(tmp_path, "collect", "collect", {"frames": []})
+    for name, source in (("score", "collect"), ("import_r1", "collect_other")):
+        path = tmp_path / name / MANIFEST
+        manifest = json.loads(path.read_text())
+        manifest["input_digests"] = {source: f"digest-of-{source}"}
+        path.write_text(json.dumps(manifest))
+    from support.labeling import as_input
+
+    with pytest.raises(StageFailed, match="another frames table"):
+        run_stage_fn(tmp_path, "select_r3", "select", params, [as_input(tmp_path / "score"), as_input(tmp_path / "import_r1")])
+    assert other.name == "collect_other" and collect.name == "collect"

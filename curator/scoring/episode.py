@@ -87,6 +87,7 @@ def frame_row(
     drivers = [i for i, ui in zip(instance_index, u) if ui >= u_max - DRIVER_TOL]
     places = places if places is not None else [NO_PLACE] * len(u)
     uncertain = sorted((j for j in range(len(u)) if u[j] > settings.u_threshold), key=lambda j: (-u[j], j))
+    labels = (probs[:, 1:].argmax(dim=1) + 1).tolist() if len(instance_index) else []
     return {
         "scene_id": key[0],
         "episode_index": key[1],
@@ -106,6 +107,7 @@ def frame_row(
         "drivers": drivers,
         "places": [places[j] for j in uncertain],
         "places_u": [u[j] for j in uncertain],
+        "places_label": [labels[j] for j in uncertain],
     }
 
 

@@ -23,12 +23,24 @@ piece of furniture (curator.scoring.places), that no frame chosen before it show
 couch seen from ten frames is then charged once, and the budget moves on to other objects and
 rooms; frames whose places are all taken follow in order of the ranking column. The ``score``
 of a frame chosen this way is its gain when chosen.
+
+Rounds: frames in ``exclude`` (labeled in an earlier round) never pass, and ``min_frame_gap``
+also keeps the new frames that far from them.
+
+Class balance (``max_class_share``, Lightly's balance strategy as a cap): a frame's class is the
+predicted category most of its uncertain objects (u > delta, ``places_label``) share, the most
+uncertain one's on a tie; at most ``max_class_share`` of the budget goes to frames of one class,
+so one confusing category cannot take every label. Frames without an uncertain object have no
+class and are not capped. A cap can leave the budget unfilled: the walk never lifts it.
 """
 
 from __future__ import annotations
 
 import heapq
-from dataclasses import dataclass
+import math
+from collections import Counter
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -100,21 +112,76 @@ def passing(scores: pd.DataFrame, rules: list[Rule], combine: Literal["any", "al
     return mask, names
 
 
-def apply_gap_and_budget(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None,
-                         kept_frames: dict[tuple[str, int], list[int]] | None = None) -> pd.DataFrame:
-    """Greedy walk down ``ranked``: keep a frame unless a kept frame of its episode (this walk's,
-    or one of ``kept_frames``) is closer than ``min_frame_gap`` frames; stop after ``budget`` frames."""
-    if min_frame_gap <= 1:  # a gap of 1 only forbids the same frame twice
+NO_CLASS = 0
+"""The class of a frame without an uncertain object (never capped)."""
+
+
+def frame_class(places_label: Sequence[int]) -> int:
+    """The predicted category most of a frame's uncertain objects share (the first, most
+    uncertain, on a tie); NO_CLASS for none."""
+    if len(places_label) == 0:
+        return NO_CLASS
+    counts = Counter(int(c) for c in places_label)
+    top = max(counts.values())
+    return next(int(c) for c in places_label if counts[int(c)] == top)
+
+
+def class_cap(max_class_share: float | None, budget: int | None) -> int | None:
+    """Frames of one class the budget may take (at least 1); None without a cap."""
+    if max_class_share is None:
+        return None
+    if budget is None:
+        raise ValueError("max_class_share caps a share of the budget: set budget too")
+    return max(1, math.floor(max_class_share * budget))
+
+
+@dataclass
+class Walk:
+    """What a greedy walk down ranked frames may keep: no two frames of an episode closer than
+    ``min_frame_gap`` (counting frames kept before, e.g. by earlier rounds), at most ``cap``
+    frames of one class."""
+
+    min_frame_gap: int = 0
+    cap: int | None = None
+    kept_frames: dict[tuple[str, int], list[int]] = field(default_factory=dict)
+    per_class: Counter = field(default_factory=Counter)
+    capped: Counter = field(default_factory=Counter)
+    """Frames passed over because their class was full, per class."""
+
+    def allows(self, scene: str, episode: int, frame: int, cls: int = NO_CLASS) -> bool:
+        if self.min_frame_gap > 1 and any(abs(frame - f) < self.min_frame_gap for f in self.kept_frames.get((scene, episode), ())):
+            return False
+        if self.cap is not None and cls != NO_CLASS and self.per_class[cls] >= self.cap:
+            self.capped[cls] += 1
+            return False
+        return True
+
+    def keep(self, scene: str, episode: int, frame: int, cls: int = NO_CLASS) -> None:
+        self.kept_frames.setdefault((scene, episode), []).append(frame)
+        if cls != NO_CLASS:
+            self.per_class[cls] += 1
+
+
+def _classes(ranked: pd.DataFrame, walk: Walk) -> list[int]:
+    if walk.cap is None:
+        return [NO_CLASS] * len(ranked)
+    return [frame_class(labels) for labels in ranked["places_label"]]
+
+
+def apply_gap_and_budget(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None, walk: Walk | None = None) -> pd.DataFrame:
+    """Greedy walk down ``ranked``: keep a frame unless ``walk`` forbids it (a kept frame of its
+    episode closer than ``min_frame_gap``, its class full); stop after ``budget`` frames."""
+    walk = walk or Walk(min_frame_gap)
+    if walk.min_frame_gap <= 1 and walk.cap is None and not walk.kept_frames:  # nothing to check
         return ranked if budget is None else ranked.head(budget)
     kept_idx: list[int] = []
-    kept_frames = {k: list(v) for k, v in (kept_frames or {}).items()}
-    for idx, scene, ep, frame in zip(ranked.index, ranked["scene_id"], ranked["episode_index"], ranked["frame_index"]):
+    columns = zip(ranked.index, ranked["scene_id"], ranked["episode_index"], ranked["frame_index"], _classes(ranked, walk))
+    for idx, scene, ep, frame, cls in columns:
         if budget is not None and len(kept_idx) >= budget:
             break
-        near = kept_frames.setdefault((scene, int(ep)), [])
-        if any(abs(int(frame) - f) < min_frame_gap for f in near):
+        if not walk.allows(scene, int(ep), int(frame), cls):
             continue
-        near.append(int(frame))
+        walk.keep(scene, int(ep), int(frame), cls)
         kept_idx.append(idx)
     return ranked.loc[kept_idx]
 
@@ -123,20 +190,21 @@ def _gain(places, places_u, scene: str, covered: set) -> float:
     return float(sum(u for p, u in zip(places, places_u) if p == NO_PLACE or (scene, p) not in covered))
 
 
-def spread_over_places(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None) -> pd.DataFrame:
+def spread_over_places(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None, walk: Walk | None = None) -> pd.DataFrame:
     """Greedy by new places (the module docstring's ``spread``) over ``ranked``, which is in
     order of the ranking column (the tie-break, and the order of frames that add nothing new).
 
     Lazy greedy: a frame's gain only falls as places are covered, so a stale heap entry is
     re-scored and pushed back instead of re-scoring every frame at every step.
     """
+    walk = walk or Walk(min_frame_gap)
     n = len(ranked) if budget is None else min(budget, len(ranked))
     scenes = ranked["scene_id"].tolist()
     places, places_u = ranked["places"].tolist(), ranked["places_u"].tolist()
+    classes = _classes(ranked, walk)
     heap = [(-_gain(places[i], places_u[i], scenes[i], set()), i) for i in range(len(ranked))]
     heapq.heapify(heap)
     covered: set = set()
-    kept_frames: dict[tuple[str, int], list[int]] = {}
     episodes, frames = ranked["episode_index"].tolist(), ranked["frame_index"].tolist()
     order: list[int] = []
     gains: list[float] = []
@@ -148,21 +216,31 @@ def spread_over_places(ranked: pd.DataFrame, min_frame_gap: int, budget: int | N
             continue
         if gain <= 0:
             break  # nothing new anywhere: the rest follow in ranking order
-        near = kept_frames.setdefault((scenes[i], int(episodes[i])), [])
-        if min_frame_gap > 1 and any(abs(int(frames[i]) - f) < min_frame_gap for f in near):
+        if not walk.allows(scenes[i], int(episodes[i]), int(frames[i]), classes[i]):
             continue
-        near.append(int(frames[i]))
+        walk.keep(scenes[i], int(episodes[i]), int(frames[i]), classes[i])
         order.append(i)
         gains.append(gain)
         covered.update((scenes[i], p) for p in places[i] if p != NO_PLACE)
     chosen = ranked.iloc[order].assign(score=gains)
     if len(order) < n:
         rest = ranked.drop(index=ranked.index[order]).assign(score=0.0)
-        chosen = pd.concat([chosen, apply_gap_and_budget(rest, min_frame_gap, n - len(order), kept_frames)])
+        chosen = pd.concat([chosen, apply_gap_and_budget(rest, min_frame_gap, n - len(order), walk)])
     return chosen
 
 
-def select_frames(
+@dataclass
+class Selection:
+    """The ``selections`` table and what shaped it."""
+
+    table: pa.Table
+    excluded: int = 0
+    """Scored frames left out because an earlier round labeled them."""
+    capped: dict[int, int] = field(default_factory=dict)
+    """Per class id, passing frames passed over because the class had its share of the budget."""
+
+
+def choose_frames(
     scores: pd.DataFrame,
     rules: list[Rule],
     combine: Literal["any", "all"] = "any",
@@ -171,30 +249,49 @@ def select_frames(
     min_frame_gap: int = 0,
     allow_empty: bool = False,
     spread: bool = False,
-) -> pa.Table:
-    """The ``selections`` table for ``scores`` (a DataFrame with the scores columns).
+    exclude: Collection[tuple[str, int, int]] = (),
+    max_class_share: float | None = None,
+) -> Selection:
+    """The selection for ``scores`` (a DataFrame with the scores columns), leaving out the frame
+    keys in ``exclude`` (labeled in earlier rounds).
 
     Raises :class:`EmptySelectionError` when nothing passes, unless ``allow_empty``.
     """
     if not rules:
         raise ValueError("select needs at least one rule")
     rank_by = rank_by or rules[0].column
+    walk = Walk(min_frame_gap, class_cap(max_class_share, budget))
     if len(scores) == 0:
         if allow_empty:
-            return SELECTIONS.schema.empty_table()
+            return Selection(SELECTIONS.schema.empty_table())
         raise EmptySelectionError("select: the scores table is empty (no frames were scored); nothing to select")
+    excluded = np.zeros(len(scores), bool)
+    if exclude:
+        exclude = set(exclude)
+        keys = zip(scores["scene_id"], scores["episode_index"], scores["frame_index"])
+        excluded = np.fromiter(((str(s), int(e), int(f)) in exclude for s, e, f in keys), bool, len(scores))
+        for s, e, f in exclude:  # earlier rounds' frames count for the gap
+            walk.kept_frames.setdefault((s, e), []).append(f)
     mask, passed = passing(scores, rules, combine)
+    mask &= ~excluded
     if not mask.any() and not allow_empty:
-        best = ", ".join(f"max {r.column} = {scores[r.column].max():.4g}" for r in rules)
+        best = ", ".join(f"max {r.column} = {scores[r.column][~excluded].max():.4g}" for r in rules) if (~excluded).any() else ""
+        left = f"; {int(excluded.sum())} frames were labeled in earlier rounds" if excluded.any() else ""
         raise EmptySelectionError(
             f"select: no frame passes {f' {combine} '.join(r.description for r in rules)} "
-            f"over {len(scores)} scored frames ({best}); lower the threshold(s) or set allow_empty: true"
+            f"over {len(scores)} scored frames ({best}{left}); lower the threshold(s) or set allow_empty: true"
         )
     chosen = scores.assign(rule=passed, score=scores[rank_by].astype(np.float64))[mask]
     chosen = chosen.sort_values(["score", *KEY_COLUMNS], ascending=[False, True, True, True], kind="mergesort")
     if spread:
-        chosen = spread_over_places(chosen, min_frame_gap, budget)
+        chosen = spread_over_places(chosen, min_frame_gap, budget, walk)
     else:
-        chosen = apply_gap_and_budget(chosen, min_frame_gap, budget)
+        chosen = apply_gap_and_budget(chosen, min_frame_gap, budget, walk)
     out = chosen[[*KEY_COLUMNS, "rule", "score"]].assign(rank=np.arange(len(chosen), dtype=np.int32))
-    return pa.Table.from_pandas(out.reset_index(drop=True), schema=SELECTIONS.schema, preserve_index=False)
+    table = pa.Table.from_pandas(out.reset_index(drop=True), schema=SELECTIONS.schema, preserve_index=False)
+    return Selection(table, int(excluded.sum()), dict(walk.capped))
+
+
+def select_frames(scores: pd.DataFrame, rules: list[Rule], **options) -> pa.Table:
+    """:func:`choose_frames`' ``selections`` table alone."""
+    return choose_frames(scores, rules, **options).table

@@ -46,7 +46,7 @@ def episode_unit(scene_id: str, episode_index: int) -> str:
     return f"{scene_id}/episode-{episode_index:05d}"
 
 
-@stage("score", params=ScoreParams, outputs=("scores",), version="2", needs=("frames", "detections"), distributed=True)
+@stage("score", params=ScoreParams, outputs=("scores",), version="3", needs=("frames", "detections"), distributed=True)
 def score(ctx: StageContext, params: ScoreParams) -> dict:
     """Score every frame: uncertainty u / entropy / margin, 3D-map disagreement, coverage, inconsistency."""
     from curator.viz.live import live_recorder

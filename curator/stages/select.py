@@ -3,6 +3,12 @@
 See curator.scoring.select for the rules. An empty selection stops the pipeline here with a
 message naming the rules, thresholds and the best values seen (set ``allow_empty: true`` to write
 an empty ``selections`` table instead).
+
+Rounds: label / import stages among the inputs are earlier rounds; their frames are never chosen
+again (and ``min_frame_gap`` keeps new frames that far from them). Frames are matched by
+(scene_id, episode_index, frame_index), which name one frame only within one frames table, so an
+earlier round must have labeled frames of the collect stage these scores come from; one that
+did not is an error naming both.
 """
 
 from __future__ import annotations
@@ -11,8 +17,10 @@ from typing import Literal
 
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageParams, stage
-from curator.scoring.select import RuleName, resolve_rules, select_frames, with_random_key
+from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline.context import InputStage
+from curator.pipeline.manifest import read_manifest
+from curator.scoring.select import RuleName, choose_frames, resolve_rules, with_random_key
 
 
 class SelectParams(StageParams):
@@ -32,6 +40,45 @@ class SelectParams(StageParams):
         "chosen frame shows yet, so a budget goes to distinct objects, not to many views of one (curator.scoring.select).",
         json_schema_extra={"cache": "when_set"},
     )
+    max_class_share: float | None = Field(
+        None, gt=0, le=1,
+        description="Cap on the share of the budget given to frames whose uncertain objects are of one predicted class "
+        "(e.g. 0.4: at most 40 of 100); needs budget. A cap can leave the budget unfilled (curator.scoring.select).",
+        json_schema_extra={"cache": "when_set"},
+    )
+
+
+def frames_sources(stage: InputStage) -> set[str]:
+    """Output digests of the stages among ``stage``'s own inputs that hold a frames table (empty
+    when its manifest records no lineage)."""
+    out = set()
+    for name, digest in stage.manifest.input_digests.items():
+        manifest = read_manifest(stage.dir.parent / name)
+        if manifest is not None and "frames" in manifest.tables:
+            out.add(digest)
+    return out
+
+
+def earlier_rounds(ctx: StageContext) -> dict[str, set[tuple[str, int, int]]]:
+    """Frame keys labeled by each label / import input, checked to be frames these scores scored."""
+    from curator.labeling.frames import keys_of_table
+
+    scores = next(s for s in ctx.inputs.values() if "scores" in s.manifest.tables)
+    scored_from = frames_sources(scores)
+    rounds = {}
+    for name, s in ctx.inputs.items():
+        if "labels" not in s.manifest.tables:
+            continue
+        labeled_from = frames_sources(s)
+        if scored_from and labeled_from and not scored_from & labeled_from:
+            raise StageInputError(
+                f"stage {ctx.stage_name!r}: earlier round {name!r} labeled frames of another frames table than the one "
+                f"{scores.name!r} scored; frame keys only name the same frame within one table, so give {name!r} the "
+                f"collect stage {scores.name!r} scored (or drop it from the inputs)"
+            )
+        keys = keys_of_table(s.table("labels").read(["scene_id", "episode_index", "frame_index"]))
+        rounds[name] = {(k.scene_id, k.episode_index, k.frame_index) for k in keys}
+    return rounds
 
 
 @stage("select", params=SelectParams, outputs=("selections",), version="1", needs=("scores",))
@@ -40,14 +87,36 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     scores = ctx.input_table("scores").read().to_pandas()
     scores = with_random_key(scores, ctx.unit_seed("random_key"))
     rules = resolve_rules(scores, params.rules, params.u_threshold, params.entropy_threshold, params.disagreement_quantile)
-    table = select_frames(
-        scores, rules, params.combine, params.rank_by, params.budget, params.min_frame_gap, params.allow_empty, params.spread
-    )
+    rounds = earlier_rounds(ctx)
+    exclude = set().union(*rounds.values()) if rounds else set()
+    try:
+        chosen = choose_frames(
+            scores, rules, combine=params.combine, rank_by=params.rank_by, budget=params.budget,
+            min_frame_gap=params.min_frame_gap, allow_empty=params.allow_empty, spread=params.spread, exclude=exclude,
+            max_class_share=params.max_class_share,
+        )
+    except ValueError as exc:
+        if "max_class_share" in str(exc):
+            raise StageInputError(f"stage {ctx.stage_name!r}: {exc}") from None
+        raise
+    table = chosen.table
     ctx.write("selections", table)
     rule = f" {params.combine} ".join(r.description for r in rules) + (" spread over places" if params.spread else "")
     summary = {"scored": len(scores), "selected": table.num_rows, "rule": rule,
                "report": f"{ctx.stage_name}: {table.num_rows:,} of {len(scores):,} frames chosen by {rule}"
-                         + (f", budget {params.budget}" if params.budget is not None else "")}
+                         + (f", budget {params.budget}" if params.budget is not None else "")
+                         + (f", {chosen.excluded:,} labeled in earlier rounds left out" if rounds else "")}
+    if rounds:
+        summary["earlier_rounds"] = {name: len(keys) for name, keys in rounds.items()}
+        summary["excluded"] = chosen.excluded
+    if params.max_class_share is not None:
+        from curator.categories import CATEGORIES
+
+        summary["class_cap"] = max(1, int(params.max_class_share * params.budget))
+        summary["capped"] = {CATEGORIES[c - 1]: n for c, n in sorted(chosen.capped.items())}
+        if params.budget is not None and table.num_rows < params.budget and chosen.capped:
+            summary["warning"] = (f"the class cap left the budget unfilled ({table.num_rows} of {params.budget}): "
+                                  f"frames passed over {summary['capped']}; raise max_class_share to fill it")
     if table.num_rows == 0:
         summary["warning"] = "empty selection (allow_empty is set): nothing will be labeled"
     return summary

@@ -107,13 +107,14 @@ DETECTIONS = table_schema(
 
 SCORES = table_schema(
     "scores",
-    2,
+    3,
     "One row per frame: uncertainty measures aggregated over the frame's objects (max / mean / "
     "count above threshold), map disagreement, coverage gain and label inconsistency. Frames "
-    "with no detection have n_objects = 0 and 0.0 for every object measure. drivers: "
+    "with no detection have n_objects = 0 and 0.0 for every object measure; episodes without depth "
+    "or pose (no 3D map) have 0.0 for disagreement, coverage_gain_m2 and label_inconsistency. drivers: "
     "instance_index of the object(s) that set u_max. places / places_u: for each object with "
     "u > delta, most uncertain first, the world cell of its 3D centre (curator.scoring.places; -1 "
-    "when its mask has no depth) and its u.",
+    "when its mask has no depth or the frame no pose), its u and its predicted category (places_label).",
     [
         *FRAME_KEY_FIELDS,
         pa.field("n_objects", pa.int32(), nullable=False),
@@ -131,6 +132,7 @@ SCORES = table_schema(
         pa.field("drivers", pa.list_(pa.int32()), nullable=False),
         pa.field("places", pa.list_(pa.int64()), nullable=False),
         pa.field("places_u", pa.list_(pa.float32()), nullable=False),
+        pa.field("places_label", pa.list_(pa.int32()), nullable=False),
     ],
 )
 
