@@ -7,6 +7,8 @@ distributed ``map_batches``.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Mapping
 from typing import Any
 
@@ -27,8 +29,11 @@ FRAME_COLUMNS = ["scene_id", "episode_index", "frame_index", "rgb", "depth", *PO
 
 def frame_height(row: Mapping[str, Any], depth: np.ndarray) -> np.ndarray:
     """(H, W) height above the floor of a frames row's pixels (NaN: no depth reading), from its
-    decoded depth, camera pose and intrinsics (the world frame's z = 0 is the floor)."""
+    decoded depth, camera pose and intrinsics (the world frame's z = 0 is the floor); all NaN for
+    a frame without pose (NaN position) or intrinsics (fx = 0)."""
     h, w = depth.shape
+    if not row.get("fx", 1.0) > 0 or not row.get("fy", 1.0) > 0 or math.isnan(row.get("pose_x", 0.0)):
+        return np.full((h, w), np.nan, np.float32)
     return height_above_floor(depth, frame_intrinsics(row, w, h), frame_pose(row))
 
 
@@ -81,7 +86,7 @@ def detect_batch(detector: Detector, frames: pa.RecordBatch | pa.Table) -> pa.Ta
     """Frames rows (at least FRAME_COLUMNS) -> detections table (curator.store.schemas.DETECTIONS)."""
     data = frames.select(FRAME_COLUMNS).to_pydict()
     rgbs = [decode_rgb(b) for b in data["rgb"]]
-    depths = [decode_depth(b) for b in data["depth"]]
+    depths = [decode_depth(b, rgb.shape[:2]) for b, rgb in zip(data["depth"], rgbs)]
     heights = None
     if takes_height(detector):
         poses = [dict(zip(POSE_COLUMNS, values)) for values in zip(*(data[c] for c in POSE_COLUMNS))]

@@ -8,6 +8,8 @@ inspection). The online policy uses the same pieces (:func:`object_measures`,
 
 from __future__ import annotations
 
+import math
+
 from collections import defaultdict
 from typing import Any
 
@@ -124,6 +126,26 @@ def make_map(settings: ScoreSettings, device: torch.device | str = "cpu") -> Sem
     )
 
 
+def missing_map_inputs(rows: list[dict[str, Any]]) -> str | None:
+    """Why an episode's frames cannot build the 3D map ('no depth', 'no pose', 'no intrinsics'),
+    None when they can. Sources without a depth sensor store an empty depth, without poses a
+    NaN position, without a calibration fx = 0 (curator.sources.lerobot)."""
+    return map_gap(all(len(r["depth"]) == 0 for r in rows), any(math.isnan(r["pose_x"]) for r in rows),
+                   any(r["fx"] <= 0 or r["fy"] <= 0 for r in rows))
+
+
+def map_gap(no_depth: bool, no_pose: bool, no_intrinsics: bool) -> str | None:
+    """The first missing map input of an episode, by name (None: nothing missing)."""
+    for missing, name in ((no_depth, "no depth"), (no_pose, "no pose"), (no_intrinsics, "no intrinsics")):
+        if missing:
+            return name
+    return None
+
+
+NO_MAP_STEP = {"disagreement": 0.0, "coverage_gain_m2": 0.0, "inconsistency_gain": 0.0}
+"""The map measures of a frame scored without a map."""
+
+
 def score_episode(
     frames: pa.Table, detections: pa.Table, settings: ScoreSettings, vmap: SemanticVoxelMap
 ) -> list[dict[str, Any]]:
@@ -131,7 +153,10 @@ def score_episode(
 
     The map is reset first and centred on the first frame's position (the paper starts the agent
     at the map centre). Detections are painted per pixel with
-    :func:`curator.mapping.dense_from_instances` (higher detector score wins overlaps).
+    :func:`curator.mapping.dense_from_instances` (higher detector score wins overlaps). An
+    episode without depth, pose or intrinsics (:func:`missing_map_inputs`) is scored per frame
+    (u, entropy, margin, least confidence) without the map: its map measures are 0 and its
+    objects have no place.
     """
     rows = sorted(frames.select(FRAME_COLUMNS).to_pylist(), key=lambda r: r["frame_index"])
     by_frame: dict[int, list[dict[str, Any]]] = defaultdict(list)
@@ -140,18 +165,25 @@ def score_episode(
     out: list[dict[str, Any]] = []
     if not rows:
         return out
-    first = frame_pose(rows[0])
-    vmap.reset(origins_xy=torch.tensor([[first[0, 3], first[1, 3]]]))
+    mapped = missing_map_inputs(rows) is None
+    if mapped:
+        first = frame_pose(rows[0])
+        vmap.reset(origins_xy=torch.tensor([[first[0, 3], first[1, 3]]]))
     for row in rows:
         h, w = row["height"], row["width"]
-        depth = decode_depth(row["depth"])
+        dets = sorted(by_frame.get(row["frame_index"], []), key=lambda d: d["instance_index"])
+        probs = torch.tensor([d["probs"] for d in dets], dtype=torch.float32).reshape(len(dets), vmap.num_classes + 1)
+        key = (row["scene_id"], row["episode_index"], row["frame_index"])
+        instance_index = [d["instance_index"] for d in dets]
+        if not mapped:
+            out.append(frame_row(key, instance_index, probs, NO_MAP_STEP, settings))
+            continue
+        depth = decode_depth(row["depth"], (h, w))
         if depth.shape != (h, w):
             raise ValueError(
                 f"frame {row['scene_id']}/{row['episode_index']}/{row['frame_index']}: depth is {depth.shape}, "
                 f"frame says {h}x{w}"
             )
-        dets = sorted(by_frame.get(row["frame_index"], []), key=lambda d: d["instance_index"])
-        probs = torch.tensor([d["probs"] for d in dets], dtype=torch.float32).reshape(len(dets), vmap.num_classes + 1)
         masks = decode_masks([d["mask_rle"] for d in dets], h, w)
         scores = torch.tensor([d["score"] for d in dets], dtype=torch.float32)
         dense = dense_from_instances(masks, probs, h, w, scores=scores)
@@ -161,7 +193,6 @@ def score_episode(
             torch.from_numpy(frame_pose(row)).float()[None],
             (row["fx"], row["fy"], row["cx"], row["cy"]),
         )
-        key = (row["scene_id"], row["episode_index"], row["frame_index"])
         places = object_places(masks, depth, frame_intrinsics(row), frame_pose(row))
-        out.append(frame_row(key, [d["instance_index"] for d in dets], probs, step.to_dict(0), settings, places))
+        out.append(frame_row(key, instance_index, probs, step.to_dict(0), settings, places))
     return out

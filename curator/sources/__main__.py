@@ -1,20 +1,24 @@
-"""``python -m curator.sources FILE...``: list each recording's topics, types and message counts."""
+"""``python -m curator.sources FILE...``: list each recording's topics, types and message counts
+(a LeRobot dataset folder: its layout, fps, episodes and features)."""
 
 from __future__ import annotations
 
 import sys
 
+from pathlib import Path
+
 from curator.sources import SourceError, describe_recording
+from curator.sources.lerobot import INFO, describe_dataset
 
 
 def main(argv: list[str]) -> int:
     if not argv:
-        print("usage: python -m curator.sources RECORDING [RECORDING...]", file=sys.stderr)
+        print("usage: python -m curator.sources RECORDING|DATASET [...]", file=sys.stderr)
         return 2
     status = 0
     for path in argv:
         try:
-            print(describe_recording(path))
+            print(describe_dataset(path) if (Path(path) / INFO).is_file() else describe_recording(path))
         except SourceError as err:
             print(f"error: {err}", file=sys.stderr)
             status = 1

@@ -197,14 +197,17 @@ def frame_row(
     episode: Episode,
     frame_index: int,
     timestamp: float,
-    T_world_cam: np.ndarray,
+    T_world_cam: np.ndarray | None,
     K: Intrinsics,
     rgb: bytes,
     rgb_format: str,
     depth_png: bytes,
 ) -> dict:
-    """One row of the ``frames`` table (curator.store.schemas.FRAMES); no ground truth."""
-    T = np.asarray(T_world_cam, dtype=np.float64)
+    """One row of the ``frames`` table (curator.store.schemas.FRAMES); no ground truth.
+
+    ``T_world_cam`` None (a source without poses): position and yaw NaN, ``pose_matrix`` null.
+    ``depth_png`` empty: a source without depth."""
+    T = np.full((4, 4), np.nan) if T_world_cam is None else np.asarray(T_world_cam, dtype=np.float64)
     return {
         "source": source,
         "scene_id": episode.scene_id,
@@ -214,8 +217,8 @@ def frame_row(
         "pose_x": float(T[0, 3]),
         "pose_y": float(T[1, 3]),
         "pose_z": float(T[2, 3]),
-        "pose_yaw": float(yaw_from_matrix(T)),
-        "pose_matrix": T.reshape(-1).tolist(),
+        "pose_yaw": float("nan") if T_world_cam is None else float(yaw_from_matrix(T)),
+        "pose_matrix": None if T_world_cam is None else T.reshape(-1).tolist(),
         "fx": K.fx,
         "fy": K.fy,
         "cx": K.cx,

@@ -1,6 +1,6 @@
-"""The body of the ``collect`` stage for recorded sources (``source: rosbag`` / ``source: tum``).
+"""The body of the ``collect`` stage for recorded sources (``source: rosbag`` / ``tum`` / ``lerobot``).
 
-One unit of work per recording (``rosbag-00000``, ...), so a killed run resumes at the first
+One unit of work per recording (``rosbag-00000``, ...; a LeRobot dataset: per episode), so a killed run resumes at the first
 recording it had not finished. Rows are written in batches to keep memory flat on long logs. Each
 finished recording's counts are kept in the stage folder (``source-stats/<unit>.json``) so that
 the summary of a resumed run still covers every recording.
@@ -22,6 +22,7 @@ from typing import Any
 
 from curator.sources.align import SourceStats
 from curator.sources.errors import SourceError
+from curator.sources.lerobot import LerobotSourceParams, iter_lerobot_episode, lerobot_episodes
 from curator.sources.rosbag import RosbagSourceParams, iter_rosbag_episode, rosbag_episodes
 from curator.sources.tum import TumSourceParams, iter_tum_episode, tum_episodes
 from curator.store.tables import atomic_write_bytes
@@ -32,10 +33,11 @@ STATS_DIR = "source-stats"
 _SOURCES = {
     "rosbag": (RosbagSourceParams, rosbag_episodes, iter_rosbag_episode),
     "tum": (TumSourceParams, tum_episodes, iter_tum_episode),
+    "lerobot": (LerobotSourceParams, lerobot_episodes, iter_lerobot_episode),
 }
 
 
-def collect_recordings(ctx: Any, source: str, params: RosbagSourceParams | TumSourceParams | None) -> dict:
+def collect_recordings(ctx: Any, source: str, params: RosbagSourceParams | TumSourceParams | LerobotSourceParams | None) -> dict:
     """Write the ``frames`` table of every recording named by ``params``; return the summary.
 
     ``ctx`` is the stage's StageContext. Raises SourceError when the params are missing or when

@@ -1,7 +1,8 @@
 """The ``collect`` stage: run an embodied agent and write what it saw (frames + instances).
 
-``source`` picks where frames come from. Only ``sim`` (the built-in simulator) lives here now;
-recorded robot logs (``rosbag``, ``tum``) are added as further branches of ``collect``.
+``source`` picks where frames come from: ``sim`` (the built-in simulator, here), or recorded
+robot data (curator.sources: ``rosbag`` bags and MCAP, ``tum`` RGB-D folders, ``lerobot``
+datasets).
 """
 
 from __future__ import annotations
@@ -13,13 +14,17 @@ from pydantic import Field, model_validator
 from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.executor import UnitOutput
 from curator.sources import RosbagSourceParams, TumSourceParams
+from curator.sources.lerobot import LerobotSourceParams
+
+RECORDED_SOURCES = ("rosbag", "tum", "lerobot")
 
 
 class CollectParams(StageParams):
-    source: Literal["sim", "rosbag", "tum"] = Field(
+    source: Literal["sim", "rosbag", "tum", "lerobot"] = Field(
         "sim",
         description="Where frames come from: 'sim' = the built-in simulator; 'rosbag' = ROS 1/2 bags or MCAP "
-        "files (params under `rosbag:`); 'tum' = TUM RGB-D folders (params under `tum:`).",
+        "files (params under `rosbag:`); 'tum' = TUM RGB-D folders (params under `tum:`); 'lerobot' = LeRobot "
+        "datasets, layouts v3.0 and v2.x (params under `lerobot:`).",
     )
     scene_set: Literal["train", "val", "test"] = Field("train", description="Simulator scene set (disjoint houses per set).")
     scenes: int = Field(2, ge=1, le=10_000, description="Number of houses, taken in order from `first_scene`.")
@@ -46,10 +51,14 @@ class CollectParams(StageParams):
     # recorded robot logs (curator.sources; see data/README.md, "Bringing robot logs")
     rosbag: RosbagSourceParams | None = Field(None, description="source 'rosbag': recordings, topics, frames, alignment.")
     tum: TumSourceParams | None = Field(None, description="source 'tum': TUM RGB-D folders and alignment.")
+    lerobot: LerobotSourceParams | None = Field(
+        None, description="source 'lerobot': dataset folders, camera key, depth / pose / intrinsics keys, episodes.",
+        json_schema_extra={"cache": "when_set"},
+    )
 
     @model_validator(mode="after")
     def _recorded_source_params(self):
-        if self.source in ("rosbag", "tum") and getattr(self, self.source) is None:
+        if self.source in RECORDED_SOURCES and getattr(self, self.source) is None:
             raise ValueError(f"source {self.source!r} needs its params block `{self.source}:` (at least `path:`)")
         return self
 
@@ -132,7 +141,7 @@ def _recording_fingerprint(params: CollectParams) -> str:
 
     from curator.pipeline.manifest import file_fingerprint
 
-    block = getattr(params, params.source, None) if params.source in ("rosbag", "tum") else None
+    block = getattr(params, params.source, None) if params.source in RECORDED_SOURCES else None
     if block is None:
         return ""
     paths = [m for p in block.paths() for m in (sorted(glob.glob(p)) or [p])]
@@ -142,10 +151,10 @@ def _recording_fingerprint(params: CollectParams) -> str:
 @stage("collect", params=CollectParams, outputs=("frames", "instances"), version="2",
        fingerprint=_recording_fingerprint, distributed=True)
 def collect(ctx: StageContext, params: CollectParams) -> dict:
-    """Run an agent (simulator now; robot logs later) and write the frames and instances tables."""
+    """Run an agent in the simulator, or read recorded robot data, and write the frames (and instances) tables."""
     if params.source == "sim":
         return _collect_sim(ctx, params)
-    if params.source in ("rosbag", "tum"):  # recorded robot logs: one unit per recording
+    if params.source in RECORDED_SOURCES:  # recorded robot data: one unit per recording (LeRobot: per episode)
         from curator.sources.ingest import collect_recordings
 
         return collect_recordings(ctx, params.source, getattr(params, params.source))

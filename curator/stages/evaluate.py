@@ -109,7 +109,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     if missing:
         raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
     rgbs = [decode_rgb(frames[k]["rgb"]) for k in keys]
-    depths = [decode_depth(frames[k]["depth"]) for k in keys]
+    depths = [decode_depth(frames[k]["depth"], (frames[k]["height"], frames[k]["width"])) for k in keys]
     heights = [frame_height(frames[k], d) for k, d in zip(keys, depths)]
     gts = [objects_from_rows(truth[k]) for k in keys]
 

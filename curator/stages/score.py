@@ -16,6 +16,7 @@ a second category) at this frame; ``margin_max`` is the largest 1 - (p1 - p2).
 from __future__ import annotations
 
 import re
+from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import partial
@@ -27,7 +28,7 @@ from pydantic import Field
 from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.executor import UnitOutput
 from curator.store.tables import RowSlice, TableReader
-from curator.scoring.episode import DETECTION_COLUMNS, FRAME_COLUMNS, ScoreSettings, make_map, score_episode
+from curator.scoring.episode import DETECTION_COLUMNS, FRAME_COLUMNS, ScoreSettings, make_map, missing_map_inputs, score_episode
 
 
 class ScoreParams(StageParams, ScoreSettings):
@@ -67,13 +68,43 @@ def score(ctx: StageContext, params: ScoreParams) -> dict:
             scene_id, episode_index = episodes[unit][0].values
             live.log_map(sparse_map, scene_id, episode_index)
     live.close()
+    unmapped = episodes_without_map(frames)
     summary = {"episodes": len(episodes), "frames": frames.num_rows, "detections": detections.num_rows,
-               "maps_saved": len(episodes) if params.save_maps else 0}
+               "maps_saved": len(episodes) - len(unmapped) if params.save_maps else 0}
+    if unmapped:
+        reasons = Counter(unmapped.values())
+        summary["episodes_without_map"] = len(unmapped)
+        summary["report"] = (f"{ctx.stage_name}: {len(unmapped)} of {len(episodes)} episodes scored without the 3D map "
+                             f"({', '.join(f'{n} {r}' for r, n in sorted(reasons.items()))}): u, entropy and margin per "
+                             "frame only; disagreement, coverage and inconsistency are 0 there")
     if params.rerun_live:
         from curator.viz.recording import sdk_manifest_extra
 
         summary["_manifest_extra"] = sdk_manifest_extra()
     return summary
+
+
+def episodes_without_map(frames: TableReader) -> dict[str, str]:
+    """Episode unit -> why it has no 3D map (curator.scoring.episode.map_gap), for the episodes
+    whose frames lack depth, pose or intrinsics; streams the table without decoding images."""
+    import pyarrow.compute as pc
+
+    from curator.scoring.episode import map_gap
+
+    seen: dict[tuple, list[bool]] = {}  # episode -> [every depth empty, some pose NaN, some fx <= 0]
+    columns = ["scene_id", "episode_index", "depth", "pose_x", "fx", "fy"]
+    for batch in frames.iter_batches(columns=columns, batch_size=1024):
+        empty = pc.equal(pc.binary_length(batch.column("depth")), 0).to_numpy(zero_copy_only=False)
+        nan_pose = np.isnan(batch.column("pose_x").to_numpy())
+        no_k = (batch.column("fx").to_numpy() <= 0) | (batch.column("fy").to_numpy() <= 0)
+        for scene, ep, e, n, k in zip(batch.column("scene_id").to_pylist(), batch.column("episode_index").to_pylist(),
+                                      empty, nan_pose, no_k):
+            flags = seen.setdefault((scene, ep), [True, False, False])
+            flags[0] &= bool(e)
+            flags[1] |= bool(n)
+            flags[2] |= bool(k)
+    gaps = {episode_unit(*key): map_gap(*flags) for key, flags in seen.items()}
+    return {unit: gap for unit, gap in gaps.items() if gap is not None}
 
 
 def worker_map(settings: ScoreSettings, device: str):
@@ -90,8 +121,9 @@ def score_one_episode(vmap, out: UnitOutput, rows: tuple[RowSlice, RowSlice], se
     frame_rows, detection_rows = rows
     with _one_cpu_thread(vmap.device):
         scores = score_episode(frame_rows.read(FRAME_COLUMNS), detection_rows.read(DETECTION_COLUMNS), settings, vmap)
-    sparse = vmap.export_sparse(0) if save_maps or return_map else None
-    if save_maps:
+    mapped = len(scores) > 0 and missing_map_inputs(frame_rows.read(["depth", "pose_x", "fx", "fy"]).to_pylist()) is None
+    sparse = vmap.export_sparse(0) if (save_maps or return_map) and mapped else None
+    if save_maps and sparse is not None:
         scene_id, episode_index = frame_rows.values
         path = out.spec.stage_dir / "maps" / _safe(scene_id) / f"episode-{episode_index:05d}.npz"
         path.parent.mkdir(parents=True, exist_ok=True)

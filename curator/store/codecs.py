@@ -50,8 +50,15 @@ def encode_depth(depth_m: np.ndarray) -> bytes:
     return encode_u16(depth_to_mm(depth_m))
 
 
-def decode_depth(data: bytes) -> np.ndarray:
-    """16-bit PNG millimetres -> (H, W) float32 metres (0 where there was no reading)."""
+def decode_depth(data: bytes, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """16-bit PNG millimetres -> (H, W) float32 metres (0 where there was no reading).
+
+    Empty ``data`` is a frame from a source without depth: all zeros of ``shape`` (height,
+    width), which callers that may meet such frames pass."""
+    if len(data) == 0:
+        if shape is None:
+            raise CodecError("the frame has no depth image (its source records none)")
+        return np.zeros(shape, np.float32)
     return decode_u16(data).astype(np.float32) / np.float32(DEPTH_SCALE_MM)
 
 

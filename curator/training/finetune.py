@@ -133,7 +133,7 @@ def labeled_set(frames: TableReader, labels: Iterable[Mapping[str, Any]], bounda
     rgbs, depths, heights = [], [], []
     for f in labeled:
         rgbs.append(decode_rgb(f.row["rgb"]))
-        depths.append(decode_depth(f.row["depth"]))
+        depths.append(decode_depth(f.row["depth"], (f.row["height"], f.row["width"])))
         heights.append(frame_height(f.row, depths[-1]) if depths[-1].shape == (f.row["height"], f.row["width"]) else None)
     data = TrainingSet.from_masks(rgbs, [f.masks for f in labeled], [f.categories for f in labeled],
                                   boundary_radius=boundary_radius, depths=depths, heights=heights)

@@ -54,9 +54,10 @@ def log_episode_static(rec: rr.RecordingStream, p: EpisodePaths, frames: pa.Tabl
     rec.log(p.world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     K_cols = frames.select(["fx", "fy", "cx", "cy", "width", "height"]).to_pylist()
     static_pinhole = bool(K_cols) and all(k == K_cols[0] for k in K_cols)
-    if static_pinhole:
+    if static_pinhole and K_cols[0]["fx"] > 0:  # fx = 0: a source without intrinsics, no camera model
         rec.log(p.image, pinhole(K_cols[0]), static=True)
     poses = [frame_pose(r) for r in frames.select(["pose_matrix", "pose_x", "pose_y", "pose_z", "pose_yaw"]).to_pylist()]
+    poses = [T for T in poses if np.isfinite(T).all()]  # a source without poses has none
     if poses:
         xyz = np.stack([T[:3, 3] for T in poses]).astype(np.float32)
         rec.log(p.trajectory, rr.LineStrips3D([xyz], colors=TRAJECTORY_COLOR, radii=0.02), static=True)
@@ -74,12 +75,14 @@ def log_frame(rec: rr.RecordingStream, p: EpisodePaths, row: dict[str, Any], sta
     """One frames row at its ``frame`` time: camera pose, RGB, depth, GT segmentation."""
     rec.set_time(paths.TIMELINE, sequence=int(row["frame_index"]))
     T = frame_pose(row)
-    rec.log(p.camera, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-    if not static_pinhole:
+    if np.isfinite(T).all():  # sources without poses (NaN) leave the camera where it is
+        rec.log(p.camera, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+    if not static_pinhole and row["fx"] > 0:
         rec.log(p.image, pinhole(row))
     fmt = "image/jpeg" if row.get("rgb_format") in ("jpeg", "jpg") else "image/png"
     rec.log(p.rgb, rr.EncodedImage(contents=row["rgb"], media_type=fmt))
-    rec.log(p.depth, rr.EncodedDepthImage(row["depth"], media_type="image/png", meter=DEPTH_SCALE_MM))
+    if row["depth"]:  # empty: a source without depth
+        rec.log(p.depth, rr.EncodedDepthImage(row["depth"], media_type="image/png", meter=DEPTH_SCALE_MM))
     if row.get("instance_ids") is not None and instance_categories:
         ids = decode_ids(row["instance_ids"])
         lut = np.zeros(max(int(ids.max()), max(instance_categories)) + 1, np.uint16)

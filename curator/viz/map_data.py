@@ -129,7 +129,7 @@ def replay_map(data: EpisodeData, settings: ScoreSettings | None = None) -> MapV
     for r in rows:
         h, w = int(r["height"]), int(r["width"])
         K = (r["fx"], r["fy"], r["cx"], r["cy"])
-        depth = torch.from_numpy(decode_depth(r["depth"]))[None]
+        depth = torch.from_numpy(decode_depth(r["depth"], (h, w)))[None]
         dets = sorted(data.detections.get(r["frame_index"], []), key=lambda d: d.instance_index)
         masks = decode_masks([d.mask_rle for d in dets], h, w)
         probs = torch.from_numpy(np.stack([d.probs for d in dets]) if dets else np.zeros((0, C + 1), np.float32))
