@@ -34,6 +34,9 @@ class EvaluateParams(StageParams):
         default_factory=dict, description="Extra models to score: {name: path} (stage folder, .safetensors or torchvision .pt)."
     )
     batch_size: int = Field(32, ge=1, description="Frames per forward pass.")
+    min_size: int | None = Field(
+        None, ge=16, description="torchvision models: resize the shorter side to this (default: the model card's, written "
+        "by finetune, else torchvision's 800); the built-in model ignores it.", json_schema_extra={"cache": "when_set"})
     min_area: float = Field(
         0.0, ge=0,
         description="Objects smaller than this many pixels are ignored, as COCO's area ranges do: missing one costs "
@@ -89,8 +92,9 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
             s = inp.manifest.summary
             if inp.manifest.type == "finetune" and "labeled_frames" in s:
                 replayed = f" + {s['replay_images']} replayed pre-training images" if s.get("replay_images") else ""
+                kept = f", kept epoch {s['kept_epoch']}" if "kept_epoch" in s else ""
                 notes[name] = f"fine-tuned on {s['labeled_frames']} labeled frames ({s.get('objects', '?')} objects){replayed}, " \
-                              f"{s.get('steps', '?')} steps, kept epoch {s.get('kept_epoch', '?')}"
+                              f"{s.get('steps', '?')} steps{kept}"
     for key, path in params.checkpoints.items():
         models[params.names.get(key, key)] = (key, path)
     unknown = set(params.names) - {src for src, _ in models.values()}
@@ -115,7 +119,8 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
 
     results = {}
     for name, (_, path) in models.items():
-        detector = load_detector(path, device=ctx.device, precision=ctx.precision)
+        options = {"min_size": params.min_size} if params.min_size is not None and not _builtin(path) else {}
+        detector = load_detector(path, device=ctx.device, precision=ctx.precision, **options)
         predictions = predict_frames(detector, rgbs, depths, params.batch_size, heights)
         images = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
         results[name] = evaluate_ap50(images, min_area=params.min_area)
@@ -133,6 +138,16 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
         "min_area": params.min_area,
         "ap50": {name: {"bbox": _r(res.bbox), "segm": _r(res.segm)} for name, res in results.items()},
     }
+
+
+def _builtin(path) -> bool:
+    """Whether ``path`` holds the built-in model (a .safetensors file or a folder with one)."""
+    from pathlib import Path
+
+    from curator.perception.builtin import WEIGHTS_FILE
+
+    path = Path(path)
+    return path.suffix == ".safetensors" or (path.is_dir() and (path / WEIGHTS_FILE).is_file())
 
 
 def _r(v: float) -> float | None:
