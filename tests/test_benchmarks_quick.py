@@ -21,7 +21,7 @@ def _numbers(result: dict) -> dict:
     return {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
-QUICK = ["detect", "map", "scale", "sim", "store"]
+QUICK = ["detect", "finetune", "map", "scale", "sim", "store"]
 """Every bench but rollout (tested below, through the CLI, with its keys)."""
 
 
@@ -32,7 +32,7 @@ def test_every_bench_is_run_here():
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("name", QUICK)
 def test_bench_quick_runs_and_reports_numbers(name):
-    """``curator bench detect|map|scale|sim|store --quick``."""
+    """``curator bench detect|finetune|map|scale|sim|store --quick``."""
     if name == "scale" and importlib.util.find_spec("ray") is None:
         pytest.skip("bench scale compares against Ray: the [ray] extra is not installed")
     result = run_benchmark(name, quick=True)

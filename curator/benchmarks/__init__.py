@@ -18,6 +18,7 @@ from typing import Any
 
 BENCHMARKS: dict[str, str] = {
     "detect": "curator.benchmarks.detect",
+    "finetune": "curator.benchmarks.finetune",
     "map": "curator.benchmarks.map",
     "rollout": "curator.benchmarks.rollout",
     "scale": "curator.benchmarks.scale",
