@@ -59,7 +59,7 @@ SMALL = Preset(
     name="small",
     workdir="runs/benchmark",
     seeds=(0, 1, 2),
-    pretrain={"val_images": 100},  # the stage defaults: 2,000 catalog images, 20 epochs
+    pretrain={},  # the stage defaults (2,000 catalog images, 20 epochs): the shipped pre-trained weights
     policy={"env_steps": 4000, "learning_rate": 0.001, "scenes": 8, "num_envs": 4, "width": 128, "height": 128,
             "episode_steps": 250},
     collect={"scene_set": "train", "scenes": 4, "first_scene": 8, "episodes_per_scene": 1, "steps": 150},
@@ -267,7 +267,7 @@ def build_exploration(preset: ExplorationPreset = EXPLORATION) -> dict[str, Any]
     """pretrain -> per seed and reward: train_policy (`train` houses) -> collect (held-out `test`
     houses) -> detect -> score; then compare_exploration over every score stage, and
     audit_uncertainty over the first seed's random-goal walks."""
-    stages: list[dict] = [_stage("pretrain", "pretrain", {"val_images": 100})]
+    stages: list[dict] = [_stage("pretrain", "pretrain", {})]  # the defaults: the shipped pre-trained weights
     policies: dict[str, list[str]] = {}
     for seed in preset.seeds:
         for reward in preset.rewards:
@@ -368,7 +368,7 @@ LABEL_EFFICIENCY = LabelEfficiencyPreset(
     name="default",
     workdir="runs/label_efficiency",
     settings={"device": "auto", "image_width": 160, "image_height": 120},
-    pretrain={"val_images": 100},
+    pretrain={},  # the shipped pre-trained weights
     pool={"scene_set": "train", "scenes": 4, "episodes_per_scene": 2, "steps": 150, "policy": "random_goal"},
     eval_collect={"scene_set": "test", "scenes": 8, "episodes_per_scene": 2, "steps": 100, "policy": "random_goal"},
     eval_frames=640,

@@ -28,12 +28,9 @@ settings:
 stages:
 - name: pretrain
   type: pretrain
-  params:
-    val_images: 100
 - name: pretrain_extra
   type: pretrain
   params:
-    val_images: 100
     extra_classes: true
 - name: eval_collect
   type: collect

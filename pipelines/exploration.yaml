@@ -21,8 +21,6 @@ settings:
 stages:
 - name: pretrain
   type: pretrain
-  params:
-    val_images: 100
 - name: policy_random_s0
   type: train_policy
   params:

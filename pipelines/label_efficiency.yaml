@@ -25,8 +25,6 @@ settings:
 stages:
 - name: pretrain
   type: pretrain
-  params:
-    val_images: 100
 - name: pool
   type: collect
   params:

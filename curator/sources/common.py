@@ -50,6 +50,18 @@ class MinMotion(SourceModel):
     rotation_deg: float = Field(0.0, ge=0, description="Minimum camera rotation, degrees (0 = ignore).")
 
 
+def check_image_size(v: tuple[int, int] | None) -> tuple[int, int] | None:
+    """An ``image_size`` param: None, or [width, height] with each side 16-4096 pixels."""
+    if v is not None and (min(v) < 16 or max(v) > 4096):
+        raise ValueError(f"image_size must be [width, height] with each side 16-4096 pixels, got {list(v)}")
+    return v
+
+
+def as_path_list(path: str | list[str]) -> list[str]:
+    """A ``path`` param (one path or a list) as a list."""
+    return [path] if isinstance(path, str) else list(path)
+
+
 class RecordedSourceParams(SourceModel):
     """Fields shared by the rosbag and TUM sources."""
 
@@ -92,9 +104,7 @@ class RecordedSourceParams(SourceModel):
     @field_validator("image_size")
     @classmethod
     def _possible_size(cls, v):
-        if v is not None and (min(v) < 16 or max(v) > 4096):
-            raise ValueError(f"image_size must be [width, height] with each side 16-4096 pixels, got {list(v)}")
-        return v
+        return check_image_size(v)
 
     @field_validator("world_transform")
     @classmethod
@@ -107,7 +117,7 @@ class RecordedSourceParams(SourceModel):
         return np.eye(4) if self.world_transform is None else np.asarray(self.world_transform, float).reshape(4, 4)
 
     def paths(self) -> list[str]:
-        return [self.path] if isinstance(self.path, str) else list(self.path)
+        return as_path_list(self.path)
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,8 @@ from curator.sources.common import (
     Episode,
     IntrinsicsParams,
     SourceModel,
+    as_path_list,
+    check_image_size,
     frame_row,
     override_intrinsics,
     resize_frame,
@@ -90,12 +92,10 @@ class LerobotSourceParams(SourceModel):
     @field_validator("image_size")
     @classmethod
     def _possible_size(cls, v):
-        if v is not None and (min(v) < 16 or max(v) > 4096):
-            raise ValueError(f"image_size must be [width, height] with each side 16-4096 pixels, got {list(v)}")
-        return v
+        return check_image_size(v)
 
     def paths(self) -> list[str]:
-        return [self.path] if isinstance(self.path, str) else list(self.path)
+        return as_path_list(self.path)
 
 
 @dataclass(frozen=True)
