@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from curator import pipeline_files
@@ -107,8 +109,11 @@ def test_paired_comparison_differences_each_episode_with_the_same_seeds_referenc
     params = cmp.CompareExplorationParams(policies={"Random": ["r0", "r1"], "EITS": ["e0", "e1"]}, thresholds=[0.25],
                                           reference="Random")
     text = cmp.compare_exploration(_ctx(work, ["r0", "r1", "e0", "e1"]), params)["report"]
+    assert re.match(r"> \d{4}-\d\d-\d\d, commit `[0-9a-f]+(-dirty)?`, config hash `.*`, CPU ", text.splitlines()[2])  # the stamp
     # differences +2, +1, -1, 0: mean 0.5, std 1.29, standard error 0.65
-    assert "EITS vs Random, u>0.25: +0.50 ± 0.65 per episode (4 paired episodes; per seed +1.5, -0.5) — within 2 standard errors" in text
+    # t(0.975, 3 df) = 3.182: 0.50 ± 3.182 x 0.645
+    assert ("EITS vs Random, u>0.25: +0.50 ± 0.65 per episode, 95 % interval [-1.55, +2.55] (4 paired episodes; "
+            "per seed +1.5, -0.5) — within 2 standard errors") in text
     assert "EITS vs Random, explored_m2: +0.00 ± 0.00 per episode" in text
 
 
@@ -117,6 +122,7 @@ def test_paired_comparison_counts_a_consistent_gain_and_skips_unmatched_episodes
     mine = [cmp.episode_measures(_frames_table({("a", 0): [0.3, 0.3], ("a", 1): [0.3, 0.3], ("c", 0): [0.3, 0.3]}), [0.25])]
     r = cmp.paired_differences(mine, ref, "u>0.25")
     assert r["episodes"] == 2 and r["mean"] == pytest.approx(1.5) and r["sem"] == pytest.approx(0.5)
+    assert r["ci95"] == pytest.approx((1.5 - 12.7062 * 0.5, 1.5 + 12.7062 * 0.5), abs=1e-3)  # t(0.975, 1 df)
     nothing_shared = [cmp.episode_measures(_frames_table({("z", 0): [0.3]}), [0.25])]
     assert cmp.paired_differences(nothing_shared, ref, "u>0.25") is None
 

@@ -17,6 +17,10 @@ show whether a gain holds across trainings (one lucky seed looks significant on 
 Episodes present in only one of the two stages are not paired; stages with no common episode are
 reported as unpaired.
 
+The paired mean difference comes with its standard error and a 95 % interval (Student's t with
+n - 1 degrees of freedom over the n paired episodes). The report opens with its stamp: date,
+commit, config hash (the stage's cache key) and CPU.
+
 Writes ``exploration.md`` (the table and the comparisons), ``exploration.csv`` (one row per policy,
 seed and threshold) and ``uncertain_frames.png`` (frames per episode against the threshold).
 """
@@ -27,10 +31,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import scipy.stats
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.stages.report import publish, spread_verdict
+from curator.benchmarks import code_commit
+from curator.stages.report import publish, run_stamp, spread_verdict
 
 
 class CompareExplorationParams(StageParams):
@@ -56,8 +62,9 @@ def episode_measures(scores: pd.DataFrame, thresholds: list[float]) -> pd.DataFr
 def paired_differences(policy: list[pd.DataFrame], reference: list[pd.DataFrame], measure: str) -> dict | None:
     """Episode-by-episode differences policy - reference, seed k paired with seed k (see the module doc).
 
-    Returns mean, standard error (ddof=1 over all paired episodes; 0 for one), the number of paired
-    episodes, and the mean difference per seed; None when no episode pairs.
+    Returns mean, standard error (ddof=1 over all paired episodes; 0 for one), the 95 % t interval
+    (n - 1 degrees of freedom; NaN for one episode), the number of paired episodes, and the mean
+    difference per seed; None when no episode pairs.
     """
     diffs, per_seed = [], []
     for mine, theirs in zip(policy, reference):
@@ -69,7 +76,9 @@ def paired_differences(policy: list[pd.DataFrame], reference: list[pd.DataFrame]
         return None
     all_d = np.concatenate(diffs)
     sem = float(all_d.std(ddof=1) / np.sqrt(len(all_d))) if len(all_d) > 1 else 0.0
-    return {"mean": float(all_d.mean()), "sem": sem, "episodes": len(all_d), "per_seed": per_seed}
+    half = float(scipy.stats.t.ppf(0.975, len(all_d) - 1) * sem) if len(all_d) > 1 else float("nan")
+    return {"mean": float(all_d.mean()), "sem": sem, "ci95": (float(all_d.mean()) - half, float(all_d.mean()) + half),
+            "episodes": len(all_d), "per_seed": per_seed}
 
 
 def paired_lines(walks: dict[str, list[pd.DataFrame]], reference: str, measures: list[str]) -> list[str]:
@@ -86,8 +95,9 @@ def paired_lines(walks: dict[str, list[pd.DataFrame]], reference: str, measures:
                 continue
             verdict = "more than 2 standard errors" if abs(r["mean"]) > 2 * r["sem"] > 0 else "within 2 standard errors"
             seeds = ", ".join(f"{d:+.1f}" for d in r["per_seed"])
-            out.append(f"- {p} vs {reference}, {m}: {r['mean']:+.2f} ± {r['sem']:.2f} per episode "
-                       f"({r['episodes']} paired episodes; per seed {seeds}) — {verdict}")
+            lo, hi = r["ci95"]
+            out.append(f"- {p} vs {reference}, {m}: {r['mean']:+.2f} ± {r['sem']:.2f} per episode, 95 % interval "
+                       f"[{lo:+.2f}, {hi:+.2f}] ({r['episodes']} paired episodes; per seed {seeds}) — {verdict}")
     return out
 
 
@@ -148,7 +158,7 @@ def plot(stats: pd.DataFrame, policies: list[str], thresholds: list[float], path
     plt.close(fig)
 
 
-@stage("compare_exploration", params=CompareExplorationParams, outputs=(), version="1", needs=("scores",))
+@stage("compare_exploration", params=CompareExplorationParams, outputs=(), version="2", needs=("scores",))
 def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> dict:
     """Frames per episode with u > delta and area explored, per policy, mean ± std over seeds."""
     rows, walks = [], {}
@@ -170,7 +180,7 @@ def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> 
     stats = summarize(table.drop(columns=["frames", "episodes"]))
     episodes = int(table["episodes"].min())
     frames = float(table["frames"].mean())
-    text = (f"# {params.title}\n\nPer seed: {episodes}+ episodes of {frames:.0f} frames on average; "
+    text = (f"# {params.title}\n\n> {run_stamp(ctx.cache_key, code_commit())}\n\nPer seed: {episodes}+ episodes of {frames:.0f} frames on average; "
             "mean ± standard deviation over seeds.\n\n" + markdown(stats, policies, measures))
     if params.reference:
         if params.reference not in params.policies:
