@@ -94,6 +94,15 @@ def test_collect_and_score_without_depth_or_pose_score_per_frame_and_say_so(tmp_
     assert len(scores) == 30 and (scores.disagreement == 0).all() and (scores.coverage_gain_m2 == 0).all()
     assert (scores.u_max > 0).any() and all(p == -1 for ps in scores.places for p in ps)
 
+    # the viewer shows such a run's frames and detections (no camera model, depth or 3D map)
+    from curator.viz.paths import EpisodePaths
+    from curator.viz.readback import read_recording
+    from curator.viz.recording import inspect_run
+
+    meta = inspect_run(tmp_path, episodes=[0]).meta
+    assert meta["episodes"][0]["frames"] == 10 and meta["episodes"][0]["map_source"] is None
+    assert read_recording(meta["rrd"]).times("/" + EpisodePaths.of("rgb_only", 0).rgb) == list(range(10))
+
 
 def test_collect_with_depth_and_pose_scores_with_the_map(tmp_path, sim_rows):
     import torch

@@ -158,12 +158,17 @@ def replay_map(data: EpisodeData, settings: ScoreSettings | None = None) -> MapV
 
 
 def episode_map(stages: RunStages, data: EpisodeData, replay_disagreement: bool = True) -> MapView | None:
-    """The score stage's saved map when there is one, else a replay (None without frames).
+    """The score stage's saved map when there is one, else a replay (None without frames, and for
+    an episode without depth, pose or intrinsics, which has no 3D map).
 
     A saved map without per-voxel disagreement gets it from a replay when
     ``replay_disagreement`` is set (the replayed classes equal the saved ones).
     """
+    from curator.scoring.episode import missing_map_inputs
+
     if data.frames.num_rows == 0:
+        return None
+    if missing_map_inputs(data.frames.select(["depth", "pose_x", "fx", "fy"]).to_pylist()) is not None:
         return None
     path = find_map_file(stages, data.info.scene_id, data.info.episode)
     if path is not None:
