@@ -13,7 +13,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from curator.benchmarks import available, run_benchmark
+from curator.benchmarks import available
 from curator.cli import app
 
 
@@ -22,30 +22,52 @@ def _numbers(result: dict) -> dict:
 
 
 QUICK = ["detect", "finetune", "map", "scale", "sim", "store"]
-"""Every bench but rollout (tested below, through the CLI, with its keys)."""
+"""Every bench but rollout, each with its own test below (rollout's checks its keys too)."""
 
 
 def test_every_bench_is_run_here():
     assert sorted([*QUICK, "rollout"]) == available()
+    assert all(callable(globals().get(f"test_bench_{name}_quick")) for name in QUICK)
+
+
+def _bench(argv: list[str]) -> dict:
+    """Run ``curator ARGV`` as a user types it; the one strict-JSON object it prints, with figures."""
+    res = CliRunner().invoke(app, argv)
+    assert res.exit_code == 0, res.output
+    result = json.loads(res.output.strip().splitlines()[-1])
+    assert json.loads(json.dumps(result, allow_nan=False)) == result  # strict JSON: no NaN
+    assert _numbers(result), f"{' '.join(argv)} reported no figure"
+    return result
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize("name", QUICK)
-def test_bench_quick_runs_and_reports_numbers(name):
-    """``curator bench detect|finetune|map|scale|sim|store --quick``."""
-    if name == "scale" and importlib.util.find_spec("ray") is None:
+def test_bench_detect_quick():
+    _bench(["bench", "detect", "--json", "--quick"])
+
+
+@pytest.mark.timeout(600)
+def test_bench_finetune_quick():
+    result = _bench(["bench", "finetune", "--json", "--quick"])
+    assert result["frames_per_s_fasterrcnn_mobilenet_v3_large_fpn_96"] > 0 and result["precision"] == "fp32"
+
+
+def test_bench_map_quick():
+    _bench(["bench", "map", "--json", "--quick"])
+
+
+@pytest.mark.timeout(900)
+def test_bench_scale_quick():
+    if importlib.util.find_spec("ray") is None:
         pytest.skip("bench scale compares against Ray: the [ray] extra is not installed")
-    result = run_benchmark(name, quick=True)
-    assert json.loads(json.dumps(result, allow_nan=False)) == result  # strict JSON: no NaN
-    assert _numbers(result), f"bench {name} reported no figure"
+    _bench(["bench", "scale", "--json", "--quick"])
 
 
-def test_bench_map_and_sim_quick_through_the_cli():
-    """What a user types, for the two cheapest benches: one JSON object on the last line."""
-    for name in ("map", "sim"):
-        res = CliRunner().invoke(app, ["bench", name, "--json", "--quick"])
-        assert res.exit_code == 0, res.output
-        assert _numbers(json.loads(res.output.strip().splitlines()[-1]))
+def test_bench_sim_quick():
+    _bench(["bench", "sim", "--json", "--quick"])
+
+
+def test_bench_store_quick():
+    _bench(["bench", "store", "--json", "--quick"])
 
 
 @pytest.mark.timeout(600)
