@@ -227,3 +227,13 @@ def test_two_rounds_through_the_stage_choose_disjoint_frames(tmp_path):
     with pytest.raises(StageFailed, match="another frames table"):
         run_stage_fn(tmp_path, "select_r3", "select", params, [as_input(tmp_path / "score"), as_input(tmp_path / "import_r1")])
     assert other.name == "collect_other" and collect.name == "collect"
+
+
+def test_a_class_share_without_a_budget_is_refused_when_the_pipeline_is_read():
+    from pydantic import ValidationError
+
+    from curator.stages.select import SelectParams
+
+    with pytest.raises(ValidationError, match="max_class_share caps a share of the budget: set budget too"):
+        SelectParams(max_class_share=0.5)
+    assert SelectParams(max_class_share=0.5, budget=10).max_class_share == 0.5

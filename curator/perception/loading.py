@@ -19,6 +19,12 @@ from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector, ModelLoadE
 from curator.perception.interface import Detector
 
 
+def is_builtin(path: str | Path) -> bool:
+    """Whether ``path`` holds the built-in model (a .safetensors file, or a folder with one)."""
+    path = Path(path)
+    return path.suffix == ".safetensors" or (path.is_dir() and (path / WEIGHTS_FILE).is_file())
+
+
 def load_detector(path: str | Path, device: torch.device | str = "cpu", precision: str = "auto", **options) -> Detector:
     """Load the detector stored at ``path``; ``options`` go to the adapter (min_size, class_map, ...).
 
@@ -27,9 +33,9 @@ def load_detector(path: str | Path, device: torch.device | str = "cpu", precisio
     path = Path(path)
     if not path.exists():
         raise ModelLoadError(f"{path}: no such file or folder")
+    if is_builtin(path):
+        return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
     if path.is_dir():
-        if (path / WEIGHTS_FILE).is_file():
-            return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
         from curator.perception.torchvision_adapter import TORCHVISION_WEIGHTS
 
         if (path / TORCHVISION_WEIGHTS).is_file():
@@ -39,8 +45,6 @@ def load_detector(path: str | Path, device: torch.device | str = "cpu", precisio
             raise ModelLoadError(
                 f"{path}: folder without {WEIGHTS_FILE} or {TORCHVISION_WEIGHTS} (found: {', '.join(found) or 'nothing'})"
             )
-    if path.suffix == ".safetensors":
-        return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
     from curator.perception.torchvision_adapter import load_torchvision_detector
 
     return load_torchvision_detector(path, device=device, **options)

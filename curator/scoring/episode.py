@@ -8,7 +8,6 @@ inspection). The online policy uses the same pieces (:func:`object_measures`,
 
 from __future__ import annotations
 
-import math
 
 from collections import defaultdict
 from typing import Any
@@ -126,12 +125,27 @@ def make_map(settings: ScoreSettings, device: torch.device | str = "cpu") -> Sem
     )
 
 
-def missing_map_inputs(rows: list[dict[str, Any]]) -> str | None:
-    """Why an episode's frames cannot build the 3D map ('no depth', 'no pose', 'no intrinsics'),
-    None when they can. Sources without a depth sensor store an empty depth, without poses a
-    NaN position, without a calibration fx = 0 (curator.sources.lerobot)."""
-    return map_gap(all(len(r["depth"]) == 0 for r in rows), any(math.isnan(r["pose_x"]) for r in rows),
-                   any(r["fx"] <= 0 or r["fy"] <= 0 for r in rows))
+MAP_INPUT_COLUMNS = ["depth", "pose_x", "fx", "fy"]
+"""The frames columns that say whether a frame can enter the 3D map."""
+
+
+def map_input_flags(frames: pa.Table | pa.RecordBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame of ``frames`` (with MAP_INPUT_COLUMNS): no depth (an empty image), no pose (a
+    NaN position), no intrinsics (fx or fy 0), the convention of sources without them
+    (curator.sources.lerobot). Computed in Arrow: no image bytes reach Python."""
+    import pyarrow.compute as pc
+
+    no_depth = pc.equal(pc.binary_length(frames.column("depth")), 0).to_numpy(zero_copy_only=False)
+    no_pose = np.isnan(frames.column("pose_x").to_numpy(zero_copy_only=False))
+    no_k = (frames.column("fx").to_numpy(zero_copy_only=False) <= 0) | (frames.column("fy").to_numpy(zero_copy_only=False) <= 0)
+    return no_depth, no_pose, no_k
+
+
+def missing_map_inputs(frames: pa.Table | pa.RecordBatch) -> str | None:
+    """Why one episode's frames cannot build the 3D map ('no depth', 'no pose', 'no intrinsics'),
+    None when they can (or there are none)."""
+    no_depth, no_pose, no_k = map_input_flags(frames)
+    return map_gap(bool(len(no_depth)) and bool(no_depth.all()), bool(no_pose.any()), bool(no_k.any()))
 
 
 def map_gap(no_depth: bool, no_pose: bool, no_intrinsics: bool) -> str | None:
@@ -158,6 +172,7 @@ def score_episode(
     (u, entropy, margin, least confidence) without the map: its map measures are 0 and its
     objects have no place.
     """
+    mapped = missing_map_inputs(frames) is None
     rows = sorted(frames.select(FRAME_COLUMNS).to_pylist(), key=lambda r: r["frame_index"])
     by_frame: dict[int, list[dict[str, Any]]] = defaultdict(list)
     for det in detections.select(DETECTION_COLUMNS).to_pylist():
@@ -165,7 +180,6 @@ def score_episode(
     out: list[dict[str, Any]] = []
     if not rows:
         return out
-    mapped = missing_map_inputs(rows) is None
     if mapped:
         first = frame_pose(rows[0])
         vmap.reset(origins_xy=torch.tensor([[first[0, 3], first[1, 3]]]))

@@ -79,7 +79,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
     from curator.labeling.frames import iter_frames, key_of
     from curator.perception.detect import POSE_COLUMNS, frame_height, predict_frames
-    from curator.perception.loading import load_detector
+    from curator.perception.loading import is_builtin, load_detector
     from curator.store.codecs import decode_depth, decode_rgb
     from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections, objects_from_rows
 
@@ -119,7 +119,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
 
     results = {}
     for name, (_, path) in models.items():
-        options = {"min_size": params.min_size} if params.min_size is not None and not _builtin(path) else {}
+        options = {"min_size": params.min_size} if params.min_size is not None and not is_builtin(path) else {}
         detector = load_detector(path, device=ctx.device, precision=ctx.precision, **options)
         predictions = predict_frames(detector, rgbs, depths, params.batch_size, heights)
         images = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
@@ -138,16 +138,6 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
         "min_area": params.min_area,
         "ap50": {name: {"bbox": _r(res.bbox), "segm": _r(res.segm)} for name, res in results.items()},
     }
-
-
-def _builtin(path) -> bool:
-    """Whether ``path`` holds the built-in model (a .safetensors file or a folder with one)."""
-    from pathlib import Path
-
-    from curator.perception.builtin import WEIGHTS_FILE
-
-    path = Path(path)
-    return path.suffix == ".safetensors" or (path.is_dir() and (path / WEIGHTS_FILE).is_file())
 
 
 def _r(v: float) -> float | None:

@@ -87,22 +87,17 @@ def score(ctx: StageContext, params: ScoreParams) -> dict:
 def episodes_without_map(frames: TableReader) -> dict[str, str]:
     """Episode unit -> why it has no 3D map (curator.scoring.episode.map_gap), for the episodes
     whose frames lack depth, pose or intrinsics; streams the table without decoding images."""
-    import pyarrow.compute as pc
-
-    from curator.scoring.episode import map_gap
+    from curator.scoring.episode import MAP_INPUT_COLUMNS, map_gap, map_input_flags
 
     seen: dict[tuple, list[bool]] = {}  # episode -> [every depth empty, some pose NaN, some fx <= 0]
-    columns = ["scene_id", "episode_index", "depth", "pose_x", "fx", "fy"]
-    for batch in frames.iter_batches(columns=columns, batch_size=1024):
-        empty = pc.equal(pc.binary_length(batch.column("depth")), 0).to_numpy(zero_copy_only=False)
-        nan_pose = np.isnan(batch.column("pose_x").to_numpy())
-        no_k = (batch.column("fx").to_numpy() <= 0) | (batch.column("fy").to_numpy() <= 0)
-        for scene, ep, e, n, k in zip(batch.column("scene_id").to_pylist(), batch.column("episode_index").to_pylist(),
-                                      empty, nan_pose, no_k):
+    for batch in frames.iter_batches(columns=["scene_id", "episode_index", *MAP_INPUT_COLUMNS], batch_size=1024):
+        flags_of_frames = zip(batch.column("scene_id").to_pylist(), batch.column("episode_index").to_pylist(),
+                              *map_input_flags(batch))
+        for scene, ep, no_depth, no_pose, no_k in flags_of_frames:
             flags = seen.setdefault((scene, ep), [True, False, False])
-            flags[0] &= bool(e)
-            flags[1] |= bool(n)
-            flags[2] |= bool(k)
+            flags[0] &= bool(no_depth)
+            flags[1] |= bool(no_pose)
+            flags[2] |= bool(no_k)
     gaps = {episode_unit(*key): map_gap(*flags) for key, flags in seen.items()}
     return {unit: gap for unit, gap in gaps.items() if gap is not None}
 
@@ -120,8 +115,9 @@ def score_one_episode(vmap, out: UnitOutput, rows: tuple[RowSlice, RowSlice], se
     the final map (sparse) when asked for, else None. Runs in-process or on a Ray worker."""
     frame_rows, detection_rows = rows
     with _one_cpu_thread(vmap.device):
-        scores = score_episode(frame_rows.read(FRAME_COLUMNS), detection_rows.read(DETECTION_COLUMNS), settings, vmap)
-    mapped = len(scores) > 0 and missing_map_inputs(frame_rows.read(["depth", "pose_x", "fx", "fy"]).to_pylist()) is None
+        frames = frame_rows.read(FRAME_COLUMNS)
+        scores = score_episode(frames, detection_rows.read(DETECTION_COLUMNS), settings, vmap)
+    mapped = len(scores) > 0 and missing_map_inputs(frames) is None
     sparse = vmap.export_sparse(0) if (save_maps or return_map) and mapped else None
     if save_maps and sparse is not None:
         scene_id, episode_index = frame_rows.values

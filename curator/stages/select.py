@@ -15,12 +15,12 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.context import InputStage
 from curator.pipeline.manifest import read_manifest
-from curator.scoring.select import RuleName, choose_frames, resolve_rules, with_random_key
+from curator.scoring.select import RuleName, choose_frames, class_cap, resolve_rules, with_random_key
 
 
 class SelectParams(StageParams):
@@ -46,6 +46,12 @@ class SelectParams(StageParams):
         "(e.g. 0.4: at most 40 of 100); needs budget. A cap can leave the budget unfilled (curator.scoring.select).",
         json_schema_extra={"cache": "when_set"},
     )
+
+    @model_validator(mode="after")
+    def _share_needs_a_budget(self):
+        if self.max_class_share is not None and self.budget is None:
+            raise ValueError("max_class_share caps a share of the budget: set budget too")
+        return self
 
 
 def frames_sources(stage: InputStage) -> set[str]:
@@ -89,16 +95,11 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     rules = resolve_rules(scores, params.rules, params.u_threshold, params.entropy_threshold, params.disagreement_quantile)
     rounds = earlier_rounds(ctx)
     exclude = set().union(*rounds.values()) if rounds else set()
-    try:
-        chosen = choose_frames(
-            scores, rules, combine=params.combine, rank_by=params.rank_by, budget=params.budget,
-            min_frame_gap=params.min_frame_gap, allow_empty=params.allow_empty, spread=params.spread, exclude=exclude,
-            max_class_share=params.max_class_share,
-        )
-    except ValueError as exc:
-        if "max_class_share" in str(exc):
-            raise StageInputError(f"stage {ctx.stage_name!r}: {exc}") from None
-        raise
+    chosen = choose_frames(
+        scores, rules, combine=params.combine, rank_by=params.rank_by, budget=params.budget,
+        min_frame_gap=params.min_frame_gap, allow_empty=params.allow_empty, spread=params.spread, exclude=exclude,
+        max_class_share=params.max_class_share,
+    )
     table = chosen.table
     ctx.write("selections", table)
     rule = f" {params.combine} ".join(r.description for r in rules) + (" spread over places" if params.spread else "")
@@ -112,9 +113,9 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     if params.max_class_share is not None:
         from curator.categories import CATEGORIES
 
-        summary["class_cap"] = max(1, int(params.max_class_share * params.budget))
+        summary["class_cap"] = class_cap(params.max_class_share, params.budget)
         summary["capped"] = {CATEGORIES[c - 1]: n for c, n in sorted(chosen.capped.items())}
-        if params.budget is not None and table.num_rows < params.budget and chosen.capped:
+        if table.num_rows < params.budget and chosen.capped:
             summary["warning"] = (f"the class cap left the budget unfilled ({table.num_rows} of {params.budget}): "
                                   f"frames passed over {summary['capped']}; raise max_class_share to fill it")
     if table.num_rows == 0:

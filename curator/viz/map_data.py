@@ -168,7 +168,7 @@ def episode_map(stages: RunStages, data: EpisodeData, replay_disagreement: bool 
 
     if data.frames.num_rows == 0:
         return None
-    if missing_map_inputs(data.frames.select(["depth", "pose_x", "fx", "fy"]).to_pylist()) is not None:
+    if missing_map_inputs(data.frames) is not None:
         return None
     path = find_map_file(stages, data.info.scene_id, data.info.episode)
     if path is not None:
