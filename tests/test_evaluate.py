@@ -48,10 +48,30 @@ def test_empty_prediction_set_scores_zero_and_the_report_has_both_blocks(world):
     report = summary["report"]
     lines = report.splitlines()
     header = next(line for line in lines if line.startswith("Task"))
-    assert header.split()[2:] == [*CATEGORIES, "average"]
+    assert header.split()[2:] == [*CATEGORIES, "average", "95", "%", "interval"]
     assert sum(line.startswith("Bbox") for line in lines) == 1 and sum(line.startswith("Segm") for line in lines) == 1
     assert "fine-tuned on 7 labeled frames" in report
     assert (tmp / "evaluate" / "report.txt").read_text().strip() == report.strip()
+    # intervals over the 2 episodes and the paired difference of the second model to the first
+    assert summary["intervals"] == {"unit": "episode", "n_units": 2, "resamples": 1000, "reference": "Pre-trained"}
+    assert all(r["ap50_low"] <= r["ap50"] <= r["ap50_high"] for r in metrics if r["ap50_low"] is not None)
+    diffs = read_table(tmp, "evaluate", "ap50_differences").to_pylist()
+    assert {(r["model"], r["reference"]) for r in diffs} == {("noisy", "Pre-trained")}
+    mean = next(r for r in diffs if r["task"] == "bbox" and r["category"] == "average")
+    assert mean["diff"] == pytest.approx(summary["ap50"]["noisy"]["bbox"] - summary["ap50"]["Pre-trained"]["bbox"], abs=0.01)
+    assert "Paired difference to Pre-trained" in report and "noisy: bbox" in report
+
+
+def test_reference_and_frame_resampling(world):
+    tmp, collect, labels, silent, noisy = world
+    summary, _ = run_stage_fn(tmp, "eval_ref", "evaluate", {"reference": "noisy", "resample": "frame", "resamples": 50},
+                              [silent, noisy, collect, labels])
+    assert summary["intervals"] == {"unit": "frame", "n_units": 5, "resamples": 50, "reference": "noisy"}
+    assert list(summary["paired_difference"]) == ["silent"]
+    none, _ = run_stage_fn(tmp, "eval_noboot", "evaluate", {"resamples": 0}, [silent, noisy, collect, labels])
+    assert "intervals" not in none and read_table(tmp, "eval_noboot", "ap50_differences").num_rows == 0
+    with pytest.raises(StageFailed, match="reference 'typo' is not an evaluated model"):
+        run_stage_fn(tmp, "eval_badref", "evaluate", {"reference": "typo"}, [silent, noisy, collect, labels])
 
 
 def test_checkpoints_param_and_name_errors(world):

@@ -135,3 +135,42 @@ def test_label_stage_selected_frames_and_seeded_samples(tmp_path, scene):
     bad = write_stage(tmp_path, "select_bad", "select", {"selections": [{**sel_rows[0], "frame_index": 99}]})
     with pytest.raises(StageFailed, match="not in the frames input"):
         run_stage_fn(tmp_path, "label_bad", "label", {}, [collect, bad])
+
+
+def test_balanced_sample_meets_every_class_minimum_then_fills_at_random():
+    from curator.labeling.sampling import ClassMinimumError, balanced_sample
+
+    rng = np.random.default_rng(0)
+    counts = np.zeros((200, 3), np.int64)
+    counts[:, 0] = rng.integers(0, 3, 200)  # common
+    counts[rng.choice(200, 12, replace=False), 1] = 1  # rare: 12 frames
+    counts[rng.choice(200, 40, replace=False), 2] = 2
+    idx = balanced_sample(counts, 50, 10, np.random.default_rng(1), class_names=("a", "b", "c"))
+    assert len(idx) == 50 and len(set(idx)) == 50 and list(idx) == sorted(idx)
+    assert (counts[idx].sum(axis=0) >= 10).all()
+    assert np.array_equal(idx, balanced_sample(counts, 50, 10, np.random.default_rng(1), class_names=("a", "b", "c")))
+    uniform = [counts[np.random.default_rng(s).choice(200, 50, replace=False), 1].sum() for s in range(20)]
+    assert max(uniform) < 10  # a uniform draw of 50 would rarely hold 10 of the rare class
+    with pytest.raises(ClassMinimumError, match="for: b 12"):
+        balanced_sample(counts, 50, 13, np.random.default_rng(1), class_names=("a", "b", "c"))
+    with pytest.raises(ClassMinimumError, match="raise sample_frames"):
+        balanced_sample(counts, 5, 10, np.random.default_rng(1), class_names=("a", "b", "c"))
+
+
+def test_label_stage_balanced_sample_and_its_errors(tmp_path, scene):
+    frames, instances, _ = scene
+    collect = write_stage(tmp_path, "collect", "collect", {"frames": frames, "instances": instances})
+    summary, _ = run_stage_fn(tmp_path, "eval", "label", {"sample_frames": 4, "min_instances_per_class": 1}, [collect], seed=5)
+    labels = read_table(tmp_path, "eval", "labels")
+    present = {int(c) for c in labels["category_id"].to_pylist() if c}
+    everywhere = {int(r["category_id"]) for r in instances if r["category_id"]}
+    assert summary["frames"] == 4 and "objects per class" in summary["chosen_by"]
+    seen = set()
+    for f in frames:  # every category that some frame shows is in the sample
+        ids = set(np.unique(decode_ids(f["instance_ids"])).tolist())
+        seen |= {int(r["category_id"]) for r in instances if r["instance_id"] in ids and r["category_id"]}
+    assert present >= seen and seen <= everywhere
+    with pytest.raises(StageFailed, match="params.min_instances_per_class: fewer than 1000 objects"):
+        run_stage_fn(tmp_path, "eval_many", "label", {"sample_frames": 4, "min_instances_per_class": 1000}, [collect])
+    with pytest.raises(StageFailed, match="needs sample_frames"):
+        run_stage_fn(tmp_path, "eval_nosize", "label", {"min_instances_per_class": 1}, [collect])

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from curator.categories import CATEGORIES
 from curator.labeling.frames import key_of
 from curator.perception.rle import box_from_mask, mask_to_rle
 from curator.store.codecs import decode_ids
@@ -108,3 +109,17 @@ def oracle_labels(frames: pa.Table | pa.RecordBatch, categories: Mapping[tuple[s
     for frame in frames.to_pylist():
         rows.extend(oracle_frame_labels(frame, categories, min_area))
     return rows
+
+
+def object_counts(frame: Mapping[str, Any], categories: Mapping[tuple[str, int], int], min_area: int = 25) -> np.ndarray:
+    """(C,) objects per category that ``oracle_frame_labels`` would label in one frame (same rules)."""
+    key = key_of(frame)
+    out = np.zeros(len(CATEGORIES), np.int64)
+    if frame.get("instance_ids") is None:
+        return out
+    present, areas = np.unique(decode_ids(frame["instance_ids"]), return_counts=True)
+    for inst, area in zip(present.tolist(), areas.tolist()):
+        cat = categories.get((key.scene_id, inst), 0) if inst else 0
+        if cat and area >= min_area:
+            out[cat - 1] += 1
+    return out

@@ -11,12 +11,17 @@ curator.training.evaluation (pycocotools COCOeval at IoU 0.5).
 
 Writes the ``metrics`` table and ``report.txt``; the summary's ``report`` (printed by
 ``curator run``) is the text table: rows = models, columns = the six categories and the average,
-one block for bbox and one for segm.
+one block for bbox and one for segm, each AP50 with its 95 % bootstrap interval, then the paired
+difference of every model to the ``reference`` (default: the first model) with its standard
+error and interval (curator.training.intervals). The intervals resample whole episodes by
+default: consecutive frames of one walk are alike, so drawing frames one by one would give
+intervals that are too narrow. Paired differences are in the ``ap50_differences`` table.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import Field
 
@@ -43,10 +48,22 @@ class EvaluateParams(StageParams):
                     "nothing, and a prediction that matches nothing and is this small is not a false positive. "
                     "0 scores every labeled object.",
     )
+    reference: str | None = Field(
+        None, description="The model every other is paired with (input stage name, checkpoints key or display name); "
+        "default: the first model.")
+    resamples: int = Field(
+        1000, ge=0, description="Bootstrap resamples for the intervals and paired differences (0: none). 1,000 draws "
+        "put the 95 % bounds within about 0.2 AP50 of where 10,000 put them.")
+    resample: Literal["episode", "frame"] = Field(
+        "episode", description="What a resample draws: whole episodes (frames of one walk are alike, so this is the honest "
+        "interval) or single frames (narrower; only for frames drawn independently).")
 
 
-def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: dict[str, str] | None = None) -> str:
-    """Table I: a bbox block and a segm block, one row per model, AP50 (0-100) per category.
+def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: dict[str, str] | None = None,
+                  boot=None) -> str:
+    """Table I: a bbox block and a segm block, one row per model, AP50 (0-100) per category; with
+    ``boot`` (curator.training.intervals.BootstrapAP50) each mean's interval and the paired
+    differences to the reference follow.
 
     Columns are as narrow as their names allow, so the table fits 80 characters with short model names.
     """
@@ -57,6 +74,8 @@ def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: 
     widths = [max(len(c) + 1, 7) for c in cols]
     name_w = max([len("Method") + 2, *(len(m) + 1 for m in results)])
     header = f"{'Task':<5}{'Method':<{name_w}}" + "".join(f"{c:>{w}}" for c, w in zip(cols, widths))
+    if boot is not None:
+        header += "  95 % interval"
     rule = "-" * len(header)
     lines = [f"AP50 on {n_images} evaluation frames; objects: " + ", ".join(f"{c} {n_truth.get(c, 0)}" for c in CATEGORIES),
              rule, header]
@@ -66,14 +85,23 @@ def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: 
             cells = "".join(
                 f"{'-':>{w}}" if math.isnan(res.ap50[task][c]) else f"{res.ap50[task][c]:{w}.2f}" for c, w in zip(cols, widths)
             )
+            if boot is not None:
+                iv = boot.ap50[model][task][MEAN_KEY]
+                cells += f"  [{iv.low:.2f}, {iv.high:.2f}]" if not math.isnan(iv.low) else "  -"
             lines.append(f"{(task.capitalize() if i == 0 else ''):<5}{model:<{name_w}}{cells}")
     lines.append(rule)
+    if boot is not None and boot.differences:
+        lines.append(f"Paired difference to {boot.reference}, mean AP50: difference ± SE [95 % interval], "
+                     f"{boot.resamples} resamples of {boot.n_units} {boot.unit}s")
+        for model, diff in boot.differences.items():
+            lines.append(f"  {model}: bbox {diff['bbox'][MEAN_KEY].signed()}, segm {diff['segm'][MEAN_KEY].signed()}")
+        lines.append(rule)
     for model, note in (notes or {}).items():
         lines.append(f"{model}: {note}")
     return "\n".join(lines)
 
 
-@stage("evaluate", params=EvaluateParams, outputs=("metrics",), version="4", needs=("frames", "labels"),
+@stage("evaluate", params=EvaluateParams, outputs=("metrics", "ap50_differences"), version="5", needs=("frames", "labels"),
        fingerprint=path_params_fingerprint("checkpoints"))
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
@@ -82,6 +110,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     from curator.perception.loading import is_builtin, load_detector
     from curator.store.codecs import decode_depth, decode_rgb
     from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections, objects_from_rows
+    from curator.training.intervals import bootstrap_ap50
 
     models: dict[str, tuple[str, object]] = {}
     notes: dict[str, str] = {}
@@ -117,17 +146,23 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     heights = [frame_height(frames[k], d) for k, d in zip(keys, depths)]
     gts = [objects_from_rows(truth[k]) for k in keys]
 
-    results = {}
+    reference = _reference_name(params, models)
+    results, scored = {}, {}
     for name, (_, path) in models.items():
         options = {"min_size": params.min_size} if params.min_size is not None and not is_builtin(path) else {}
         detector = load_detector(path, device=ctx.device, precision=ctx.precision, **options)
         predictions = predict_frames(detector, rgbs, depths, params.batch_size, heights)
-        images = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
-        results[name] = evaluate_ap50(images, min_area=params.min_area)
+        scored[name] = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
+        results[name] = evaluate_ap50(scored[name], min_area=params.min_area)
         notes[name] = "; ".join(filter(None, [detector.model_id, notes.get(name)]))
-    ctx.write("metrics", [row for name, res in results.items() for row in res.rows(name)])
+    boot = None
+    if params.resamples > 0:
+        groups = [(k.scene_id, k.episode_index) for k in keys] if params.resample == "episode" else None
+        boot = bootstrap_ap50(scored, reference, groups, params.resamples, ctx.seed, params.min_area)
+    ctx.write("metrics", metric_rows(results, boot))
+    ctx.write("ap50_differences", difference_rows(boot))
     any_res = next(iter(results.values()))
-    report = format_report(results, len(keys), any_res.n_truth, {name: notes[name] for name in results})
+    report = format_report(results, len(keys), any_res.n_truth, {name: notes[name] for name in results}, boot)
     if params.min_area:
         report += f"\nobjects under {params.min_area:g} px ignored (COCO area range)"
     (ctx.stage_dir / "report.txt").write_text(report + "\n")
@@ -137,7 +172,51 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
         "objects": sum(any_res.n_truth.values()),
         "min_area": params.min_area,
         "ap50": {name: {"bbox": _r(res.bbox), "segm": _r(res.segm)} for name, res in results.items()},
+        **({} if boot is None else {
+            "intervals": {"unit": boot.unit, "n_units": boot.n_units, "resamples": boot.resamples, "reference": boot.reference},
+            "ap50_interval": {name: {t: [_r(iv[t]["average"].low), _r(iv[t]["average"].high)] for t in ("bbox", "segm")}
+                              for name, iv in boot.ap50.items()},
+            "paired_difference": {name: {t: {"diff": _r(d[t]["average"].value), "se": _r(d[t]["average"].se),
+                                             "low": _r(d[t]["average"].low), "high": _r(d[t]["average"].high)}
+                                         for t in ("bbox", "segm")} for name, d in boot.differences.items()},
+        }),
     }
+
+
+def _reference_name(params: EvaluateParams, models: dict[str, tuple[str, object]]) -> str:
+    """The display name of the reference model (given by display name, input stage or checkpoints key)."""
+    if params.reference is None:
+        return next(iter(models))
+    for name, (source, _) in models.items():
+        if params.reference in (name, source):
+            return name
+    raise ValueError(f"reference {params.reference!r} is not an evaluated model; give one of {sorted(models)} "
+                     f"(or their input stages {sorted(src for src, _ in models.values())})")
+
+
+def metric_rows(results: dict, boot) -> list[dict]:
+    """Rows of the ``metrics`` table: AP50 per model, task and category, with the bootstrap interval when resampled."""
+    rows = [row for name, res in results.items() for row in res.rows(name)]
+    for row in rows:
+        iv = None if boot is None else boot.ap50[row["model"]][row["task"]].get(row["category"])
+        row.update({"ap50_se": _nan_none(iv.se), "ap50_low": _nan_none(iv.low), "ap50_high": _nan_none(iv.high)}
+                   if iv is not None else {"ap50_se": None, "ap50_low": None, "ap50_high": None})
+    return rows
+
+
+def difference_rows(boot) -> list[dict]:
+    """Rows of the ``ap50_differences`` table (none without resampling or with one model)."""
+    if boot is None:
+        return []
+    return [{"model": model, "reference": boot.reference, "task": task, "category": cat, "diff": iv.value,
+             "se": _nan_none(iv.se), "low": _nan_none(iv.low), "high": _nan_none(iv.high),
+             "unit": boot.unit, "n_units": boot.n_units, "resamples": boot.resamples}
+            for model, per_task in boot.differences.items() for task, per_cat in per_task.items()
+            for cat, iv in per_cat.items() if not math.isnan(iv.value)]
+
+
+def _nan_none(v: float) -> float | None:
+    return None if math.isnan(v) else float(v)
 
 
 def _r(v: float) -> float | None:

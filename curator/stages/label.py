@@ -32,6 +32,13 @@ class LabelParams(StageParams):
         description="Without a selections input: label this many frames drawn at random (seeded) across all episodes; "
         "default all frames.",
     )
+    min_instances_per_class: int | None = Field(
+        None, ge=1,
+        description="With sample_frames: draw the frames so that every category has at least this many labeled objects "
+        "(rarest category first, then at random; curator.labeling.sampling). An evaluation set needs about 30 per class "
+        "for a per-class AP50 that a few frames do not decide; fewer in the candidates is an error.",
+        json_schema_extra={"cache": "when_set"},
+    )
 
 
 def chosen_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tuple[list, str]:
@@ -48,11 +55,33 @@ def chosen_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tuple
                 "give the label stage the collect stage the selection was made from"
             )
         return [k for k in all_keys if k in chosen], "selections"
+    if params.min_instances_per_class is not None:
+        if params.sample_frames is None:
+            raise ValueError("min_instances_per_class needs sample_frames (the size of the evaluation set to draw)")
+        return _balanced_keys(ctx, params, all_keys)
     if params.sample_frames is not None and params.sample_frames < len(all_keys):
         rng = np.random.default_rng([ctx.seed, 0x1ABE1])
         idx = np.sort(rng.choice(len(all_keys), size=params.sample_frames, replace=False))
         return [all_keys[i] for i in idx], f"random sample of {params.sample_frames}"
     return list(all_keys), "all frames"
+
+
+def _balanced_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tuple[list, str]:
+    """``sample_frames`` keys holding ``min_instances_per_class`` objects of every category."""
+    from curator.labeling.frames import iter_frames, key_of
+    from curator.labeling.oracle import instance_categories, object_counts
+    from curator.labeling.sampling import ClassMinimumError, balanced_sample
+
+    categories = instance_categories(ctx.input_table("instances").read(["scene_id", "instance_id", "category_id"]))
+    counts = {key_of(f): object_counts(f, categories, params.min_area)
+              for f in iter_frames(ctx.input_table("frames"), None, columns=("instance_ids",))}
+    matrix = np.stack([counts[k] for k in all_keys])
+    rng = np.random.default_rng([ctx.seed, 0x1ABE1])
+    try:
+        idx = balanced_sample(matrix, min(params.sample_frames, len(all_keys)), params.min_instances_per_class, rng)
+    except ClassMinimumError as e:
+        raise ValueError(f"stage {ctx.stage_name!r}, params.min_instances_per_class: {e}") from None
+    return [all_keys[i] for i in idx], f"sample of {len(idx)} with >= {params.min_instances_per_class} objects per class"
 
 
 @stage("label", params=LabelParams, outputs=("labels",), version="1", needs=("frames", "instances"))

@@ -168,14 +168,41 @@ LABELS = table_schema(
 
 METRICS = table_schema(
     "metrics",
-    1,
-    "AP50 (0-100) per category and averaged ('average'), for bbox and segm, per evaluated model.",
+    2,
+    "AP50 (0-100) per category and averaged ('average'), for bbox and segm, per evaluated model; "
+    "ap50_se / ap50_low / ap50_high: bootstrap standard error and 95 % percentile interval over "
+    "the evaluation set's frames or episodes (curator.training.intervals; null without resampling).",
     [
         pa.field("model", pa.string(), nullable=False),
         pa.field("task", pa.string(), nullable=False),
         pa.field("category", pa.string(), nullable=False),
         pa.field("ap50", pa.float64(), nullable=False),
         pa.field("n_images", pa.int32(), nullable=False),
+        pa.field("ap50_se", pa.float64(), nullable=True),
+        pa.field("ap50_low", pa.float64(), nullable=True),
+        pa.field("ap50_high", pa.float64(), nullable=True),
+    ],
+)
+
+AP50_DIFFERENCES = table_schema(
+    "ap50_differences",
+    1,
+    "Paired AP50 differences (model - reference, 0-100 points) on the same evaluation frames, per "
+    "task and category ('average' too): the point difference, its bootstrap standard error and "
+    "95 % percentile interval from the same resamples for both models; unit: 'frame' or "
+    "'episode' (what a resample draws), n_units of them, resamples draws.",
+    [
+        pa.field("model", pa.string(), nullable=False),
+        pa.field("reference", pa.string(), nullable=False),
+        pa.field("task", pa.string(), nullable=False),
+        pa.field("category", pa.string(), nullable=False),
+        pa.field("diff", pa.float64(), nullable=False),
+        pa.field("se", pa.float64(), nullable=True),
+        pa.field("low", pa.float64(), nullable=True),
+        pa.field("high", pa.float64(), nullable=True),
+        pa.field("unit", pa.string(), nullable=False),
+        pa.field("n_units", pa.int32(), nullable=False),
+        pa.field("resamples", pa.int32(), nullable=False),
     ],
 )
 
@@ -227,7 +254,7 @@ POLICY_CURVES = table_schema(
 )
 
 BUILTIN_TABLES: tuple[TableSchema, ...] = (
-    FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, METRICS, LOSS_CURVE, POLICY_CURVES,
+    FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, METRICS, AP50_DIFFERENCES, LOSS_CURVE, POLICY_CURVES,
 )
 """Every table curator's own stages write (``schemas/<table>.schema.json`` are made from these)."""
 
