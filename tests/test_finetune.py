@@ -62,10 +62,11 @@ def test_short_finetune_beats_the_starting_checkpoint_on_held_out_neighbours(wor
     assert "Fine-tuned" in ev["report"] and "fine-tuned on 15 labeled frames" in ev["report"]
 
 
-def test_resume_after_a_kill_gives_the_same_model(world, monkeypatch):
+@pytest.mark.parametrize("ema_decay", [0.0, 0.9])
+def test_resume_after_a_kill_gives_the_same_model(world, monkeypatch, ema_decay):
     tmp, collect, train_labels, _, pretrain = world
-    params = {**PARAMS, "epochs": 3, "holdout_fraction": 0.0}
-    ref, _ = run_stage_fn(tmp, "ft_ref", "finetune", params, [pretrain, collect, train_labels], seed=2)
+    params = {**PARAMS, "epochs": 3, "holdout_fraction": 0.0, "ema_decay": ema_decay}
+    ref, _ = run_stage_fn(tmp, f"ft_ref_{int(ema_decay * 10)}", "finetune", params, [pretrain, collect, train_labels], seed=2)
 
     from curator.training import finetune as ft
 
@@ -79,13 +80,25 @@ def test_resume_after_a_kill_gives_the_same_model(world, monkeypatch):
 
     monkeypatch.setattr(ft.FinetuneRun, "epoch", killed_at_epoch_1)
     with pytest.raises(StageFailed, match="killed"):
-        run_stage_fn(tmp, "ft_kill", "finetune", params, [pretrain, collect, train_labels], seed=2)
+        run_stage_fn(tmp, f"ft_kill_{int(ema_decay * 10)}", "finetune", params, [pretrain, collect, train_labels], seed=2)
     monkeypatch.setattr(ft.FinetuneRun, "epoch", original)
-    resumed, _ = run_stage_fn(tmp, "ft_kill", "finetune", params, [pretrain, collect, train_labels], seed=2, action="resume")
+    resumed, _ = run_stage_fn(tmp, f"ft_kill_{int(ema_decay * 10)}", "finetune", params, [pretrain, collect, train_labels], seed=2,
+                              action="resume")
     assert resumed["model_id"] == ref["model_id"] and resumed["steps"] == ref["steps"]
-    a = read_table(tmp, "ft_ref", "loss_curve").to_pylist()
-    b = read_table(tmp, "ft_kill", "loss_curve").to_pylist()
+    a = read_table(tmp, f"ft_ref_{int(ema_decay * 10)}", "loss_curve").to_pylist()
+    b = read_table(tmp, f"ft_kill_{int(ema_decay * 10)}", "loss_curve").to_pylist()
     assert a == b
+
+
+def test_weight_average_is_kept_instead_of_the_last_weights(world):
+    tmp, collect, train_labels, _, pretrain = world
+    params = {**PARAMS, "epochs": 2, "holdout_fraction": 0.0}
+    last, _ = run_stage_fn(tmp, "ft_last", "finetune", params, [pretrain, collect, train_labels], seed=4)
+    averaged, _ = run_stage_fn(tmp, "ft_avg", "finetune", {**params, "ema_decay": 0.8}, [pretrain, collect, train_labels], seed=4)
+    assert averaged["steps"] == last["steps"] and averaged["model_id"] != last["model_id"]
+    a = read_table(tmp, "ft_last", "loss_curve").to_pylist()
+    b = read_table(tmp, "ft_avg", "loss_curve").to_pylist()
+    assert a == b  # the same training; only the kept weights differ
 
 
 def test_holdout_is_each_episodes_tail():

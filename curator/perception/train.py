@@ -548,6 +548,9 @@ class TrainConfig:
     extra_class_targets: bool = False
     """The semantic targets hold extra classes (ids above C, the net's ModelConfig.extra_classes):
     train their logits unfolded. False: the C + 1 classes, extra logits folded into background."""
+    ema_decay: float = 0.0
+    """Keep an exponential moving average of the weights (torch.optim.swa_utils, buffers too) with
+    this decay per step; 0: none. :meth:`Trainer.use_average` puts the average into the net."""
 
 
 @dataclass
@@ -603,6 +606,12 @@ class Trainer:
             self.optimizer, lambda s: _lr_factor(s, self.total_steps, config)
         )
         self.step, self.step_losses = 0, []
+        self.average = None
+        if config.ema_decay > 0:
+            from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+            self.average = AveragedModel(net, device=self.device, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay),
+                                         use_buffers=True)
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         if self.checkpoint_path is not None and self.checkpoint_path.is_file():
             self._load_checkpoint()
@@ -622,6 +631,8 @@ class Trainer:
             batch = augment(self.data.batch(batch_idx, self.device), cfg.augment, generator)
             losses = train_step(self.net, self.optimizer, batch, cfg.loss, self.precision, fold=not cfg.extra_class_targets)
             self.scheduler.step()
+            if self.average is not None:
+                self.average.update_parameters(self.net)
             self.step += 1
             self.step_losses.append(losses["loss"])
             if on_step is not None:
@@ -647,6 +658,8 @@ class Trainer:
             "step": self.step,
             "step_losses": self.step_losses,
         }
+        if self.average is not None:
+            state["average"] = self.average.state_dict()
         with atomic_path(self.checkpoint_path) as tmp:
             torch.save(state, tmp)
 
@@ -656,6 +669,15 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.step, self.step_losses = int(state["step"]), [float(v) for v in state["step_losses"]]
+        if self.average is not None and "average" in state:
+            self.average.load_state_dict(state["average"])
+
+    def use_average(self) -> bool:
+        """Copy the weight average's parameters and buffers into the net; False without an average."""
+        if self.average is None or self.step == 0:
+            return False
+        self.net.load_state_dict(self.average.module.state_dict())
+        return True
 
     def result(self) -> FitResult:
         return FitResult(

@@ -87,6 +87,13 @@ class FinetuneParams(StageParams):
         description="Loss weight of the pixels of objects under 400 px (curator.perception.train.SMALL_INSTANCE_AREA), "
                     "on top of their class's; 1 = none. Small objects are most of what the detector misses.",
     )
+    ema_decay: float = Field(
+        0.0, ge=0, lt=1,
+        description="Keep the exponential moving average of the weights, this decay per step, instead of the last "
+                    "weights (0: the last weights). Averages out the last steps' noise, so a fine-tune's AP50 hangs "
+                    "less on its seed.",
+        json_schema_extra={"cache": "when_set"},
+    )
     torchvision: TorchvisionFinetuneParams = Field(
         default_factory=TorchvisionFinetuneParams,
         description="torchvision checkpoints only: optimiser, learning rate, frozen stages, proposals, input size, class map.",
@@ -109,7 +116,7 @@ class FinetuneParams(StageParams):
         return FinetuneConfig(
             max_epochs=self.epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
             schedule=self.schedule, warmup_steps=self.warmup_steps, patience=self.patience, augment=self.augment, seed=seed,
-            precision=precision, small_instance_weight=self.small_instance_weight,
+            precision=precision, small_instance_weight=self.small_instance_weight, ema_decay=self.ema_decay,
         )
 
 

@@ -234,12 +234,15 @@ class FinetuneConfig:
     """Arithmetic of the training forward pass (curator.device: 'auto', 'fp32', 'bf16')."""
     small_instance_weight: float = 3.0
     """Loss weight of small objects' pixels (curator.perception.train.LossConfig), as in pre-training."""
+    ema_decay: float = 0.0
+    """Per-step decay of the weights' exponential moving average kept instead of the last weights (0: none)."""
 
     def train_config(self) -> TrainConfig:
         return TrainConfig(
             epochs=self.max_epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
             warmup_steps=self.warmup_steps, schedule=self.schedule, seed=self.seed, checkpoint_every=50, precision=self.precision,
             augment=finetune_augmentation(self.augment), loss=LossConfig(small_instance_weight=self.small_instance_weight),
+            ema_decay=self.ema_decay,
         )
 
 
@@ -320,10 +323,13 @@ class FinetuneRun:
         return rows
 
     def finish(self) -> EpochRecord | None:
-        """Load the best epoch's weights (when there is a held-out set); return that epoch."""
+        """Load the best epoch's weights (when there is a held-out set), else the weight average
+        when one is kept; return the best epoch."""
         best = self.history.best
         if best is not None and (self.folder / BEST).exists():
             self.net.load_state_dict(torch.load(self.folder / BEST, map_location=self.device, weights_only=True))
+        else:
+            self.trainer.use_average()
         self.net.eval()
         return best
 
