@@ -23,7 +23,6 @@ from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.stages.report import publish, run_stamp
 from curator.training.curves import labels_needed, paired_differences
 
-FILES = ("label_efficiency.md", "label_efficiency.csv", "label_efficiency.png")
 PRETRAINED = "Pre-trained"
 
 
@@ -38,6 +37,18 @@ class LabelEfficiencyParams(StageParams):
     no_budget: list[str] = Field(default_factory=list, description="Display names of the no-budget rows (e.g. 'u > 0.1, all').")
     frames: dict[str, list[str]] = Field(default_factory=dict, description="Model name -> its select stage per seed (labeled frames).")
     publish_dir: str | None = Field(None, description="Also copy the three files here (e.g. benchmarks/results).")
+    evaluation_seeds: list[int] | None = Field(
+        None, description="The seed of each entry of evaluations (several evaluate stages of one seed, e.g. one per budget, "
+        "share a seed); default: their positions.", json_schema_extra={"cache": "when_set"})
+    files_prefix: str = Field("label_efficiency", pattern=r"^[A-Za-z0-9_-]+$",
+                              description="Name of the three files: <prefix>.md, .csv and .png.",
+                              json_schema_extra={"cache": "when_set"})
+
+    def seed_of(self) -> list[int]:
+        seeds = self.evaluation_seeds if self.evaluation_seeds is not None else list(range(len(self.evaluations)))
+        if len(seeds) != len(self.evaluations):
+            raise ValueError(f"evaluation_seeds has {len(seeds)} entries for {len(self.evaluations)} evaluations")
+        return seeds
 
 
 def points_table(metrics_per_seed: list[pd.DataFrame], params: LabelEfficiencyParams,
@@ -59,6 +70,16 @@ def points_table(metrics_per_seed: list[pd.DataFrame], params: LabelEfficiencyPa
                          "frames": counts[seed] if seed < len(counts) else (0 if kind == "pretrained" else None),
                          "ap50_bbox": float(ap.get("bbox", np.nan)), "ap50_segm": float(ap.get("segm", np.nan))})
     return pd.DataFrame(rows)
+
+
+def metrics_per_seed(tables: list[pd.DataFrame], seeds: list[int]) -> list[pd.DataFrame]:
+    """Metrics of several evaluations per seed (e.g. one per budget) -> one table per seed, in
+    seed order; a model scored by two evaluations of one seed (the pre-trained one) is kept once."""
+    merged: dict[int, pd.DataFrame] = {}
+    for seed, table in zip(seeds, tables):
+        merged[seed] = table if seed not in merged else pd.concat([merged[seed], table[~table.model.isin(merged[seed].model)]],
+                                                                  ignore_index=True)
+    return [merged[s] for s in sorted(merged)]
 
 
 def categories_present(metrics: pd.DataFrame) -> tuple[list[str], list[str]]:
@@ -193,7 +214,7 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     missing = [e for e in params.evaluations if e not in ctx.inputs]
     if missing:
         raise StageInputError(f"stage {ctx.stage_name!r}: evaluations {missing} are not among its inputs")
-    metrics = [ctx.inputs[e].table("metrics").read().to_pandas() for e in params.evaluations]
+    metrics = metrics_per_seed([ctx.inputs[e].table("metrics").read().to_pandas() for e in params.evaluations], params.seed_of())
     frames = {m: [ctx.inputs[s].manifest.rows("selections") for s in sel if s in ctx.inputs] for m, sel in params.frames.items()}
     points = points_table(metrics, params, frames)
     stats = curve_stats(points, params.reference)
@@ -203,16 +224,17 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     commit = code_commit()
     present, missing = categories_present(metrics[0])
     header = (f"# {params.title}\n\n{run_stamp(ctx.cache_key, commit)}, "
-              f"{len(params.evaluations)} seed(s); AP50 in percent on the same held-out `test`-house frames for every row. "
+              f"{len(metrics)} seed(s); AP50 in percent on the same held-out `test`-house frames for every row. "
               + (f"The evaluation set has all {len(present)} categories.\n" if not missing and present else
                  f"The evaluation set lacks {', '.join(missing) or 'per-category rows'}: its average is over "
                  f"{', '.join(present) or 'nothing'} only.\n"))
-    text = markdown(stats, points, params, header)
-    (ctx.stage_dir / "label_efficiency.md").write_text(text)
-    points.to_csv(ctx.stage_dir / "label_efficiency.csv", index=False)
-    plot(stats, points, params, ctx.stage_dir / "label_efficiency.png")
+    prefix = params.files_prefix
+    text = markdown(stats, points, params, header).replace("(label_efficiency.png)", f"({prefix}.png)")
+    (ctx.stage_dir / f"{prefix}.md").write_text(text)
+    points.to_csv(ctx.stage_dir / f"{prefix}.csv", index=False)
+    plot(stats, points, params, ctx.stage_dir / f"{prefix}.png")
     if params.publish_dir:
-        publish(ctx.stage_dir, FILES, params.publish_dir)
+        publish(ctx.stage_dir, tuple(f"{prefix}{ext}" for ext in (".md", ".csv", ".png")), params.publish_dir)
     _, needed = needed_table(stats, params.reference)
-    return {"seeds": len(params.evaluations), "commit": commit,
+    return {"seeds": len(metrics), "commit": commit,
             "labels_needed": {r: (None if math.isinf(n) else round(n, 1)) for r, n in needed.items()}}
