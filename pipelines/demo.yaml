@@ -1,20 +1,22 @@
-# The main job: the whole EITS loop on the built-in simulator, on a CPU.
+# The main job: the EITS labeling loop on the built-in simulator, on a CPU.
 #
 #   curator run pipelines/demo.yaml
 #
 # pretrain      the built-in RGB-D detector pre-trained on simulator "catalog" images (the paper's COCO stand-in):
 #               these are the shipped model's params, so the stage copies it instead of training for 10 minutes
-# train_policy  a short PPO run of the EITS exploration policy (reward r_d + r_u from that detector's 3D semantic map)
-# collect       the agent explores `train` houses with that policy (long-term goals every 25 steps, Fast Marching between)
-# detect     the pre-trained detector's instances and class distributions on every frame
-# score      3D semantic distribution map per episode; per-frame uncertainty u (second-max)
-# select     frames with u > delta (0.1, as in the paper), best first, a labeling budget
-# label      oracle labels for the selected frames from the simulator's ground truth
-# export     the same frames as a COCO folder (+ the detector's pre-annotations) for annotators
-# finetune   the pre-trained detector on the labeled frames + as many replayed catalog images (fixed learning rate)
-# collect_test / label_test   the evaluation set: frames sampled at random across episodes in
-#            `test` houses (never seen in training), fixed by the seed, shared by every method
-# evaluate   AP50 bbox and segm per category, pre-trained vs fine-tuned (the paper's Table I)
+# collect       random-goal walks through `train` houses: a long-term goal at random every 25 steps, Fast Marching
+#               between. A learned EITS policy takes this place once it beats them (pipelines/exploration.yaml trains
+#               one and measures that; a 4,000-step policy walks worse: 11 half-metre cells per episode against 15)
+# detect        the pre-trained detector's instances and class distributions on every frame
+# score         3D semantic distribution map per episode; per-frame uncertainty u (second-max)
+# select        frames with u > delta (0.1, as in the paper), best first, a labeling budget
+# label         oracle labels for the selected frames from the simulator's ground truth
+# export        the same frames as a COCO folder (+ the detector's pre-annotations) for annotators
+# finetune      the pre-trained detector on the labeled frames + as many replayed catalog images (fixed learning rate)
+# collect_test / label_test   the evaluation set: 400 frames of 10 `test` houses (never seen in training) with at
+#               least 30 objects of every class, fixed by the seed, shared by every method
+# evaluate      AP50 bbox and segm per category, pre-trained vs fine-tuned (the paper's Table I), each mean with its
+#               95 % bootstrap interval over episodes, and the paired difference fine-tuned - pre-trained with its own
 #
 # A second run with nothing changed is all cached; change a param (-s select.budget=60) and only
 # the stages downstream of it rerun.
@@ -25,17 +27,9 @@ stages:
   - name: pretrain
     type: pretrain
 
-  - name: train_policy
-    type: train_policy
-    # 4,000 env steps (2 PPO updates of 4 envs): enough to run the stage, far too few to differ from random goals
-    # (pipelines/exploration.yaml trains to 300k)
-    params: {reward: eits, env_steps: 4000, scenes: 4, num_envs: 4, episode_steps: 250, learning_rate: 0.001}
-    inputs: [pretrain]
-
   - name: collect
     type: collect
-    params: {scene_set: train, scenes: 4, episodes_per_scene: 2, steps: 150, policy: learned}
-    inputs: [train_policy]
+    params: {scene_set: train, scenes: 4, episodes_per_scene: 2, steps: 150, policy: random_goal}
 
   - name: detect
     type: detect
@@ -68,15 +62,16 @@ stages:
 
   - name: collect_test
     type: collect
-    params: {scene_set: test, scenes: 6, episodes_per_scene: 2, steps: 150, policy: random_goal}
+    params: {scene_set: test, scenes: 10, episodes_per_scene: 2, steps: 150, policy: random_goal}
 
   - name: label_test
     type: label
-    params: {source: simulator, min_area: 25, sample_frames: 300}
+    params: {source: simulator, min_area: 25, sample_frames: 400, min_instances_per_class: 30}
     inputs: [collect_test]
 
   - name: evaluate
     type: evaluate
     params:
-      names: {pretrain: Pre-trained, finetune: Fine-tuned (EITS)}
+      names: {pretrain: Pre-trained, finetune: Fine-tuned (u > 0.1)}
+      reference: pretrain
     inputs: [pretrain, finetune, collect_test, label_test]

@@ -17,15 +17,13 @@ DEMO = Path(__file__).resolve().parents[1] / "pipelines" / "demo.yaml"
 
 TINY = [
     "pretrain.images=48", "pretrain.val_images=0", "pretrain.epochs=1", "pretrain.batch_size=16",
-    "train_policy.env_steps=1", "train_policy.episode_steps=50", "train_policy.num_steps=2", "train_policy.num_envs=2",
-    "train_policy.scenes=2", "train_policy.width=64", "train_policy.height=64",
     "collect.scenes=1", "collect.episodes_per_scene=1", "collect.steps=30",
     # a one-epoch detector finds few uncertain objects: draw the frames at random so the rest of
     # the loop always has labels to work with (the real file keeps u > 0.1, checked below)
     "select.rules=[random]", "select.budget=12", "select.min_frame_gap=0", "select.allow_empty=true",
     "finetune.epochs=2", "finetune.batch_size=8",
     "collect_test.scenes=1", "collect_test.episodes_per_scene=1", "collect_test.steps=20",
-    "label_test.sample_frames=10",
+    "label_test.sample_frames=10", "label_test.min_instances_per_class=null", "evaluate.resamples=100",
 ]
 
 
@@ -42,14 +40,15 @@ def test_demo_file_is_valid_and_shaped_like_the_paper_loop():
     _spec()
     p = load_pipeline(DEMO)
     assert [s.type.name for s in p.stages] == [
-        "pretrain", "train_policy", "collect", "detect", "score", "select", "label", "export", "finetune", "collect", "label",
-        "evaluate"]
+        "pretrain", "collect", "detect", "score", "select", "label", "export", "finetune", "collect", "label", "evaluate"]
     assert p.stage("collect").params.scene_set == "train" and p.stage("collect_test").params.scene_set == "test"
-    # the design's whole loop: the shipped detector (default params), an EITS policy, exploration with it
+    # the shipped detector (default params), walks that cover the houses (random goals until a policy beats them)
     assert p.stage("pretrain").params == type(p.stage("pretrain").params)()
-    assert p.stage("train_policy").params.reward == "eits" and p.stage("collect").params.policy == "learned"
-    assert p.stage("collect").inputs == ["train_policy"]
+    assert p.stage("collect").params.policy == "random_goal"
     assert p.stage("label_test").params.sample_frames and p.stage("select").params.u_threshold == 0.1
+    # an evaluation set with enough objects of every class, intervals and the paired difference to the start
+    assert p.stage("label_test").params.min_instances_per_class >= 30
+    assert p.stage("evaluate").params.reference == "pretrain" and p.stage("evaluate").params.resamples >= 1000
 
 
 def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
@@ -65,7 +64,7 @@ def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
     report = by["evaluate"].summary["report"]
     assert "Pre-trained" in report and "Fine-tuned" in report and "Bbox" in report and "Segm" in report
     assert str(work / "export" / "coco") in by["export"].summary["report"]
-    assert "eits policy trained for" in by["train_policy"].summary["report"] and "frames chosen" in by["select"].summary["report"]
+    assert "frames chosen" in by["select"].summary["report"] and "Paired difference to Pre-trained" in report
     metrics = read_table(work, "evaluate", "metrics")
     assert set(metrics.column("task").to_pylist()) == {"bbox", "segm"}
 

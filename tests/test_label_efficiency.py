@@ -121,3 +121,52 @@ def test_tiny_preset_end_to_end(tmp_path):
     assert sorted(csv.seed.unique()) == [0, 1, 2]
     assert "### Targets, as measured" in (out / "label_efficiency.md").read_text()
     shutil.rmtree(tmp_path / "work")
+
+
+def test_several_evaluations_per_seed_merge_into_one_seed(tmp_path):
+    """One evaluate per (budget, seed), as pipelines/selection.yaml has: the same statistics as one per seed."""
+    work = tmp_path / "work"
+    evaluations, seeds, frames = [], [], {}
+    for seed, noise in enumerate((0.0, 1.0, -0.5)):
+        for budget in (10, 40):
+            models = {"Pre-trained": 10.0, f"random@{budget}": 12.0 + budget / 10 + noise,
+                      f"u@{budget}": 13.0 + budget / 10 + noise + 0.1 * seed}
+            name = f"evaluate_b{budget}_s{seed}"
+            write_table_stage(work, name, "evaluate", METRICS, _metrics(models))
+            evaluations.append(name)
+            seeds.append(seed)
+            for rule in ("random", "u"):
+                sel = f"select_{rule}_{budget}_s{seed}"
+                write_table_stage(work, sel, "select", SELECTIONS, _selections(budget))
+                frames.setdefault(f"{rule}@{budget}", []).append(sel)
+    params = le.LabelEfficiencyParams(evaluations=evaluations, evaluation_seeds=seeds, budgets=[10, 40], frames=frames,
+                                      rules={"random": "Random frames", "u": "u > 0.1"}, files_prefix="selection")
+    names = [*evaluations, *[s for sels in frames.values() for s in sels]]
+    (work / "sel").mkdir()
+    ctx = StageContext(stage_name="sel", stage_type="label_efficiency", stage_dir=work / "sel", workdir=work, seed=0,
+                       settings=Settings(), outputs=(), cache_key="abc",
+                       inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in names})
+    summary = le.label_efficiency(ctx, params)
+    assert summary["seeds"] == 3
+    csv = pd.read_csv(work / "sel" / "selection.csv")
+    assert len(csv) == 3 * (1 + 4)  # the pre-trained row once per seed, not once per evaluation
+    text = (work / "sel" / "selection.md").read_text()
+    assert "3 seed(s)" in text and "| u > 0.1 | 1.10 ± 0.06 | 1.10 ± 0.06 |" in text and "(selection.png)" in text
+    with pytest.raises(ValueError, match="evaluation_seeds has 2 entries for 6 evaluations"):
+        le.LabelEfficiencyParams(evaluations=evaluations, evaluation_seeds=[0, 1], budgets=[10], rules={"random": "R"}).seed_of()
+
+
+def test_selection_preset_draws_houses_per_seed_and_evaluates_each_budget_against_random():
+    from curator import pipeline_files as pf
+
+    spec = pf.build_selection(pf.SELECTION)
+    stages = {s["name"]: s for s in spec["stages"]}
+    firsts = {stages[f"pool_s{s}"]["params"]["first_scene"] for s in pf.SELECTION.seeds}
+    assert len(firsts) == len(pf.SELECTION.seeds) >= 5  # every seed walks its own houses
+    assert stages["eval_label"]["params"]["min_instances_per_class"] >= 30
+    ev = stages["evaluate_b150_s3"]
+    assert ev["params"]["reference"] == "random@150" and ev["seed"] == 3
+    assert set(ev["params"]["names"].values()) == {"Pre-trained", "random@150", "u@150", "spread@150"}
+    assert stages["finetune_u_150_s3"]["params"]["epochs"] == 40 and stages["finetune_u_50_s3"]["params"]["epochs"] == 120
+    report = stages["selection_report"]["params"]
+    assert report["evaluation_seeds"].count(3) == len(pf.SELECTION.budgets) and report["files_prefix"] == "selection"
