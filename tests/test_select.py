@@ -237,3 +237,25 @@ def test_a_class_share_without_a_budget_is_refused_when_the_pipeline_is_read():
     with pytest.raises(ValidationError, match="max_class_share caps a share of the budget: set budget too"):
         SelectParams(max_class_share=0.5)
     assert SelectParams(max_class_share=0.5, budget=10).max_class_share == 0.5
+
+
+def test_a_budget_beyond_the_candidates_is_refused_and_an_unfilled_one_warns(tmp_path):
+    from curator.pipeline.runner import StageFailed
+    from support.labeling import run_stage_fn, write_stage
+
+    scores = write_stage(tmp_path, "score", "score", {"scores": _score_rows(SCORES)})
+    n = len(SCORES)
+    with pytest.raises(StageFailed, match=rf"params.budget: {n + 1} frames asked for, but the scores input holds {n} frames"):
+        run_stage_fn(tmp_path, "select_big", "select", {"budget": n + 1, "rules": ["random"]}, [scores])
+    assert not (tmp_path / "select_big" / "selections").exists() or not any((tmp_path / "select_big" / "selections").iterdir())
+    summary, _ = run_stage_fn(tmp_path, "select_u", "select", {"budget": n, "u_threshold": 0.1}, [scores])
+    assert summary["selected"] < n and summary["warning"].startswith(f"budget unfilled: {summary['selected']} of {n} frames pass")
+
+
+def test_an_unknown_rule_name_is_refused_when_the_pipeline_is_read():
+    from pydantic import ValidationError
+
+    from curator.stages.select import SelectParams
+
+    with pytest.raises(ValidationError, match="rules"):
+        SelectParams(rules=["kcenter"])

@@ -95,6 +95,12 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     rules = resolve_rules(scores, params.rules, params.u_threshold, params.entropy_threshold, params.disagreement_quantile)
     rounds = earlier_rounds(ctx)
     exclude = set().union(*rounds.values()) if rounds else set()
+    candidates = len(scores) - len(exclude)
+    if params.budget is not None and params.budget > candidates:
+        earlier = f" ({len(exclude):,} of them labeled in earlier rounds)" if exclude else ""
+        raise ValueError(f"stage {ctx.stage_name!r}, params.budget: {params.budget:,} frames asked for, but the scores input "
+                         f"holds {len(scores):,} frames{earlier}, {max(candidates, 0):,} to choose from: lower budget or "
+                         "collect more episodes")
     chosen = choose_frames(
         scores, rules, combine=params.combine, rank_by=params.rank_by, budget=params.budget,
         min_frame_gap=params.min_frame_gap, allow_empty=params.allow_empty, spread=params.spread, exclude=exclude,
@@ -118,6 +124,10 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
         if table.num_rows < params.budget and chosen.capped:
             summary["warning"] = (f"the class cap left the budget unfilled ({table.num_rows} of {params.budget}): "
                                   f"frames passed over {summary['capped']}; raise max_class_share to fill it")
+    elif params.budget is not None and table.num_rows < params.budget:
+        summary["warning"] = (f"budget unfilled: {table.num_rows:,} of {params.budget:,} frames pass {rule}"
+                              + (f" with min_frame_gap {params.min_frame_gap}" if params.min_frame_gap else "")
+                              + "; a comparison at equal labels needs a lower threshold or more episodes")
     if table.num_rows == 0:
         summary["warning"] = "empty selection (allow_empty is set): nothing will be labeled"
     return summary
