@@ -17,6 +17,7 @@ from curator.pipeline.manifest import read_manifest
 from curator.stages import label_efficiency as le
 from curator.store.schemas import METRICS, SELECTIONS
 from curator.training.curves import labels_needed, paired_differences, standard_error
+from support.labeling import write_stage
 from support.pipelines import run_pipeline, write_table_stage
 
 REPO = Path(__file__).resolve().parent.parent
@@ -132,7 +133,10 @@ def test_several_evaluations_per_seed_merge_into_one_seed(tmp_path):
             models = {"Pre-trained": 10.0, f"random@{budget}": 12.0 + budget / 10 + noise,
                       f"u@{budget}": 13.0 + budget / 10 + noise + 0.1 * seed}
             name = f"evaluate_b{budget}_s{seed}"
-            write_table_stage(work, name, "evaluate", METRICS, _metrics(models))
+            diffs = [{"model": f"u@{budget}", "reference": f"random@{budget}", "task": "bbox", "category": "average",
+                      "diff": 1.0 + 0.1 * seed, "se": 0.4, "low": 0.2, "high": 1.9, "unit": "episode", "n_units": 20,
+                      "resamples": 1000}]
+            write_stage(work, name, "evaluate", {"metrics": _metrics(models), "ap50_differences": diffs})
             evaluations.append(name)
             seeds.append(seed)
             for rule in ("random", "u"):
@@ -152,6 +156,8 @@ def test_several_evaluations_per_seed_merge_into_one_seed(tmp_path):
     assert len(csv) == 3 * (1 + 4)  # the pre-trained row once per seed, not once per evaluation
     text = (work / "sel" / "selection.md").read_text()
     assert "3 seed(s)" in text and "| u > 0.1 | 1.10 ± 0.06 | 1.10 ± 0.06 |" in text and "(selection.png)" in text
+    assert "| Random frames | 0.76 | 0.76 |" in text  # SD over seeds of 12+b/10 + (0, 1, -0.5)
+    assert "(20 episodes, 1000 resamples)" in text and "| 2 | +1.20 ± 0.40 [+0.20, +1.90] | +1.20 ± 0.40 [+0.20, +1.90] |" in text
     with pytest.raises(ValueError, match="evaluation_seeds has 2 entries for 6 evaluations"):
         le.LabelEfficiencyParams(evaluations=evaluations, evaluation_seeds=[0, 1], budgets=[10], rules={"random": "R"}).seed_of()
 

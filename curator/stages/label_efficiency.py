@@ -72,6 +72,16 @@ def points_table(metrics_per_seed: list[pd.DataFrame], params: LabelEfficiencyPa
     return pd.DataFrame(rows)
 
 
+def bootstrap_differences(ctx: StageContext, params: LabelEfficiencyParams) -> pd.DataFrame:
+    """The evaluations' ap50_differences rows (evaluate v5 and later) with their seed; empty when none has them."""
+    tables = []
+    for name, seed in zip(params.evaluations, params.seed_of()):
+        inp = ctx.inputs[name]
+        if "ap50_differences" in inp.manifest.tables:
+            tables.append(inp.table("ap50_differences").read().to_pandas().assign(seed=seed))
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+
+
 def metrics_per_seed(tables: list[pd.DataFrame], seeds: list[int]) -> list[pd.DataFrame]:
     """Metrics of several evaluations per seed (e.g. one per budget) -> one table per seed, in
     seed order; a model scored by two evaluations of one seed (the pre-trained one) is kept once."""
@@ -145,7 +155,26 @@ def targets(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyPa
     return out
 
 
-def markdown(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyParams, header: str) -> str:
+def bootstrap_table(diffs: pd.DataFrame, params: LabelEfficiencyParams) -> str:
+    """Per seed, each rule's paired difference to the reference on that seed's evaluation, with
+    its bootstrap SE and 95 % interval over the evaluation set (the evaluate stage's ap50_differences)."""
+    d = diffs[(diffs.task == "bbox") & (diffs.category == "average")]
+    models = list(dict.fromkeys(d.model))
+    unit = f"{int(d.n_units.iloc[0])} {d.unit.iloc[0]}s, {int(d.resamples.iloc[0])} resamples"
+    lines = [f"### Each seed's paired difference in AP50 bbox, with its bootstrap SE and 95 % interval over the "
+             f"evaluation set ({unit})\n", "| seed | " + " | ".join(models) + " |", "|---|" + "---|" * len(models)]
+    for seed, g in d.groupby("seed"):
+        cells = []
+        for m in models:
+            row = g[g.model == m]
+            cells.append("-" if row.empty else f"{row['diff'].iloc[0]:+.2f} ± {row['se'].iloc[0]:.2f} "
+                                                f"[{row['low'].iloc[0]:+.2f}, {row['high'].iloc[0]:+.2f}]")
+        lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyParams, header: str,
+             bootstrap: pd.DataFrame | None = None) -> str:
     budgets = sorted(stats.budget.unique())
     head = "| rule | " + " | ".join(str(b) for b in budgets) + " |\n|---|" + "---|" * len(budgets) + "\n"
 
@@ -175,6 +204,14 @@ def markdown(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyP
         parts.append("### No budget: every frame that passes (the paper's Table III)\n\n| row | frames | AP50 bbox |\n|---|---|---|\n"
                      + "\n".join(f"| {m} | {g.frames.mean():.0f} | {_fmt(g.ap50_bbox.mean(), g.ap50_bbox.std(ddof=1) / math.sqrt(len(g)) if len(g) > 1 else float('nan'))} |"
                                  for m, g in nb) + "\n")
+    budgeted = points[points.kind == "budget"]
+    sd = budgeted.groupby(["rule", "budget"]).ap50_bbox.agg(lambda v: v.std(ddof=1) if len(v) > 1 else float("nan"))
+    sd_rows = [f"| {name} | " + " | ".join(f"{sd.get((rule, b), float('nan')):.2f}" for b in budgets) + " |"
+               for rule, name in params.rules.items()]
+    parts.append("### Standard deviation of AP50 bbox over seeds (each seed: its own houses, walks, frames and "
+                 "fine-tuning seed)\n\n" + head + "\n".join(sd_rows) + "\n")
+    if bootstrap is not None and len(bootstrap):
+        parts.append(bootstrap_table(bootstrap, params))
     parts.append("### Targets, as measured\n\n" + "\n".join(targets(stats, points, params, needed)) + "\n")
     parts.append("![AP50 against labeled frames](label_efficiency.png)\n")
     return "\n".join(parts)
@@ -208,7 +245,7 @@ def plot(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyParam
     plt.close(fig)
 
 
-@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="2", needs=("metrics",))
+@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="3", needs=("metrics",))
 def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     """AP50-versus-labels curves per selection rule, paired with random: tables, targets, a plot."""
     missing = [e for e in params.evaluations if e not in ctx.inputs]
@@ -229,7 +266,8 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
                  f"The evaluation set lacks {', '.join(missing) or 'per-category rows'}: its average is over "
                  f"{', '.join(present) or 'nothing'} only.\n"))
     prefix = params.files_prefix
-    text = markdown(stats, points, params, header).replace("(label_efficiency.png)", f"({prefix}.png)")
+    bootstrap = bootstrap_differences(ctx, params)
+    text = markdown(stats, points, params, header, bootstrap).replace("(label_efficiency.png)", f"({prefix}.png)")
     (ctx.stage_dir / f"{prefix}.md").write_text(text)
     points.to_csv(ctx.stage_dir / f"{prefix}.csv", index=False)
     plot(stats, points, params, ctx.stage_dir / f"{prefix}.png")
