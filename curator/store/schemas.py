@@ -166,6 +166,23 @@ LABELS = table_schema(
     ],
 )
 
+MAP_OBJECTS = table_schema(
+    "map_objects",
+    1,
+    "3D objects the semantic distribution map fused with confidence (pseudo_label): per episode "
+    "object_id 1.. (a map label's annotation_index), its category, confident voxels, confidence "
+    "(mean fused probability of its category over those voxels) and the frames it labeled.",
+    [
+        pa.field("scene_id", pa.string(), nullable=False),
+        pa.field("episode_index", pa.int32(), nullable=False),
+        pa.field("object_id", pa.int32(), nullable=False),
+        pa.field("category_id", pa.int32(), nullable=False),
+        pa.field("voxels", pa.int32(), nullable=False),
+        pa.field("confidence", pa.float32(), nullable=False),
+        pa.field("frames", pa.int32(), nullable=False),
+    ],
+)
+
 METRICS = table_schema(
     "metrics",
     2,
@@ -254,7 +271,7 @@ POLICY_CURVES = table_schema(
 )
 
 BUILTIN_TABLES: tuple[TableSchema, ...] = (
-    FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, METRICS, AP50_DIFFERENCES, LOSS_CURVE, POLICY_CURVES,
+    FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, MAP_OBJECTS, METRICS, AP50_DIFFERENCES, LOSS_CURVE, POLICY_CURVES,
 )
 """Every table curator's own stages write (``schemas/<table>.schema.json`` are made from these)."""
 
