@@ -46,10 +46,12 @@ def test_pixels_take_the_object_of_their_own_voxel_so_occluded_parts_get_no_labe
     assert frame_label_rows(("s", 0, 3), ids, {1: MapObject(1, 5, 1, 0.9)}, min_area=3) == []
 
 
-def test_propagation_gives_voxels_to_the_object_with_most_of_their_pixels():
-    grid, objects = propagation_grid((5, 1, 1), [(np.array([0, 1, 1, 2]), np.ones(4), 3), (np.array([2, 2, 2, 4]), np.ones(4), 6)])
-    assert grid.ravel().tolist() == [1, 1, 2, 0, 2]
-    assert [(o.category_id, o.voxels) for o in objects] == [(3, 2), (6, 2)]
+def test_propagation_merges_views_of_one_object_and_leaves_contested_voxels_out():
+    # voxels 0-2 and 4 of a 6-voxel row; two views of one plant (3) touching, a tv (6) apart, voxel 2 contested
+    grid, objects = propagation_grid((6, 1, 1), [(np.array([0, 1, 1]), 3), (np.array([1, 2]), 3), (np.array([2, 4]), 6)],
+                                     num_categories=6, min_share=0.6)
+    assert grid.ravel().tolist() == [1, 1, 0, 0, 2, 0]
+    assert [(o.category_id, o.voxels) for o in objects] == [(3, 2), (6, 1)]
 
 
 def test_quality_matches_by_category_at_iou_half():
@@ -116,3 +118,18 @@ def test_stage_refuses_frames_without_depth_and_warns_on_episodes_without_object
     with pytest.raises(StageFailed, match="frames have no depth"):
         run_stage_fn(tmp_path, "pseudo", "pseudo_label", {}, [blind, det])
     assert not (tmp_path / "pseudo" / "labels").exists()
+
+
+def test_propagate_spreads_a_few_labeled_frames_to_the_other_views(simulated):
+    work, collect, _ = simulated
+    truth = read_table(work, "truth", "labels").to_pylist()
+    frames = sorted({r["frame_index"] for r in truth if r["category_id"]})
+    human = [r for r in truth if r["frame_index"] in frames[::6]]  # every sixth frame with an object
+    few = write_stage(work, "human", "import", {"labels": human})
+    summary, _ = run_stage_fn(work, "propagated", "propagate", {}, [collect, few])
+    labels = read_table(work, "propagated", "labels").to_pylist()
+    assert {r["label_source"] for r in labels} == {"propagated"} and summary["frames_labeled"] > len(frames[::6])
+    assert not {r["frame_index"] for r in labels} & set(frames[::6])  # labeled frames are not written again
+    assert summary["quality"]["all"]["precision"] >= 0.8, summary["quality"]
+    with pytest.raises(StageFailed, match="labels inputs are empty"):
+        run_stage_fn(work, "propagated_none", "propagate", {}, [collect, write_stage(work, "nobody", "import", {"labels": []})])

@@ -101,31 +101,21 @@ def frame_label_rows(key: Sequence, ids: np.ndarray, objects: dict[int, MapObjec
     return rows
 
 
-def propagation_grid(shape: tuple[int, int, int], labeled: Sequence[tuple[np.ndarray, np.ndarray, int]],
+def propagation_grid(shape: tuple[int, int, int], labeled: Sequence[tuple[np.ndarray, int]], num_categories: int = 6,
                      min_share: float = 0.5) -> tuple[np.ndarray, list[MapObject]]:
-    """Human labels lifted into the map: per labeled object its pixels' flat voxel rows (valid
-    ones only), its mask's pixel count and its category -> an object grid like :func:`map_objects`'s.
+    """Human labels lifted into the map: per labeled object the flat voxel rows of its mask's
+    pixels (valid ones only) and its category -> an object grid like :func:`map_objects`'s.
 
-    A voxel takes the object that put most pixels into it; an object keeps only the voxels that
-    hold at least ``min_share`` of their pixels from it (so a box's background does not spread).
-    """
-    grid = np.zeros(int(np.prod(shape)), np.int32)
-    votes: dict[int, dict[int, int]] = {}
-    objects: list[MapObject] = []
-    for rows, _, category in labeled:
-        object_id = len(objects) + 1
-        voxels, counts = np.unique(np.asarray(rows), return_counts=True)
-        for v, c in zip(voxels.tolist(), counts.tolist()):
-            votes.setdefault(v, {})[object_id] = votes.get(v, {}).get(object_id, 0) + c
-        objects.append(MapObject(object_id, int(category), 0, 1.0))
-    sizes = np.zeros(len(objects) + 1, np.int64)
-    for v, by_object in votes.items():
-        best = max(by_object, key=by_object.get)
-        if by_object[best] >= min_share * sum(by_object.values()):
-            grid[v] = best
-            sizes[best] += 1
-    objects = [MapObject(o.object_id, o.category_id, int(sizes[o.object_id]), o.confidence) for o in objects]
-    return grid.reshape(shape), objects
+    Each voxel votes with its labeled pixels per category; it joins the category that holds at
+    least ``min_share`` of them (a box's background does not spread), and touching voxels of one
+    category are one object, so the same couch labeled in three frames is one object, not three.
+    ``confidence`` is the mean vote share."""
+    votes = np.zeros((int(np.prod(shape)), num_categories), np.float32)
+    for rows, category in labeled:
+        np.add.at(votes[:, category - 1], np.asarray(rows, np.int64), 1.0)
+    total = votes.sum(axis=1, keepdims=True)
+    shares = np.divide(votes, total, out=np.zeros_like(votes), where=total > 0)
+    return map_objects(shares.reshape(*shape, num_categories), (total[:, 0] > 0).reshape(shape), min_share, 1)
 
 
 @dataclass

@@ -149,8 +149,9 @@ def _written(ctx: StageContext, table: str):
     return TableReader(ctx.stage_dir, get_table(table), shards).read().to_pandas()
 
 
-def label_quality(ctx: StageContext, frames, labels, min_area: int):
-    """Precision and recall of the written map labels against the oracle's, over every frame."""
+def label_quality(ctx: StageContext, frames, labels, min_area: int, only_labeled: bool = False):
+    """Precision and recall of written labels against the oracle's, over every frame (or, with
+    ``only_labeled``, the frames the labels cover: propagation never claims to label the rest)."""
     from curator.labeling.frames import iter_frames, key_of
     from curator.labeling.map_labels import Quality
     from curator.labeling.oracle import instance_categories, oracle_frame_labels
@@ -161,7 +162,7 @@ def label_quality(ctx: StageContext, frames, labels, min_area: int):
     for r in labels.to_dict("records"):
         by_key[key_of(r)].append(r)
     quality = Quality.empty()
-    for row in iter_frames(frames, None, columns=("source", "width", "height", "instance_ids")):
+    for row in iter_frames(frames, set(by_key) if only_labeled else None, columns=("source", "width", "height", "instance_ids")):
         h, w = row["height"], row["width"]
         truth = [(t["category_id"], rle_to_mask(t["mask_rle"], h, w)) for t in oracle_frame_labels(row, categories, min_area)
                  if t["category_id"]]
