@@ -202,7 +202,7 @@ def markdown(stats: pd.DataFrame, points: pd.DataFrame, params: LabelEfficiencyP
     if params.no_budget:
         nb = points[points.kind == "no_budget"].groupby("model")
         parts.append("### No budget: every frame that passes (the paper's Table III)\n\n| row | frames | AP50 bbox |\n|---|---|---|\n"
-                     + "\n".join(f"| {m} | {g.frames.mean():.0f} | {_fmt(g.ap50_bbox.mean(), g.ap50_bbox.std(ddof=1) / math.sqrt(len(g)) if len(g) > 1 else float('nan'))} |"
+                     + "\n".join(f"| {m} | {'-' if g.frames.isna().all() else f'{g.frames.mean():.0f}'} | {_fmt(g.ap50_bbox.mean(), g.ap50_bbox.std(ddof=1) / math.sqrt(len(g)) if len(g) > 1 else float('nan'))} |"
                                  for m, g in nb) + "\n")
     budgeted = points[points.kind == "budget"]
     sd = budgeted.groupby(["rule", "budget"]).ap50_bbox.agg(lambda v: v.std(ddof=1) if len(v) > 1 else float("nan"))
