@@ -176,3 +176,24 @@ def test_selection_preset_draws_houses_per_seed_and_evaluates_each_budget_agains
     assert stages["finetune_u_150_s3"]["params"]["epochs"] == 40 and stages["finetune_u_50_s3"]["params"]["epochs"] == 120
     report = stages["selection_report"]["params"]
     assert report["evaluation_seeds"].count(3) == len(pf.SELECTION.budgets) and report["files_prefix"] == "selection"
+
+
+def test_self_training_and_stability_presets_share_the_selection_benchmarks_stages():
+    from curator import pipeline_files as pf
+
+    selection = {s["name"]: s for s in pf.build_selection(pf.SELECTION)["stages"]}
+    for spec in (pf.build_self_training(), pf.build_finetune_stability()):
+        assert spec["workdir"] == pf.SELECTION.workdir
+        for s in spec["stages"]:
+            if s["name"] in selection:  # the same definition, so the same cache key: run once, shared
+                assert s == selection[s["name"]], s["name"]
+    self_training = {s["name"]: s for s in pf.build_self_training()["stages"]}
+    assert self_training["finetune_propagated_150_s2"]["inputs"] == ["pretrain", "pool_s2", "label_random_150_s2",
+                                                                     "propagate_random_150_s2"]
+    assert self_training["finetune_map_s2"]["inputs"] == ["pretrain", "pool_s2", "pseudo_pool_s2"]
+    assert set(self_training["evaluate_self_s2"]["params"]["names"].values()) == {
+        "Pre-trained", "Map labels only", "random@150", "propagated@150", "random@300"}
+    stability = {s["name"]: s for s in pf.build_finetune_stability()["stages"]}
+    seeds = {s["seed"] for n, s in stability.items() if n.startswith("finetune_")}
+    assert seeds == {0, 100, 101} and sum(s["params"].get("ema_decay", 0) > 0 for n, s in stability.items()
+                                          if n.startswith("finetune_")) == 3
