@@ -157,3 +157,23 @@ def test_rle_segmentation_option_loads_in_pycocotools(tmp_path):
         np.testing.assert_array_equal(coco.annToMask(ann).astype(bool), rle_to_mask(lab["mask_rle"], 48, 64))
     with pytest.raises(ValueError, match="unknown segmentation mode"):
         segmentation_of(np.zeros((2, 2), bool), "mask")
+
+
+def test_map_labels_are_exported_as_pre_annotations_not_annotations(tmp_path):
+    frames, instances = synthetic_frames(episodes=1, frames=4)
+    collect = write_stage(tmp_path, "collect", "collect", {"frames": frames, "instances": instances})
+    sel = [{"scene_id": "test-0000", "episode_index": 0, "frame_index": i, "rule": "u", "score": 1.0, "rank": i} for i in (1, 2)]
+    select = write_stage(tmp_path, "select", "select", {"selections": sel})
+    _, truth = run_stage_fn(tmp_path, "truth", "label", {}, [collect])  # stands in for the map's labels
+    from support.pipelines import read_table
+
+    rows = [{**r, "label_source": "map"} for r in read_table(tmp_path, "truth", "labels").to_pylist() if r["category_id"]]
+    pseudo = write_stage(tmp_path, "pseudo", "pseudo_label", {"labels": rows})
+    detect = write_stage(tmp_path, "detect", "detect", {"detections": _detections(frames)})
+    summary, _ = run_stage_fn(tmp_path, "export", "export", {}, [collect, select, pseudo, detect])
+    out = tmp_path / "export" / "coco"
+    assert summary["chosen_by"] == "selections" and summary["annotations"] == 0
+    predictions = json.loads((out / "predictions.json").read_text())
+    expected = [r for r in rows if r["frame_index"] in (1, 2)]
+    assert len(predictions) == len(expected) > 0
+    assert sorted(p["category_id"] for p in predictions) == sorted(r["category_id"] for r in expected)

@@ -4,7 +4,8 @@ Which frames: the labeled ones when an input has a ``labels`` table (their label
 COCO annotations), else the selected ones when an input has ``selections``, else every frame of
 the frames input (e.g. a robot log to label from scratch). With a ``detections`` input, the
 detector's predictions for those frames are written as a COCO results file and as Label Studio
-tasks, so annotators correct instead of draw. The folder layout is in curator.labeling.coco;
+tasks, so annotators correct instead of draw; labels of a ``pseudo_label`` or ``propagate`` input
+(the 3D map's) take the detections' place there, and are never written as annotations. The folder layout is in curator.labeling.coco;
 how annotators use it is in data/README.md, "Annotator workflows".
 
 Stage folder::
@@ -23,6 +24,16 @@ from pydantic import Field
 from curator.pipeline import StageContext, StageParams, stage
 
 EXPORT_DIR = "coco"
+MACHINE_LABEL_STAGES = ("pseudo_label", "propagate")
+"""Stages whose labels an annotator should check: exported as pre-annotations, never as annotations."""
+
+
+def as_preannotation(label: dict, stage_type: str) -> dict:
+    """A labels row of the map (pseudo_label) or of propagation as a pre-annotation row (the
+    detections columns the export reads); its model id names where it came from."""
+    return {**{k: label[k] for k in ("scene_id", "episode_index", "frame_index", "box", "mask_rle")},
+            "instance_index": int(label["annotation_index"]), "label": int(label["category_id"]), "score": 1.0,
+            "model_id": f"curator-{label['label_source']}"}
 
 
 class ExportParams(StageParams):
@@ -51,7 +62,9 @@ def export(ctx: StageContext, params: ExportParams) -> dict:
     from curator.labeling.frames import frame_keys, iter_frames, keys_of_table
 
     frames = ctx.input_table("frames")
-    labels_tables = ctx.input_tables("labels")
+    machine = [inp for inp in ctx.inputs.values() if inp.manifest.type in MACHINE_LABEL_STAGES]
+    labels_tables = [inp.table("labels") for inp in ctx.inputs.values()
+                     if "labels" in inp.manifest.tables and inp.manifest.type not in MACHINE_LABEL_STAGES]
     selections = ctx.input_tables("selections")
     detections_tables = ctx.input_tables("detections")
     labels = None
@@ -64,7 +77,12 @@ def export(ctx: StageContext, params: ExportParams) -> dict:
     else:
         keys, chosen_by = set(frame_keys(frames)), "all frames"
     detections = None
-    if detections_tables:
+    if machine:  # the map's labels are better pre-annotations than single-frame detections
+        detections = group_by_key(
+            as_preannotation(r, inp.manifest.type) for inp in machine for r in inp.table("labels").read().to_pylist()
+            if (r["scene_id"], r["episode_index"], r["frame_index"]) in keys
+        )
+    elif detections_tables:
         detections = group_by_key(
             r for t in detections_tables for r in t.read().to_pylist()
             if (r["scene_id"], r["episode_index"], r["frame_index"]) in keys
