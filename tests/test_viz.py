@@ -231,3 +231,21 @@ def test_cli_rejects_unknown_episode_and_two_modes(run, tmp_path):
 def test_workdir_without_frames_is_a_clear_error(tmp_path):
     res = CliRunner().invoke(app, ["inspect", str(tmp_path)])
     assert res.exit_code == 1 and "no finished stage with a frames table" in _flat(res.output)
+
+
+def test_map_labels_are_shown_beside_the_detections(tmp_path):
+    from support.labeling import write_stage
+
+    work = write_synthetic_run(tmp_path / "work", episodes=1, frames=4)
+    det = read_table(work, "detect", "detections").to_pylist()
+    rows = [{"scene_id": d["scene_id"], "episode_index": d["episode_index"], "frame_index": d["frame_index"],
+             "annotation_index": i + 1, "category_id": 6, "box": d["box"], "mask_rle": d["mask_rle"], "area": 10.0,
+             "label_source": "map"} for i, d in enumerate(det)]
+    write_stage(work, "pseudo", "pseudo_label", {"labels": rows})
+    result = inspect_run(work)
+    rec = read_recording(result.meta["rrd"])
+    p = EpisodePaths.of(SCENES[0], 0)
+    ids = set()
+    for buf in rec.column("/" + p.map_labels, "SegmentationImage:buffer"):
+        ids |= set(np.frombuffer(bytes(buf[0]), np.uint16).tolist())
+    assert ids == {0, 6} and result.meta["episodes"][0]["map_labels"] == len(rows)

@@ -29,7 +29,7 @@ from curator.viz.paths import EpisodePaths
 
 def episode_layout(scene_id: str, episode: int, title: str | None = None) -> rrb.Container:
     p = EpisodePaths.of(scene_id, episode)
-    image_layers = [f"- {e}" for e in (p.depth, p.pred, p.gt, p.detections)]  # 3D keeps the frustum + RGB
+    image_layers = [f"- {e}" for e in (p.depth, p.pred, p.gt, p.map_labels, p.detections)]  # 3D keeps the frustum + RGB
     world_3d = rrb.Vertical(
         rrb.Spatial3DView(name="map: argmax class", origin=p.world,
                           contents=["+ $origin/**", f"- {p.map_disagreement}", *image_layers]),
@@ -43,6 +43,7 @@ def episode_layout(scene_id: str, episode: int, title: str | None = None) -> rrb
         rrb.Horizontal(
             rrb.Spatial2DView(name="depth", origin=p.image, contents=[f"+ {p.depth}"]),
             rrb.Spatial2DView(name="ground truth", origin=p.image, contents=[f"+ {p.rgb}", f"+ {p.gt}"]),
+            rrb.Spatial2DView(name="3D map's labels", origin=p.image, contents=[f"+ {p.rgb}", f"+ {p.map_labels}"]),
         ),
         rrb.Spatial2DView(name="top-down map", origin=p.topdown),
         row_shares=[3, 2, 3],

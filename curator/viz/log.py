@@ -116,6 +116,17 @@ def log_detections(rec: rr.RecordingStream, p: EpisodePaths, frame: int, dets: S
     rec.log(p.pred, rr.SegmentationImage(seg, opacity=0.5))
 
 
+def log_map_labels(rec: rr.RecordingStream, p: EpisodePaths, frame: int, labels: Sequence[tuple[int, str]],
+                   height: int, width: int) -> None:
+    """The 3D map's labels of one frame (category, mask) as a segmentation image."""
+    rec.set_time(paths.TIMELINE, sequence=int(frame))
+    seg = np.zeros((height, width), np.uint16)
+    if labels:
+        masks = decode_masks([rle for _, rle in labels], height, width)
+        seg = paint_labels(masks, [c for c, _ in labels], [0.0] * len(labels), height, width)
+    rec.log(p.map_labels, rr.SegmentationImage(seg, opacity=0.5))
+
+
 def log_score_styles(rec: rr.RecordingStream, p: EpisodePaths, columns: Sequence[str]) -> None:
     for c in columns:
         rec.log(p.score(c), rr.SeriesLines(names=c), static=True)
@@ -229,6 +240,8 @@ def log_episode(rec: rr.RecordingStream, data: EpisodeData, m: MapView | None) -
             log_frame(rec, p, row, static_pinhole, data.instance_categories)
             positions[row["frame_index"]] = frame_pose(row)[:3, 3]
             log_detections(rec, p, row["frame_index"], data.detections.get(row["frame_index"], []), row["height"], row["width"])
+            if data.map_labels:
+                log_map_labels(rec, p, row["frame_index"], data.map_labels.get(row["frame_index"], []), row["height"], row["width"])
     if data.scores is not None and data.scores.num_rows:
         log_score_styles(rec, p, [c for c in SCORE_COLUMNS if c in data.scores.column_names])
         log_scores(rec, p, data.scores)
@@ -238,4 +251,5 @@ def log_episode(rec: rr.RecordingStream, data: EpisodeData, m: MapView | None) -
         log_map(rec, p, m)
         log_topdown(rec, p, m, positions)
     return {"frames": frames.num_rows, "detections": sum(len(v) for v in data.detections.values()),
-            "selections": len(data.selections), "map_voxels": 0 if m is None else len(m.voxel_index)}
+            "selections": len(data.selections), "map_voxels": 0 if m is None else len(m.voxel_index),
+            "map_labels": sum(len(v) for v in data.map_labels.values())}

@@ -12,6 +12,7 @@ episodes share the ``frame`` timeline (sequence = ``frame_index``). Inside one e
                     depth           EncodedDepthImage (16-bit PNG, meter = 1000) per frame
                     pred            SegmentationImage painted from detection masks
                     gt              SegmentationImage from ground-truth instance ids (sim only)
+                    map_labels      SegmentationImage of the 3D map's labels (a pseudo_label stage)
                     detections      Boxes2D: class, score, u, entropy
             trajectory              LineStrips3D of the camera positions, static
             selected                Points3D at the chosen frames' camera positions, static
@@ -94,6 +95,10 @@ class EpisodePaths:
     @property
     def gt(self) -> str:
         return f"{self.image}/gt"
+
+    @property
+    def map_labels(self) -> str:
+        return f"{self.image}/map_labels"
 
     @property
     def detections(self) -> str:

@@ -52,9 +52,11 @@ class RunStages:
     detect: StageRef | None = None
     score: StageRef | None = None
     selects: list[StageRef] = field(default_factory=list)
+    map_labels: StageRef | None = None
+    """A pseudo_label stage: the 3D map's labels, shown beside the detector's and the ground truth."""
 
     def used(self) -> list[StageRef]:
-        return [s for s in (self.frames, self.detect, self.score, *self.selects) if s is not None]
+        return [s for s in (self.frames, self.detect, self.score, *self.selects, self.map_labels) if s is not None]
 
 
 def find_stages(workdir: Path) -> RunStages:
@@ -96,6 +98,7 @@ def find_stages(workdir: Path) -> RunStages:
         detect=pick(("detect",), "detections"),
         score=pick(("score",), "scores"),
         selects=[r for r in by_type.get("select", []) if "selections" in r.manifest.tables],
+        map_labels=pick(("pseudo_label",), "labels"),
     )
 
 
@@ -171,6 +174,7 @@ class EpisodeData:
     selections: list[Selection]
     instance_categories: dict[int, int]  # GT instance id -> category id (empty: no ground truth)
     select_params: dict[str, dict[str, Any]]  # select stage name -> its params
+    map_labels: dict[int, list[tuple[int, str]]] = field(default_factory=dict)  # frame -> (category id, mask RLE)
 
     @property
     def frame_indices(self) -> list[int]:
@@ -204,7 +208,12 @@ def load_episode(stages: RunStages, info: EpisodeInfo) -> EpisodeData:
         t = inst.read(columns=["scene_id", "instance_id", "category_id"])
         t = t.filter(pc.equal(t.column("scene_id"), info.scene_id))
         cats = dict(zip(t.column("instance_id").to_pylist(), t.column("category_id").to_pylist()))
-    return EpisodeData(info, frames, detections, scores, selections, cats, {s.name: s.manifest.params for s in stages.selects})
+    map_labels: dict[int, list[tuple[int, str]]] = {}
+    labels = _read_episode(stages.map_labels.reader("labels") if stages.map_labels else None, *key)
+    for r in (labels.to_pylist() if labels is not None else []):
+        map_labels.setdefault(r["frame_index"], []).append((int(r["category_id"]), r["mask_rle"]))
+    return EpisodeData(info, frames, detections, scores, selections, cats, {s.name: s.manifest.params for s in stages.selects},
+                       map_labels)
 
 
 
