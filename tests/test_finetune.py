@@ -211,3 +211,29 @@ def test_small_object_weight_reaches_the_loss_and_labeled_frames_mark_small_obje
     assert data.small[0][masks[0]].all() and not data.small[0][~masks[0]].any()
     both = data.concat(data)
     assert both.small.shape == (2, 40, 60) and both.batch(np.arange(2)).small.dtype == torch.bool
+
+
+def test_source_weights_and_the_confidence_floor_choose_what_trains(world):
+    tmp, collect, train_labels, eval_labels, pretrain = world
+    rows = read_table(tmp, "label_eval", "labels").to_pylist()
+    for r in rows:
+        r["label_source"] = "map"
+    objects = [{"scene_id": r["scene_id"], "episode_index": r["episode_index"], "object_id": r["annotation_index"],
+                "category_id": max(r["category_id"], 1), "voxels": 50, "confidence": 0.9 if r["annotation_index"] % 2 else 0.5,
+                "frames": 1} for r in rows]
+    objects = list({(o["scene_id"], o["episode_index"], o["object_id"]): o for o in objects}.values())
+    pseudo = write_stage(tmp, "pseudo", "pseudo_label", {"labels": rows, "map_objects": objects})
+    params = {**PARAMS, "epochs": 1, "holdout_fraction": 0.0}
+    both, _ = run_stage_fn(tmp, "ft_both", "finetune", params, [pretrain, collect, train_labels, pseudo], seed=1)
+    half, _ = run_stage_fn(tmp, "ft_half", "finetune", {**params, "source_weights": {"map": 0.5, "simulator": 2}},
+                           [pretrain, collect, train_labels, pseudo], seed=1)
+    n_sim = len({(r["episode_index"], r["frame_index"]) for r in read_table(tmp, "label_train", "labels").to_pylist()})
+    n_map = len({(r["episode_index"], r["frame_index"]) for r in rows})
+    assert both["train_frames"] == n_sim + n_map and half["train_frames"] == 2 * n_sim + round(0.5 * n_map)
+    with pytest.raises(StageFailed, match=r"params.source_weights: no labeled frame has label_source \['coco'\]"):
+        run_stage_fn(tmp, "ft_absent", "finetune", {**params, "source_weights": {"coco": 1.0}}, [pretrain, collect, train_labels])
+    floor, _ = run_stage_fn(tmp, "ft_floor", "finetune", {**params, "min_confidence": 0.8}, [pretrain, collect, train_labels, pseudo],
+                            seed=1)
+    assert floor["objects"] < both["objects"]
+    with pytest.raises(StageFailed, match="params.min_confidence: no input has map labels"):
+        run_stage_fn(tmp, "ft_nomap", "finetune", {**params, "min_confidence": 0.8}, [pretrain, collect, train_labels])

@@ -94,6 +94,14 @@ class FinetuneParams(StageParams):
                     "less on its seed.",
         json_schema_extra={"cache": "when_set"},
     )
+    source_weights: dict[str, float] | None = Field(
+        None, description="Presentations per epoch of a frame by where its labels came from (label_source: 'simulator', "
+        "'coco', 'map', 'propagated', ...), e.g. {map: 0.5}: half of the map-labeled frames, drawn once by the seed, "
+        "each epoch; 2: every such frame twice. Sources not named weigh 1; naming an absent source is an error.",
+        json_schema_extra={"cache": "when_set"})
+    min_confidence: float | None = Field(
+        None, gt=0, le=1, description="Map labels (a pseudo_label input) of 3D objects whose confidence (map_objects) is below "
+        "this are left out; frames left with none are dropped.", json_schema_extra={"cache": "when_set"})
     torchvision: TorchvisionFinetuneParams = Field(
         default_factory=TorchvisionFinetuneParams,
         description="torchvision checkpoints only: optimiser, learning rate, frozen stages, proposals, input size, class map.",
@@ -166,13 +174,16 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     )
 
     start = load_detector(_model_path(ctx, params), device=ctx.device, precision=ctx.precision, **_load_options(params))
-    labels = _labels(ctx)
+    labels = _confident(ctx, _labels(ctx), params.min_confidence)
     if not isinstance(start, BuiltinDetector):
         return _finetune_torchvision(ctx, params, start, labels)
     parent_id = start.model_id  # before training changes the weights in place
     sources = sorted({r["label_source"] for r in labels})
     labeled = labeled_set(ctx.input_table("frames"), labels, params.boundary_radius)
     train_idx, hold_idx = holdout_split(labeled.keys, params.holdout_fraction)
+    if params.source_weights is not None:
+        train_idx = weighted_indices(train_idx, _frame_sources(labels, labeled.keys), params.source_weights, ctx.seed,
+                                     ctx.stage_name)
     train = subset(labeled.data, train_idx)
     holdout = subset(labeled.data, hold_idx) if len(hold_idx) else None
     pretraining = pretraining_data(start.card)
@@ -237,6 +248,56 @@ def _load_options(params: FinetuneParams) -> dict:
             if v is not None}
 
 
+def _frame_sources(labels: list[dict], keys: list) -> list[str]:
+    """The label_source of each labeled frame (in ``keys`` order; one input labels a frame)."""
+    from curator.labeling.frames import key_of
+
+    source = {key_of(r): r["label_source"] for r in labels}
+    return [source[k] for k in keys]
+
+
+def weighted_indices(idx, sources: list[str], weights: dict[str, float], seed: int, stage_name: str):
+    """Training-set indices with each source's frames ``weights[source]`` times: whole repeats,
+    then a seeded draw of the fraction (0.5: half of them)."""
+    import numpy as np
+
+    present = {sources[i] for i in idx}
+    absent = sorted(set(weights) - set(sources))
+    if absent:
+        raise StageInputError(f"stage {stage_name!r}, params.source_weights: no labeled frame has label_source {absent}; "
+                              f"the labels inputs hold {sorted(set(sources))}")
+    rng = np.random.default_rng([seed, 0x5EED])
+    out = []
+    for source in sorted(present):
+        mine = np.array([i for i in idx if sources[i] == source], np.int64)
+        w = float(weights.get(source, 1.0))
+        whole, frac = int(w), w - int(w)
+        out += [mine] * whole
+        if frac > 0:
+            out.append(np.sort(rng.choice(mine, size=round(frac * len(mine)), replace=False)))
+    result = np.concatenate(out) if out else np.zeros(0, np.int64)
+    if not len(result):
+        raise StageInputError(f"stage {stage_name!r}, params.source_weights: {weights} leaves no frame to train on")
+    return result
+
+
+def _confident(ctx: StageContext, labels: list[dict], floor: float | None) -> list[dict]:
+    """``labels`` without the map labels of 3D objects under the confidence ``floor``."""
+    if floor is None:
+        return labels
+    maps = [inp for inp in ctx.inputs.values() if "map_objects" in inp.manifest.tables]
+    if not maps:
+        raise StageInputError(f"stage {ctx.stage_name!r}, params.min_confidence: no input has map labels (a pseudo_label "
+                              "stage); remove min_confidence or add one")
+    low = {(r["scene_id"], r["episode_index"], r["object_id"]) for inp in maps
+           for r in inp.table("map_objects").read().to_pylist() if r["confidence"] < floor}
+    kept = [r for r in labels if r["label_source"] != "map"
+            or (r["scene_id"], r["episode_index"], r["annotation_index"]) not in low]
+    if not kept:
+        raise StageInputError(f"stage {ctx.stage_name!r}, params.min_confidence: {floor} leaves no label; lower it")
+    return kept
+
+
 def _labels(ctx: StageContext) -> list[dict]:
     """The rows of every labels input (rounds of labels train together); a frame labeled by two
     inputs is an error that names it and them."""
@@ -267,6 +328,8 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
 
     if params.holdout_fraction > 0:
         raise StageInputError(f"stage {ctx.stage_name!r}: holdout_fraction applies to the built-in model only; set it to 0")
+    if params.source_weights is not None:
+        raise StageInputError(f"stage {ctx.stage_name!r}: source_weights applies to the built-in model only; remove it")
     block = params.torchvision
     parent_id = start.model_id
     labeled = labeled_frames(ctx.input_table("frames"), labels, columns=("rgb",))
