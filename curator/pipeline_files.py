@@ -405,6 +405,14 @@ def _epochs(preset: LabelEfficiencyPreset, budget: int) -> int:
     return max(preset.min_epochs, min(preset.max_epochs, round(preset.images_per_finetune / budget)))
 
 
+def _curves_stage(name: str, report: dict[str, Any], evaluations: list[str], frames: dict[str, list[str]],
+                  publish_dir: str | None) -> dict:
+    """The label_efficiency stage over ``evaluations`` and the select stages behind ``frames``."""
+    if publish_dir:
+        report = {**report, "publish_dir": publish_dir}
+    return _stage(name, "label_efficiency", report, [*evaluations, *[s for sels in frames.values() for s in sels]])
+
+
 def build_label_efficiency(preset: LabelEfficiencyPreset = LABEL_EFFICIENCY) -> dict[str, Any]:
     """pretrain, one pool (collect -> detect -> score) and one evaluation set; per seed, rule and
     budget: select -> label -> finetune; per seed one evaluate; then the label_efficiency report."""
@@ -442,10 +450,7 @@ def build_label_efficiency(preset: LabelEfficiencyPreset = LABEL_EFFICIENCY) -> 
         "evaluations": evaluations, "rules": {k: v[0] for k, v in rules.items()}, "budgets": list(preset.budgets),
         "no_budget": no_budget, "frames": frames,
     }
-    if preset.publish_dir:
-        report["publish_dir"] = preset.publish_dir
-    stages.append(_stage("label_efficiency", "label_efficiency", report,
-                         [*evaluations, *[s for sels in frames.values() for s in sels]]))
+    stages.append(_curves_stage("label_efficiency", report, evaluations, frames, preset.publish_dir))
     return {"workdir": preset.workdir, "seed": 0, "settings": dict(preset.settings), "stages": stages}
 
 
@@ -558,10 +563,7 @@ def build_selection(preset: SelectionPreset = SELECTION) -> dict[str, Any]:
         "rules": {k: rules[k][0] for k in preset.rules}, "budgets": list(preset.budgets), "frames": frames,
         "files_prefix": "selection",
     }
-    if preset.publish_dir:
-        report["publish_dir"] = preset.publish_dir
-    stages.append(_stage("selection_report", "label_efficiency", report,
-                         [*evaluations, *[s for sels in frames.values() for s in sels]]))
+    stages.append(_curves_stage("selection_report", report, evaluations, frames, preset.publish_dir))
     return {"workdir": preset.workdir, "seed": 0, "settings": dict(preset.settings), "stages": stages}
 
 
@@ -650,10 +652,7 @@ def build_self_training(preset: SelectionPreset = SELECTION, budget: int = 150, 
               "rules": {"random": "Random frames (human labels)", "propagated": "Random frames + propagation"},
               "budgets": [budget, 2 * budget], "no_budget": ["Map labels only"], "frames": frames, "paper_rule": None,
               "own_rule": None, "files_prefix": "self_training"}
-    if preset.publish_dir:
-        report["publish_dir"] = preset.publish_dir
-    stages.append(_stage("self_training_report", "label_efficiency", report,
-                         [*evaluations, *[x for sels in frames.values() for x in sels]]))
+    stages.append(_curves_stage("self_training_report", report, evaluations, frames, preset.publish_dir))
     return {"workdir": preset.workdir, "seed": 0, "settings": dict(preset.settings), "stages": stages}
 
 
