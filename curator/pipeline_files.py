@@ -506,9 +506,11 @@ SELECTION = SelectionPreset(
     settings={"device": "auto", "precision": "fp32", "image_width": 160, "image_height": 120},
     pool={"scene_set": "train", "scenes": 4, "episodes_per_scene": 2, "steps": 150, "policy": "random_goal"},
     houses_per_seed=4,
-    eval_collect={"scene_set": "test", "scenes": 10, "episodes_per_scene": 2, "steps": 150, "policy": "random_goal"},
-    eval_frames=400,
-    eval_min_per_class=30,
+    # 20 `test` houses, 1,000 frames, >= 60 objects per class: with 400 frames of 10 houses (>= 30 per class) one
+    # evaluation's paired difference had a bootstrap SE of 0.9-2.1 AP50, and toilet AP alone swung the mean by 1.5
+    eval_collect={"scene_set": "test", "scenes": 20, "episodes_per_scene": 2, "steps": 150, "policy": "random_goal"},
+    eval_frames=1000,
+    eval_min_per_class=60,
     finetune={"batch_size": 16, "lr": 0.0001},
     images_per_finetune=6000,
     min_epochs=20,

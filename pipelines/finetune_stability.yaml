@@ -19,7 +19,7 @@ stages:
   type: collect
   params:
     scene_set: test
-    scenes: 10
+    scenes: 20
     episodes_per_scene: 2
     steps: 150
     policy: random_goal
@@ -28,8 +28,8 @@ stages:
   params:
     source: simulator
     min_area: 25
-    sample_frames: 400
-    min_instances_per_class: 30
+    sample_frames: 1000
+    min_instances_per_class: 60
   inputs:
   - eval_collect
 - name: pool_s0

@@ -5,8 +5,8 @@
 #
 # Per seed (0, 1, 2, 3, 4) random-goal walks in 4 `train` houses of its own, detected and scored; per label
 # budget (50, 150, 300 frames) and rule: select, oracle labels, fine-tune the shipped detector (6000 labeled-frame
-# presentations, as many replayed catalog images); evaluate on 400 frames of held-out `test` houses with at least
-# 30 objects of every class, with bootstrap intervals and paired differences to random frames. Rules:
+# presentations, as many replayed catalog images); evaluate on 1000 frames of held-out `test` houses with at least
+# 60 objects of every class, with bootstrap intervals and paired differences to random frames. Rules:
 #   random            Random frames
 #   u                 u > 0.1, best first (EITS)
 #   spread            u > 0.1 spread over places (curator)
@@ -25,7 +25,7 @@ stages:
   type: collect
   params:
     scene_set: test
-    scenes: 10
+    scenes: 20
     episodes_per_scene: 2
     steps: 150
     policy: random_goal
@@ -34,8 +34,8 @@ stages:
   params:
     source: simulator
     min_area: 25
-    sample_frames: 400
-    min_instances_per_class: 30
+    sample_frames: 1000
+    min_instances_per_class: 60
   inputs:
   - eval_collect
 - name: pool_s0

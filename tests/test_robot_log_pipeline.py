@@ -50,7 +50,7 @@ def test_robot_log_pipeline_end_to_end(tmp_path):
     # 6 s at 10 Hz, 160x120 (the detector's size), JPEG colour, depth withheld for two frames
     write_rosbag(bag, SyntheticLogSpec(n_frames=60, width=160, height=120, fx=150.0, fy=150.0,
                                        cx=79.5, cy=59.5, color="jpeg", withhold_depth=(10, 11)), fmt="mcap")
-    results = run_pipeline(spec, tmp_path, [f"collect.rosbag.path={bag}", "select.allow_empty=true"])
+    results = run_pipeline(spec, tmp_path, [f"collect.rosbag.path={bag}", "select.allow_empty=true", "select.budget=8"])
     by_name = {r.name: r for r in results}
     assert {"collect", "detect", "score", "select", "export"} <= set(by_name)
     summary = by_name["collect"].summary
