@@ -50,6 +50,12 @@ with it the same recipe lifts a pre-trained model at 23.67 by +6.04, +5.22 and +
 +6.04), 3e-4 gains +3.47, a background weight of 0.15 +4.37, a small-object weight of 6 +4.69 and
 a frozen stem and first three encoder stages +1.71 (section 0.8). The paper fine-tunes Mask
 R-CNN at a fixed 1e-3 with SGD, a different optimiser on a different model.
+
+Why no weight average by default (``ema_decay`` 0): on one set of 150 random frames, three
+fine-tune seeds spread by SD 1.13 AP50 bbox with the last weights and 0.83 with an average of
+decay 0.99 (about the last 100 of 720 steps), on 400 frames of 10 `test` houses; the same-seed
+difference was +0.23 ± 0.76 (n = 3; benchmarks/results/finetune_stability.md). Three seeds cannot
+tell 1.13 from 0.83, so the average stays a choice (``ema_decay``) until more seeds say it helps.
 """
 
 from __future__ import annotations
