@@ -9,12 +9,13 @@
 #               one and measures that; a 4,000-step policy walks worse: 11 half-metre cells per episode against 15)
 # detect        the pre-trained detector's instances and class distributions on every frame
 # score         3D semantic distribution map per episode; per-frame uncertainty u (second-max)
-# select        frames with u > delta (0.1, as in the paper), best first, a labeling budget
+# select        frames with u > delta (0.1, as in the paper) spread over places (one view per uncertain object first),
+#               a labeling budget: the best rule of pipelines/selection.yaml (+0.99 +- 0.22 AP50 over random frames, 5 seeds)
 # label         oracle labels for the selected frames from the simulator's ground truth
 # export        the same frames as a COCO folder (+ the detector's pre-annotations) for annotators
 # finetune      the pre-trained detector on the labeled frames + as many replayed catalog images (fixed learning rate)
-# collect_test / label_test   the evaluation set: 400 frames of 10 `test` houses (never seen in training) with at
-#               least 30 objects of every class, fixed by the seed, shared by every method
+# collect_test / label_test   the evaluation set: 1,000 frames of 20 `test` houses (never seen in training) with at
+#               least 60 objects of every class, fixed by the seed, shared by every method
 # evaluate      AP50 bbox and segm per category, pre-trained vs fine-tuned (the paper's Table I), each mean with its
 #               95 % bootstrap interval over episodes, and the paired difference fine-tuned - pre-trained with its own
 #
@@ -41,7 +42,7 @@ stages:
 
   - name: select
     type: select
-    params: {rules: [u], u_threshold: 0.1, budget: 150, min_frame_gap: 2}
+    params: {rules: [u], u_threshold: 0.1, spread: true, budget: 150, min_frame_gap: 2}
     inputs: [score]
 
   - name: label
@@ -62,16 +63,16 @@ stages:
 
   - name: collect_test
     type: collect
-    params: {scene_set: test, scenes: 10, episodes_per_scene: 2, steps: 150, policy: random_goal}
+    params: {scene_set: test, scenes: 20, episodes_per_scene: 2, steps: 150, policy: random_goal}
 
   - name: label_test
     type: label
-    params: {source: simulator, min_area: 25, sample_frames: 400, min_instances_per_class: 30}
+    params: {source: simulator, min_area: 25, sample_frames: 1000, min_instances_per_class: 60}
     inputs: [collect_test]
 
   - name: evaluate
     type: evaluate
     params:
-      names: {pretrain: Pre-trained, finetune: Fine-tuned (u > 0.1)}
+      names: {pretrain: Pre-trained, finetune: Fine-tuned (u > 0.1 spread)}
       reference: pretrain
     inputs: [pretrain, finetune, collect_test, label_test]

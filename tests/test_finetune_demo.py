@@ -47,7 +47,7 @@ def test_demo_file_is_valid_and_shaped_like_the_paper_loop():
     assert p.stage("collect").params.policy == "random_goal"
     assert p.stage("label_test").params.sample_frames and p.stage("select").params.u_threshold == 0.1
     # an evaluation set with enough objects of every class, intervals and the paired difference to the start
-    assert p.stage("label_test").params.min_instances_per_class >= 30
+    assert p.stage("label_test").params.min_instances_per_class >= 30 and p.stage("select").params.spread
     assert p.stage("evaluate").params.reference == "pretrain" and p.stage("evaluate").params.resamples >= 1000
 
 
