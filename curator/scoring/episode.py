@@ -160,6 +160,19 @@ NO_MAP_STEP = {"disagreement": 0.0, "coverage_gain_m2": 0.0, "inconsistency_gain
 """The map measures of a frame scored without a map."""
 
 
+def fuse_frame(row: dict[str, Any], dets: list[dict[str, Any]], probs: torch.Tensor, depth: np.ndarray,
+               vmap: SemanticVoxelMap) -> tuple[np.ndarray, StepMeasures]:
+    """Paint one frame's detections per pixel (higher score wins overlaps) and fuse them into
+    ``vmap``; returns the decoded masks and the step's map measures."""
+    h, w = row["height"], row["width"]
+    masks = decode_masks([d["mask_rle"] for d in dets], h, w)
+    scores = torch.tensor([d["score"] for d in dets], dtype=torch.float32)
+    dense = dense_from_instances(masks, probs, h, w, scores=scores)
+    step = vmap.update(torch.from_numpy(depth)[None], dense[None], torch.from_numpy(frame_pose(row)).float()[None],
+                       (row["fx"], row["fy"], row["cx"], row["cy"]))
+    return masks, step
+
+
 def score_episode(
     frames: pa.Table, detections: pa.Table, settings: ScoreSettings, vmap: SemanticVoxelMap
 ) -> list[dict[str, Any]]:
@@ -198,15 +211,7 @@ def score_episode(
                 f"frame {row['scene_id']}/{row['episode_index']}/{row['frame_index']}: depth is {depth.shape}, "
                 f"frame says {h}x{w}"
             )
-        masks = decode_masks([d["mask_rle"] for d in dets], h, w)
-        scores = torch.tensor([d["score"] for d in dets], dtype=torch.float32)
-        dense = dense_from_instances(masks, probs, h, w, scores=scores)
-        step: StepMeasures = vmap.update(
-            torch.from_numpy(depth)[None],
-            dense[None],
-            torch.from_numpy(frame_pose(row)).float()[None],
-            (row["fx"], row["fy"], row["cx"], row["cy"]),
-        )
+        masks, step = fuse_frame(row, dets, probs, depth, vmap)
         places = object_places(masks, depth, frame_intrinsics(row), frame_pose(row))
         out.append(frame_row(key, instance_index, probs, step.to_dict(0), settings, places))
     return out

@@ -42,19 +42,15 @@ class PseudoLabelParams(StageParams):
 def replay(rows: list[dict], detections: dict[int, list[dict]], vmap) -> None:
     """Fuse one episode's detections into ``vmap`` (reset and centred on the first frame), as ``score`` does."""
     from curator.geometry import frame_pose
-    from curator.mapping import decode_masks, dense_from_instances
+    from curator.scoring.episode import fuse_frame
     from curator.store.codecs import decode_depth
 
     first = frame_pose(rows[0])
     vmap.reset(origins_xy=torch.tensor([[first[0, 3], first[1, 3]]]))
     for row in rows:
-        h, w = row["height"], row["width"]
         dets = sorted(detections.get(row["frame_index"], []), key=lambda d: d["instance_index"])
         probs = torch.tensor([d["probs"] for d in dets], dtype=torch.float32).reshape(len(dets), vmap.num_classes + 1)
-        masks = decode_masks([d["mask_rle"] for d in dets], h, w)
-        dense = dense_from_instances(masks, probs, h, w, scores=torch.tensor([d["score"] for d in dets], dtype=torch.float32))
-        vmap.update(torch.from_numpy(decode_depth(row["depth"], (h, w)))[None], dense[None],
-                    torch.from_numpy(frame_pose(row)).float()[None], (row["fx"], row["fy"], row["cx"], row["cy"]))
+        fuse_frame(row, dets, probs, decode_depth(row["depth"], (row["height"], row["width"])), vmap)
 
 
 def _has_instance_ids(frames) -> bool:
