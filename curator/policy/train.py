@@ -124,21 +124,29 @@ def train(
     out_dir: Path,
     progress: Callable[[dict[str, float]], None] | None = None,
     max_updates: int | None = None,
+    init_weights: dict[str, torch.Tensor] | None = None,
 ) -> list[dict[str, float]]:
     """Train (or resume) into ``out_dir``; returns the curve rows (one per update).
 
     ``make_env(scene_ids, seed)`` builds the vector env; ``detector`` is frozen (None: the map's
     semantic channels stay empty, enough for ``coverage``). ``max_updates`` stops early (tests
-    of resumption); ``progress(row)`` is called after every update.
+    of resumption); ``progress(row)`` is called after every update. ``init_weights`` starts a
+    new run from another policy's weights (a shipped one; a checkpoint, when there is one, wins).
+    Each call that trains appends ``{first_update, commit, started}`` to the checkpoint's ``runs``,
+    so a policy trained over several runs says so on its card.
     """
+    from curator.benchmarks import code_commit
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     net = GlobalPolicyNet(cfg.network)
+    if init_weights is not None:
+        net.load_state_dict(init_weights)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.ppo.learning_rate, eps=cfg.ppo.adam_eps)
     generator = torch.Generator().manual_seed(cfg.seed)
     balance = TermBalance()
-    state = {"update": 0, "env_steps": 0, "curves": [], "seconds": 0.0}
+    state = {"update": 0, "env_steps": 0, "curves": [], "seconds": 0.0, "runs": []}
     ckpt = out_dir / CHECKPOINT_FILE
     if ckpt.exists():
         saved = torch.load(ckpt, weights_only=True)
@@ -148,7 +156,9 @@ def train(
         optimizer.load_state_dict(saved["optimizer"])
         generator.set_state(saved["generator"])
         balance.load_state_dict(saved["balance"])
-        state = {k: saved[k] for k in state}
+        state = {k: saved[k] for k in state if k != "runs"}
+        # a checkpoint written before runs were recorded: its updates came from an unrecorded run
+        state["runs"] = list(saved.get("runs") or ([{"first_update": 0, "commit": "unrecorded", "started": ""}] if saved["update"] else []))
 
     env = make_env(scenes_for_round(cfg.scenes, cfg.num_envs, 0), cfg.seed)
     agent = ExplorationAgent(cfg.num_envs, RandomGoals(cfg.network.num_actions), detector, loop=cfg.loop, network=cfg.network, reward=cfg.reward)
@@ -159,6 +169,9 @@ def train(
         action, logprob, _, value = net.get_action_and_value(obs, generator=generator)
         return action, logprob, value
 
+    if state["update"] < last:
+        state["runs"].append({"first_update": state["update"], "commit": code_commit(mark_dirty=True),
+                              "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     while state["update"] < last:
         t0 = time.perf_counter()
         net.eval()

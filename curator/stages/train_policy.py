@@ -14,6 +14,9 @@ Training longer without starting over: give the stage a shorter ``train_policy``
 settings (only ``env_steps`` larger) as an input; it starts from that run's last checkpoint and
 ends with the weights a run of the whole budget would have (nothing depends on the budget).
 
+Starting from a shipped policy (curator.policy.shipped) instead of a random network:
+``init_policy: eits``; its map and network settings must equal the stage's.
+
 Stage folder (``collect`` loads a policy from it: give collect this stage as an input)::
 
     train_policy/
@@ -62,6 +65,11 @@ class TrainPolicyParams(StageParams, RewardWeights, PPOSettings, LoopSettings):
     )
     use_detector: Literal["auto", "always", "never"] = Field(
         "auto", description="auto: run the detector when the reward needs it (eits*, semantic_curiosity)."
+    )
+    init_policy: str | None = Field(
+        None, description="Start from a shipped policy's weights (eits, coverage, semantic_curiosity; see curator.policy.shipped) "
+                          "instead of a random network; its map and network settings must equal this stage's.",
+        json_schema_extra={"cache": "when_set"},
     )
     torch_threads: int | None = Field(
         None, ge=1,
@@ -150,6 +158,10 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
             except ValueError as e:
                 raise StageInputError(f"stage {ctx.stage_name!r} cannot continue from {previous.name!r}: {e}") from e
 
+    init_weights = None
+    if params.init_policy is not None:
+        init_weights = _shipped_weights(params.init_policy, cfg, ctx.stage_name)
+
     def make_env(ids, seed):
         return VectorEnv(ids, cfg.width, cfg.height, seed, max_steps=cfg.loop.episode_steps)
 
@@ -167,7 +179,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
                     pass
                 update(1, explored=row["explored_m2"], ret=row["episode_return"])
 
-            rows = train(cfg, make_env, detector, ctx.stage_dir, progress=after_update)
+            rows = train(cfg, make_env, detector, ctx.stage_dir, progress=after_update, init_weights=init_weights)
     finally:
         torch.set_num_threads(threads)
     ctx.write("policy_curves", curve_table(rows))
@@ -185,6 +197,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         "steps_per_s": round(last["env_steps"] / max(last["wall_s"], 1e-9), 1),
         "detector": None if detector is None else getattr(detector, "model_id", None),
         **({"continued_from": previous.name} if previous is not None else {}),
+        **({"init_policy": params.init_policy} if params.init_policy else {}),
     }
 
 
@@ -197,6 +210,19 @@ def curve_ends(rows: list[dict], keys: tuple[str, ...], window: int = 10) -> dic
         out[f"{key}_first{window}"] = round(float(np.mean([r[key] for r in rows[:n]])), 2)
         out[f"{key}_last{window}"] = round(float(np.mean([r[key] for r in rows[-n:]])), 2)
     return out
+
+
+def _shipped_weights(name: str, cfg, stage_name: str) -> dict:
+    """The weights of shipped policy ``name``, refused unless its map and network settings are the run's."""
+    from curator.policy.shipped import check_fits, load_shipped, read_card
+    from curator.policy.train import PolicyLoadError
+
+    try:
+        card = read_card(name)
+        check_fits(card, name, cfg.network.to_dict(), cfg.loop.model_dump())
+        return load_shipped(name).net.state_dict()
+    except PolicyLoadError as e:
+        raise StageInputError(f"stage {stage_name!r} params.init_policy: {e}") from e
 
 
 def _check_same_detector(previous, detector, stage_name: str) -> None:

@@ -1,0 +1,224 @@
+"""Exploration policies that ship with curator, loadable by name (``eits``, ``coverage``, ``semantic_curiosity``).
+
+Training a policy that walks better than random goals takes about 300k env steps, 47 minutes on
+two CPU cores; shipping the result lets ``collect`` use ``policy: eits`` at once, and lets
+``train_policy`` start from it (``init_policy: eits``). Each policy is a folder::
+
+    curator/policy/shipped/<name>/
+        policy.safetensors   the network's weights (fp32)
+        card.json            reward, env steps, seed, map and network settings, class set,
+                             detector digest, training curve, the runs it was trained in,
+                             commit, and the SHA-256 of policy.safetensors
+
+``pipelines/policies.yaml`` trains them; ``python -m curator.policy.shipped runs/policies`` copies
+each ``policy_<name>`` stage of that workdir here. ``CURATOR_POLICY_DIR`` points curator at
+another folder of the same layout (a team's own policies).
+
+Loading checks what the weights cannot say for themselves: the file's digest against the card
+(a replaced or truncated file), the class set against :data:`curator.categories.CATEGORIES`, and,
+when the policy starts a training run, its map and network settings against the run's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from curator.categories import CATEGORIES
+from curator.policy.train import PolicyLoadError
+
+SHIPPED_DIR = Path(__file__).parent / "shipped"
+WEIGHTS_FILE = "policy.safetensors"
+CARD_FILE = "card.json"
+CARD_FORMAT = "curator-shipped-policy"
+CARD_VERSION = 1
+SHIPPED_NAMES: tuple[str, ...] = ("eits", "coverage", "semantic_curiosity")
+"""The names ``collect``'s ``policy`` and ``train_policy``'s ``init_policy`` accept (one per trained reward)."""
+MAX_POLICY_BYTES = 20 * 1024 * 1024
+"""A shipped policy stays under 20 MB: package data, not a model hub."""
+CURVE_KEYS = ("update", "env_steps", "episode_return", "explored_m2", "r_d_per_episode", "r_u_per_episode",
+              "coverage_m2_per_episode", "inconsistency_per_episode", "steps_per_s", "wall_s")
+"""The columns of each update's row kept on the card's training curve."""
+
+
+class PolicyMismatchError(PolicyLoadError):
+    """A shipped policy that does not fit where it is used (class set, map or network settings)."""
+
+
+def policy_dir() -> Path:
+    """Where shipped policies are read from: ``$CURATOR_POLICY_DIR`` or the package's folder."""
+    return Path(os.environ.get("CURATOR_POLICY_DIR") or SHIPPED_DIR)
+
+
+def available() -> list[str]:
+    """Names of the policies present in :func:`policy_dir` (a folder with a card)."""
+    root = policy_dir()
+    return sorted(p.name for p in root.iterdir() if (p / CARD_FILE).is_file()) if root.is_dir() else []
+
+
+def folder_of(name: str) -> Path:
+    """The folder of shipped policy ``name``; an error that lists what is there when it is absent."""
+    folder = policy_dir() / name
+    if not (folder / CARD_FILE).is_file():
+        have = ", ".join(available()) or "none"
+        raise PolicyLoadError(
+            f"no shipped policy {name!r} in {policy_dir()} (present: {have}); train it with "
+            f"`curator run pipelines/policies.yaml` and `python -m curator.policy.shipped runs/policies`"
+        )
+    return folder
+
+
+def read_card(name: str) -> dict[str, Any]:
+    path = folder_of(name) / CARD_FILE
+    try:
+        card = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise PolicyLoadError(f"{path}: not JSON ({exc}); restore it from the package or re-export the policy") from None
+    if card.get("format") != CARD_FORMAT or int(card.get("format_version", 0)) > CARD_VERSION:
+        raise PolicyLoadError(f"{path}: format {card.get('format')!r} version {card.get('format_version')!r}; "
+                              f"this curator reads {CARD_FORMAT!r} up to version {CARD_VERSION}")
+    return card
+
+
+def check_class_set(card: dict[str, Any], name: str) -> None:
+    ours, theirs = list(CATEGORIES), list(card.get("categories", []))
+    if theirs != ours:
+        raise PolicyMismatchError(f"shipped policy {name!r} was trained for classes {theirs}; this curator's are {ours}: "
+                                  f"retrain it with pipelines/policies.yaml")
+
+
+def load_shipped(name: str):
+    """Shipped policy ``name`` as a :class:`curator.policy.train.LoadedPolicy` (digest and class set checked)."""
+    from safetensors.torch import load_file
+
+    from curator.pipeline.digests import sha256_file
+    from curator.policy.network import GlobalPolicyNet, NetworkConfig
+    from curator.policy.planner import PlannerConfig
+    from curator.policy.rewards import RewardConfig
+    from curator.policy.rollout import LoopConfig
+    from curator.policy.train import LoadedPolicy
+
+    card = read_card(name)
+    check_class_set(card, name)
+    weights = folder_of(name) / WEIGHTS_FILE
+    if not weights.is_file():
+        raise PolicyLoadError(f"{weights}: missing (the card is there, the weights are not); re-export the policy")
+    digest = sha256_file(weights)
+    if digest != card["sha256"]:
+        raise PolicyLoadError(f"{weights}: SHA-256 {digest[:16]} does not match its card's {card['sha256'][:16]}; "
+                              f"the file was replaced or damaged: restore it or re-export the policy")
+    network = NetworkConfig.from_dict(card["network"])
+    loop_d = dict(card["loop"])
+    loop = LoopConfig(**{**loop_d, "planner": PlannerConfig(**loop_d["planner"])})
+    net = GlobalPolicyNet(network)
+    net.load_state_dict(load_file(weights))
+    return LoadedPolicy(net.eval(), network, loop, RewardConfig(**card["reward"]), "learned")
+
+
+def check_fits(card: dict[str, Any], name: str, network: dict[str, Any], loop: dict[str, Any]) -> None:
+    """A shipped policy may start a training run only with that run's map and network settings."""
+    check_class_set(card, name)
+    keys = [("network", k) for k in ("map_size", "goal_grid", "channels", "hidden", "egocentric", "uncertainty_channel", "goal_inputs")]
+    keys += [("loop", k) for k in ("map_size_m", "map_height_m", "voxel_m")]
+    wanted = {"network": network, "loop": loop}
+    differ = [f"{part}.{k}: policy {card[part].get(k)!r}, this run {wanted[part].get(k)!r}"
+              for part, k in keys if _plain(card[part].get(k)) != _plain(wanted[part].get(k))]
+    if differ:
+        raise PolicyMismatchError(f"shipped policy {name!r} does not fit this run ({'; '.join(differ)}): "
+                                  f"set the train_policy params to the policy's values or leave init_policy out")
+
+
+def _plain(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v
+
+
+# ----------------------------------------------------------------------------------- export
+
+
+def export(stage_dir: Path, name: str, dest: Path | None = None) -> Path:
+    """Write a ``train_policy`` stage folder's policy as shipped policy ``name``; returns its folder."""
+    import torch
+    from safetensors.torch import save_file
+
+    from curator.benchmarks import code_commit
+    from curator.perception.builtin import CARD_FILE as DETECTOR_CARD
+    from curator.perception.builtin import WEIGHTS_FILE as DETECTOR_WEIGHTS
+    from curator.pipeline.digests import sha256_file
+    from curator.policy.train import CHECKPOINT_FILE, load_policy
+
+    stage_dir = Path(stage_dir)
+    loaded = load_policy(stage_dir)
+    if loaded.kind != "learned":
+        raise PolicyLoadError(f"{stage_dir}: a 'random' policy has nothing to ship")
+    ckpt = stage_dir / CHECKPOINT_FILE
+    if not ckpt.is_file():
+        raise PolicyLoadError(f"{ckpt}: missing; export needs the training checkpoint for the card's curve and settings")
+    saved = torch.load(ckpt, weights_only=True)
+    cfg = saved["config"]
+    if saved["update"] < _num_updates(cfg):
+        raise PolicyLoadError(f"{stage_dir}: {saved['update']} of {_num_updates(cfg)} PPO updates done; finish the run first")
+    detector = stage_dir / "detector"
+    detector_card = json.loads((detector / DETECTOR_CARD).read_text()) if (detector / DETECTOR_CARD).is_file() else {}
+    folder = Path(dest or policy_dir()) / name
+    folder.mkdir(parents=True, exist_ok=True)
+    weights = folder / WEIGHTS_FILE
+    state = {k: v.detach().contiguous() for k, v in loaded.net.state_dict().items()}
+    save_file(state, str(weights), metadata={"format": CARD_FORMAT, "name": name})
+    curve = [{k: row[k] for k in CURVE_KEYS if k in row} for row in saved["curves"]]
+    card = {
+        "format": CARD_FORMAT, "format_version": CARD_VERSION, "name": name,
+        "reward": loaded.reward.model_dump(),
+        "env_steps": int(saved["env_steps"]), "updates": int(saved["update"]), "seed": int(cfg["seed"]),
+        "train_scenes": list(cfg["scenes"]), "num_envs": int(cfg["num_envs"]), "image_size": [cfg["width"], cfg["height"]],
+        "ppo": cfg["ppo"], "network": loaded.network.to_dict(), "loop": loaded.loop.model_dump(),
+        "map": {"size_m": loaded.loop.map_size_m, "height_m": loaded.loop.map_height_m, "voxel_m": loaded.loop.voxel_m,
+                "policy_input_cells": loaded.network.map_size, "goal_grid": loaded.network.goal_grid},
+        "categories": list(CATEGORIES),
+        "detector": {"model_id": detector_card.get("model_id"),
+                     "sha256": sha256_file(detector / DETECTOR_WEIGHTS) if (detector / DETECTOR_WEIGHTS).is_file() else None},
+        "training": {"runs": list(saved.get("runs") or []), "seconds": round(float(saved["seconds"]), 1),
+                     "resumed": len(saved.get("runs") or []) > 1},
+        "training_curve": curve,
+        "exported": {"commit": code_commit(mark_dirty=True), "date": time.strftime("%Y-%m-%d"), "from": str(stage_dir)},
+        "sha256": sha256_file(weights), "bytes": weights.stat().st_size,
+    }
+    if card["bytes"] > MAX_POLICY_BYTES:
+        raise PolicyLoadError(f"{weights}: {card['bytes']:,} bytes, over the {MAX_POLICY_BYTES:,} a shipped policy may take")
+    (folder / CARD_FILE).write_text(json.dumps(card, indent=1) + "\n")
+    return folder
+
+
+def _num_updates(cfg: dict[str, Any]) -> int:
+    import math
+
+    per_update = cfg["ppo"]["num_steps"] * cfg["loop"]["local_steps"] * cfg["num_envs"]
+    return max(1, math.ceil(cfg["total_env_steps"] / per_update))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Copy the trained policies of a pipelines/policies.yaml workdir into the package.")
+    ap.add_argument("workdir", type=Path, help="the workdir of pipelines/policies.yaml (its policy_<name> stages)")
+    ap.add_argument("--names", nargs="*", default=list(SHIPPED_NAMES), help="which policies (default: all)")
+    ap.add_argument("--dest", type=Path, default=None, help="target folder (default: the package's, or $CURATOR_POLICY_DIR)")
+    args = ap.parse_args(argv)
+    for name in args.names:
+        stage = args.workdir / f"policy_{name}"
+        if not stage.is_dir():
+            print(f"skip {name}: {stage} does not exist")
+            continue
+        try:
+            folder = export(stage, name, args.dest)
+        except PolicyLoadError as exc:
+            print(f"skip {name}: {exc}")
+            continue
+        card = json.loads((folder / CARD_FILE).read_text())
+        print(f"wrote {folder}: {card['env_steps']:,} env steps, {card['bytes'] / 1e6:.2f} MB, "
+              f"{len(card['training']['runs'])} training run(s)")
+
+
+if __name__ == "__main__":
+    main()
