@@ -144,3 +144,47 @@ def test_detector_bench_fine_tunes_as_the_demo_does():
     demo = load_pipeline(Path(__file__).resolve().parents[1] / "pipelines" / "demo.yaml")
     params = next(s for s in demo.stages if s.name == "finetune").params
     assert {k: getattr(params, k) for k in DEMO_FINETUNE} == DEMO_FINETUNE
+
+
+def test_report_pairs_each_method_with_the_reference_over_seeds():
+    import pandas as pd
+
+    from curator.stages import report as report_mod
+
+    def diff(model, task, d, se):
+        return {"model": model, "reference": "Random", "task": task, "category": "average", "diff": d, "se": se}
+
+    rows = pd.DataFrame([diff("EITS", "bbox", 1.0, 0.5), diff("EITS", "bbox", 2.0, 0.7), diff("EITS", "bbox", 3.0, 0.6),
+                         diff("SC", "bbox", -1.0, 0.4), diff("Random", "bbox", 0.0, 0.0),
+                         {**diff("EITS", "bbox", 9.0, 1.0), "category": "tv"},  # not the average: left out
+                         {**diff("EITS", "bbox", 9.0, 1.0), "reference": "Pre-trained"}])  # another reference: left out
+    paired = report_mod.paired_rows(rows, "Random", ["EITS", "SC"])
+    eits = paired[paired.model == "EITS"].iloc[0]
+    assert eits["n"] == 3 and eits["mean"] == 2.0 and abs(eits["se_seeds"] - 1.0 / 3 ** 0.5) < 1e-12
+    assert abs(eits["se_bootstrap"] - 0.6) < 1e-12 and eits["per_seed"] == [1.0, 2.0, 3.0]
+    text = report_mod.paired_markdown(paired, "Random", ["EITS", "SC"])
+    assert "| bbox | EITS | 3 | +2.00 | 0.58 | 0.60 | +1.00, +2.00, +3.00 |" in text
+    assert "| bbox | SC | 1 | -1.00 | - | 0.40 | -1.00 |" in text  # one seed: no SE over seeds
+
+
+def test_table_one_walks_with_the_shipped_policies_and_reuses_the_selection_benchmark():
+    p = load_pipeline(pipeline_files.PIPELINES / "table1.yaml")
+    by_name = {s.name: s for s in p.stages}
+    selection = {s["name"]: s for s in pipeline_files.build_selection()["stages"]}
+    table_one = {s["name"]: s for s in pipeline_files.build_table_one()["stages"]}
+    # the evaluation set and the random-goal rows are the selection benchmark's stages, unchanged
+    for name in ("pretrain", "eval_collect", "eval_label", "pool_s1", "finetune_random_150_s1"):
+        assert table_one[name] == selection[name]
+    for seed in (0, 1, 2):
+        walks = {k: by_name[f"t1_{k}_s{seed}"].params for k in ("random", "coverage", "semantic_curiosity", "eits")}
+        assert walks["random"].policy == "learned" and by_name[f"t1_random_s{seed}"].inputs == ["policy_random"]
+        assert [walks[k].policy for k in ("coverage", "semantic_curiosity", "eits")] == ["coverage", "semantic_curiosity", "eits"]
+        assert {w.first_scene for w in walks.values()} == {4 * seed} and {w.scene_set for w in walks.values()} == {"train"}
+        assert by_name[f"select_t1_random_s{seed}"].params.rules == ("random",)
+        assert by_name[f"select_t1_eits_s{seed}"].params.rules == ("u",) and by_name[f"select_t1_eits_spread_s{seed}"].params.spread
+        assert {by_name[f"select_t1_{k}_s{seed}"].params.budget for k, _, _ in pipeline_files.TABLE_ONE.methods} == {150}
+        ev = by_name[f"evaluate_t1_s{seed}"].params
+        assert ev.reference == f"finetune_t1_random_s{seed}" and ev.names[ev.reference] == "Random"
+    report = p.stages[-1]
+    assert report.name == "report_table1" and report.params.reference == "Random"
+    assert report.params.tables[0].methods[:2] == [pipeline_files.EXTRA_CLASSES_ROW, "Pre-trained"]

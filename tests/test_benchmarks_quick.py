@@ -21,7 +21,7 @@ def _numbers(result: dict) -> dict:
     return {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
-QUICK = ["detect", "finetune", "map", "scale", "sim", "store"]
+QUICK = ["detect", "finetune", "map", "policy", "scale", "sim", "store"]
 """Every bench but rollout, each with its own test below (rollout's checks its keys too)."""
 
 
@@ -60,6 +60,14 @@ def test_bench_scale_quick():
     if importlib.util.find_spec("ray") is None:
         pytest.skip("bench scale compares against Ray: the [ray] extra is not installed")
     _bench(["bench", "scale", "--json", "--quick"])
+
+
+def test_bench_policy_quick():
+    from curator.policy.shipped import available
+
+    result = _bench(["bench", "policy", "--json", "--quick"])
+    assert result["policies"] == len(available())
+    assert all(result[f"{name}_load_s"] > 0 and result[f"{name}_file_mb"] > 0 for name in available())
 
 
 def test_bench_sim_quick():

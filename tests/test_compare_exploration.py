@@ -132,3 +132,65 @@ def _frames_table(us: dict[tuple[str, int], list[float]]):
 
     return pd.DataFrame([{"scene_id": s, "episode_index": e, "u_max": u, "coverage_gain_m2": 0.1}
                          for (s, e), values in us.items() for u in values])
+
+
+def test_objects_seen_counts_each_target_object_once_per_episode():
+    import numpy as np
+
+    from curator.labeling.oracle import objects_seen
+    from curator.store.codecs import encode_ids
+
+    def frame(episode, f, ids):
+        return {"scene_id": "test-0000", "episode_index": episode, "frame_index": f, "instance_ids": encode_ids(np.array(ids, np.uint16))}
+
+    big = lambda i: [[i] * 10] * 3  # noqa: E731 - 30 pixels of instance i
+    categories = {("test-0000", 1): 1, ("test-0000", 2): 4, ("test-0000", 3): 0}  # 3: not a target category
+    frames = [frame(0, 0, big(1)), frame(0, 1, big(1) + big(2)), frame(0, 2, big(3)), frame(1, 0, [[2] * 5] * 2),  # 10 px: too small
+              frame(1, 1, [[0] * 10] * 3)]
+    assert objects_seen(frames, categories) == {("test-0000", 0): 2, ("test-0000", 1): 0}
+
+
+def test_the_report_adds_objects_seen_and_label_inconsistency_from_the_collect_stages(tmp_path):
+    from curator.labeling.oracle import instance_categories, objects_seen
+    from support.pipelines import read_table, run_pipeline
+
+    run_pipeline({"seed": 0, "stages": [{"name": "walk", "type": "collect",
+                                         "params": {"scene_set": "test", "scenes": 1, "steps": 20, "width": 64, "height": 48}}]}, tmp_path)
+    work = tmp_path / "work"
+    frames = read_table(work, "walk", "frames").to_pylist()
+    rows = [_score_row(f["scene_id"], f["episode_index"], f["frame_index"], 0.3, 0.5) | {"label_inconsistency": 0.25} for f in frames]
+    write_table_stage(work, "s0", "score", SCORES, rows)
+    params = cmp.CompareExplorationParams(policies={"Random": ["s0"]}, thresholds=[0.25], collects={"s0": "walk"})
+    text = cmp.compare_exploration(_ctx(work, ["s0", "walk"]), params)["report"]
+    seen = objects_seen(frames, instance_categories(read_table(work, "walk", "instances")))
+    assert list(seen.values())[0] > 0
+    assert (f"| Random | 1 | 21.0 ± 0.0 | 10.5 ± 0.0 | 5.2 ± 0.0 | {list(seen.values())[0]:.1f} ± 0.0 |") in text
+    assert "objects seen/episode" in text and "label inconsistency/episode" in text
+    with pytest.raises(StageInputError, match="params.collects must name, for score stage 's0'"):
+        cmp.compare_exploration(_fresh_ctx(work, ["s0"]), params.model_copy(update={"collects": {"s0": "x"}}))
+
+
+def _fresh_ctx(work, names):
+    """A context over a new, empty stage folder (the previous call left its output there)."""
+    import shutil
+
+    shutil.rmtree(work / "compare")
+    return _ctx(work, names)
+
+
+def test_shipped_policies_are_trained_and_walked_by_generated_pipelines():
+    policies = load_pipeline(pipeline_files.PIPELINES / "policies.yaml")
+    trained = {s.name: s.params for s in policies.stages if s.type.name == "train_policy"}
+    assert set(trained) == {f"policy_{n}" for n in ("eits", "coverage", "semantic_curiosity")}
+    assert all(p.env_steps >= 300_000 and p.scene_set == "train" for p in trained.values())
+    assert trained["policy_eits"].delta == pipeline_files.EXPLORATION.delta
+    walks = load_pipeline(pipeline_files.PIPELINES / "shipped_exploration.yaml")
+    by_name = {s.name: s for s in walks.stages}
+    for seed in (0, 1, 2):
+        cols = {k: by_name[f"collect_{k}_s{seed}"] for k in ("random", "random_goal", "eits", "coverage", "semantic_curiosity")}
+        assert {c.seed(0) for c in cols.values()} == {seed}  # the same start poses for every policy of a seed
+        assert {c.params.scene_set for c in cols.values()} == {"test"}
+        assert cols["eits"].params.policy == "eits" and cols["random"].inputs == ["policy_random"]
+    compare = walks.stages[-1].params
+    assert compare.reference == "Random" and len(compare.policies["EITS (shipped)"]) == 3
+    assert compare.collects["score_eits_s2"] == "collect_eits_s2"

@@ -20,6 +20,7 @@ BENCHMARKS: dict[str, str] = {
     "detect": "curator.benchmarks.detect",
     "finetune": "curator.benchmarks.finetune",
     "map": "curator.benchmarks.map",
+    "policy": "curator.benchmarks.policy",
     "rollout": "curator.benchmarks.rollout",
     "scale": "curator.benchmarks.scale",
     "sim": "curator.benchmarks.sim",

@@ -123,3 +123,19 @@ def object_counts(frame: Mapping[str, Any], categories: Mapping[tuple[str, int],
         if cat and area >= min_area:
             out[cat - 1] += 1
     return out
+
+
+def objects_seen(frames: Iterable[Mapping[str, Any]], categories: Mapping[tuple[str, int], int],
+                 min_area: int = 25) -> dict[tuple[str, int], int]:
+    """{(scene_id, episode_index): distinct target objects seen}: an object counts once per episode,
+    in the first frame where ``oracle_frame_labels`` would label it (at least ``min_area`` pixels)."""
+    seen: dict[tuple[str, int], set[int]] = {}
+    for frame in frames:
+        key = key_of(frame)
+        mine = seen.setdefault((key.scene_id, key.episode_index), set())
+        if frame.get("instance_ids") is None:
+            continue
+        present, areas = np.unique(decode_ids(frame["instance_ids"]), return_counts=True)
+        mine.update(int(i) for i, a in zip(present.tolist(), areas.tolist())
+                    if i and a >= min_area and categories.get((key.scene_id, int(i)), 0))
+    return {k: len(v) for k, v in seen.items()}

@@ -7,7 +7,8 @@
 policy was trained with when the policy reads semantic channels, and picks a long-term goal every
 ``local_steps`` steps exactly as in training.
 
-In a pipeline: ``collect`` with ``policy: learned`` and a ``train_policy`` stage among its inputs.
+In a pipeline: ``collect`` with ``policy: learned`` and a ``train_policy`` stage among its inputs,
+or ``policy: eits`` (``coverage``, ``semantic_curiosity``) for a policy that ships with curator.
 """
 
 from __future__ import annotations
@@ -26,12 +27,17 @@ SEMANTIC_REWARDS = ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity")
 class LearnedExplorationPolicy:
     """One agent following a ``train_policy`` stage's policy (``policy.pt`` in ``policy_dir``)."""
 
-    def __init__(self, policy_dir: str | Path, device: str = "cpu", deterministic: bool = False, precision: str = "auto"):
+    def __init__(self, policy_dir: str | Path | None = None, device: str = "cpu", deterministic: bool = False,
+                 precision: str = "auto", shipped: str | None = None):
         from curator.device import resolve_device
+        from curator.policy.shipped import load_shipped
         from curator.policy.train import load_policy
 
-        self.policy_dir = Path(policy_dir)
-        self.loaded = load_policy(self.policy_dir)
+        if (policy_dir is None) == (shipped is None):
+            raise ValueError("LearnedExplorationPolicy needs exactly one of policy_dir (a train_policy stage) and shipped (a name)")
+        self.shipped = shipped
+        self.policy_dir = None if policy_dir is None else Path(policy_dir)
+        self.loaded = load_shipped(shipped) if shipped is not None else load_policy(self.policy_dir)
         self.device = str(resolve_device(device))  # 'auto' resolves where the episode runs (a Ray worker's GPU)
         self.precision = precision
         self.deterministic = deterministic
@@ -40,8 +46,14 @@ class LearnedExplorationPolicy:
         self._started = False
 
     def _detector(self):
+        if self.loaded.kind == "random" or self.loaded.reward.name not in SEMANTIC_REWARDS:
+            return None
+        if self.shipped is not None:  # shipped policies were trained with the bundled detector
+            from curator.perception.bundle import load_bundled
+
+            return load_bundled(device=self.device, precision=self.precision)
         folder = self.policy_dir / "detector"
-        if self.loaded.kind == "random" or self.loaded.reward.name not in SEMANTIC_REWARDS or not folder.exists():
+        if not folder.exists():
             return None
         from curator.perception.loading import load_detector
 

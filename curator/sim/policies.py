@@ -119,10 +119,25 @@ def _learned_policy(**kwargs: Any) -> Policy:
     return LearnedExplorationPolicy(**kwargs)
 
 
+def _shipped_policy(name: str) -> Callable[..., Policy]:
+    """A policy that ships with curator (curator.policy.shipped), by name."""
+
+    def factory(**kwargs: Any) -> Policy:
+        from curator.policy.collect import LearnedExplorationPolicy
+
+        return LearnedExplorationPolicy(shipped=name, **kwargs)
+
+    return factory
+
+
+SHIPPED = ("eits", "coverage", "semantic_curiosity")
+"""Names of the shipped exploration policies (curator.policy.shipped.SHIPPED_NAMES)."""
+
 POLICIES: dict[str, Callable[..., Policy]] = {
     "random": RandomPolicy,
     "random_goal": RandomGoalPolicy,
     "learned": _learned_policy,
+    **{name: _shipped_policy(name) for name in SHIPPED},
 }
 
 

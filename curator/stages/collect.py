@@ -35,8 +35,9 @@ class CollectParams(StageParams):
     height: int | None = Field(None, ge=16, le=480, description="Image height; default settings.image_height.")
     policy: str = Field(
         "random_goal",
-        description="Policy: 'random' (random actions), 'random_goal' (walk to random navigable goals) or 'learned' "
-        "(the exploration policy of the train_policy stage among the inputs: eits, coverage, semantic_curiosity, random goals).",
+        description="Policy: 'random' (random actions), 'random_goal' (walk to random navigable goals), 'learned' "
+        "(the exploration policy of the train_policy stage among the inputs: eits, coverage, semantic_curiosity, random goals), "
+        "or a policy that ships with curator by name: 'eits', 'coverage', 'semantic_curiosity' (curator.policy.shipped).",
     )
     goals: Literal["sample", "argmax"] = Field(
         "sample", description="policy 'learned': draw each long-term goal from the policy's distribution (as in training) "
@@ -65,12 +66,13 @@ class CollectParams(StageParams):
 
 def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
     from curator.sim.house import scene_ids
-    from curator.sim.policies import POLICIES
+    from curator.sim.policies import POLICIES, SHIPPED
     from curator.viz.live import live_recorder
 
     if params.policy not in POLICIES:
         raise ValueError(f"unknown policy {params.policy!r}; known: {', '.join(POLICIES)}")
     policy_kwargs: tuple = ()
+    warning = None
     if params.policy == "learned":  # curator.policy: the policy of a train_policy input stage
         source = ctx.input_of_types("train_policy")
         if source is None:
@@ -79,6 +81,10 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
         # device and precision as set ('auto' resolves on whichever worker runs the episode)
         policy_kwargs = (("policy_dir", str(policy.parent if policy.is_file() else policy)), ("device", ctx.settings.device),
                          ("precision", ctx.settings.precision), ("deterministic", params.goals == "argmax"))
+    elif params.policy in SHIPPED:  # a policy that ships with curator: checked here, before any episode runs
+        warning = _check_shipped(ctx, params.policy)
+        policy_kwargs = (("device", ctx.settings.device), ("precision", ctx.settings.precision),
+                         ("deterministic", params.goals == "argmax"))
     width = params.width or ctx.settings.image_width
     height = params.height or ctx.settings.image_height
     scenes = scene_ids(params.scene_set, params.scenes, params.first_scene)
@@ -95,11 +101,33 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
                 live.log_instances(ctx.unit_table(unit, "instances"))
                 live.log_frames(ctx.unit_table(unit, "frames"))
     summary = {"source": "sim", "scenes": len(scenes), "episodes": len(episodes), "frames_written": frames}
+    if warning:
+        summary["warning"] = warning
     if params.rerun_live:
         from curator.viz.recording import sdk_manifest_extra
 
         summary["_manifest_extra"] = sdk_manifest_extra()
     return summary
+
+
+def _check_shipped(ctx: StageContext, name: str) -> str | None:
+    """Refuse a shipped policy whose file, class set or map does not hold up, naming both values;
+    warn when the bundled detector is not the one it was trained with (it still walks, on other inputs)."""
+    from curator.perception.bundle import bundle_digest
+    from curator.pipeline import StageInputError
+    from curator.policy.shipped import load_shipped, read_card
+    from curator.policy.train import PolicyLoadError
+
+    try:
+        card = read_card(name)
+        load_shipped(name)
+    except PolicyLoadError as e:
+        raise StageInputError(f"stage {ctx.stage_name!r} params.policy {name!r}: {e}") from e
+    trained_with = (card.get("detector") or {}).get("sha256")
+    if card["reward"]["name"] in ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity") and trained_with != bundle_digest():
+        return (f"shipped policy {name!r} was trained with detector {str(trained_with)[:16]}, the bundled one is "
+                f"{bundle_digest()[:16]}: its walks may differ from its card's figures")
+    return None
 
 
 def _episode_spec(ctx: StageContext, params: CollectParams, unit: str, k: int, sid: str, e: int, width: int, height: int,

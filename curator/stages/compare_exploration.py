@@ -47,14 +47,30 @@ class CompareExplorationParams(StageParams):
     reference: str | None = Field(None, description="Row the others are compared with (e.g. Random).")
     title: str = Field("Uncertain frames gathered per exploration policy", description="Report heading.")
     publish_dir: str | None = Field(None, description="Also copy the report, CSV and plot here (e.g. benchmarks/results).")
+    collects: dict[str, str] = Field(
+        {}, description="Score stage -> the collect stage whose frames it scored (an input too). Given for every score stage, "
+                        "the report adds the distinct target objects seen per episode (ground-truth instance masks, >= 25 pixels).",
+        json_schema_extra={"cache": "when_set"},
+    )
+
+
+MEASURE_LABELS = {"explored_m2": "m² explored/episode", "inconsistency": "label inconsistency/episode",
+                  "objects_seen": "objects seen/episode"}
+"""Column headings of the measures that are not frame counts."""
+
+
+def _label(measure: str) -> str:
+    return f"frames/episode with {measure}" if measure.startswith("u>") else MEASURE_LABELS[measure]
 
 
 def episode_measures(scores: pd.DataFrame, thresholds: list[float]) -> pd.DataFrame:
     """One row per (scene_id, episode_index) of a ``scores`` table: frames with u_max > each threshold,
-    m² explored, frames."""
+    m² explored, label inconsistency gained (Semantic Curiosity's reward, when the column is read), frames."""
     episodes = scores.groupby(["scene_id", "episode_index"])
     out = pd.DataFrame({f"u>{t:g}": episodes["u_max"].apply(lambda u, t=t: int((u > t).sum())) for t in thresholds})
     out["explored_m2"] = episodes["coverage_gain_m2"].sum()
+    if "label_inconsistency" in scores:
+        out["inconsistency"] = episodes["label_inconsistency"].sum()
     out["frames"] = episodes.size()
     return out
 
@@ -117,8 +133,23 @@ def _seeds(stats: pd.DataFrame, policy: str) -> int:
     return int(stats[stats.policy == policy]["n"].max())
 
 
+def _objects_seen(ctx: StageContext, params: CompareExplorationParams, score_stage: str, episodes: pd.Index) -> pd.Series:
+    """Distinct target objects seen per episode of ``score_stage``, from its collect stage's frames."""
+    from curator.labeling.oracle import instance_categories, objects_seen
+
+    collect = params.collects.get(score_stage)
+    if collect is None or collect not in ctx.inputs:
+        raise StageInputError(f"stage {ctx.stage_name!r}: params.collects must name, for score stage {score_stage!r}, "
+                              f"a collect stage among the inputs (got {collect!r})")
+    source = ctx.inputs[collect]
+    categories = instance_categories(source.table("instances").read())
+    frames = source.table("frames").iter_batches(["scene_id", "episode_index", "frame_index", "instance_ids"])
+    counts = objects_seen((row for batch in frames for row in batch.to_pylist()), categories)
+    return pd.Series([counts.get(k, 0) for k in episodes], index=episodes, dtype=float)
+
+
 def markdown(stats: pd.DataFrame, policies: list[str], measures: list[str]) -> str:
-    header = "| policy | seeds | " + " | ".join(f"frames/episode with {m}" if m.startswith("u>") else "m² explored/episode" for m in measures) + " |"
+    header = "| policy | seeds | " + " | ".join(_label(m) for m in measures) + " |"
     lines = [header, "|" + "---|" * (len(measures) + 2)]
     for p in policies:
         n = _seeds(stats, p)
@@ -158,7 +189,7 @@ def plot(stats: pd.DataFrame, policies: list[str], thresholds: list[float], path
     plt.close(fig)
 
 
-@stage("compare_exploration", params=CompareExplorationParams, outputs=(), version="2", needs=("scores",))
+@stage("compare_exploration", params=CompareExplorationParams, outputs=(), version="3", needs=("scores",))
 def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> dict:
     """Frames per episode with u > delta and area explored, per policy, mean ± std over seeds."""
     rows, walks = [], {}
@@ -167,16 +198,19 @@ def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> 
         for name in stage_names:
             if name not in ctx.inputs:
                 raise StageInputError(f"stage {ctx.stage_name!r}: policy {policy!r} names {name!r}, which is not among its inputs")
-            scores = ctx.inputs[name].table("scores").read(["scene_id", "episode_index", "u_max", "coverage_gain_m2"]).to_pandas()
+            scores = ctx.inputs[name].table("scores").read(
+                ["scene_id", "episode_index", "u_max", "coverage_gain_m2", "label_inconsistency"]).to_pandas()
             if scores.empty:
                 raise StageInputError(f"stage {ctx.stage_name!r}: score stage {name!r} has no frames")
             measures_of_episodes = episode_measures(scores, params.thresholds)
+            if params.collects:
+                measures_of_episodes["objects_seen"] = _objects_seen(ctx, params, name, measures_of_episodes.index)
             walks[policy].append(measures_of_episodes)
             means = {k: float(v) for k, v in measures_of_episodes.mean().items()}
             rows.append({"policy": policy, "seed_stage": name, **means, "episodes": float(len(measures_of_episodes))})
     table = pd.DataFrame(rows)
     policies = list(params.policies)
-    measures = [f"u>{t:g}" for t in params.thresholds] + ["explored_m2"]
+    measures = [f"u>{t:g}" for t in params.thresholds] + ["explored_m2", "inconsistency"] + (["objects_seen"] if params.collects else [])
     stats = summarize(table.drop(columns=["frames", "episodes"]))
     episodes = int(table["episodes"].min())
     frames = float(table["frames"].mean())

@@ -4,6 +4,9 @@ Each input ``evaluate`` stage is one seed; rows are grouped by model display nam
 reported as mean +- standard deviation (sample std, ddof=1) of AP50. A difference to the reference
 row counts as larger than the spread when |mean_a - mean_b| > std_a + std_b (a row of one seed has
 no spread, and is not judged). Input ``select`` stages give the number of labeled frames per method (``images``).
+Evaluations that pair their models with ``reference`` (evaluate's ``ap50_differences``) add a paired
+section: each seed's difference on the same frames, their mean with its SE over seeds, and the
+seeds' bootstrap SE.
 """
 
 from __future__ import annotations
@@ -119,6 +122,39 @@ def comparisons(stats: pd.DataFrame, reference: str, methods: list[str]) -> list
     return out
 
 
+def paired_rows(diffs: pd.DataFrame, reference: str, methods: list[str]) -> pd.DataFrame:
+    """Per method and task (category 'average'): the paired difference to ``reference`` per seed
+    (each evaluation's own, on the same frames), their mean, the SE over seeds (SD / sqrt(n); NaN for
+    one seed), and the mean of the seeds' bootstrap SEs."""
+    mine = diffs[(diffs.reference == reference) & (diffs.category == "average") & diffs.model.isin(methods)]
+    rows = []
+    for (model, task), g in mine.groupby(["model", "task"], sort=False):
+        d = g["diff"].to_numpy(float)
+        rows.append({"model": model, "task": task, "n": len(d), "mean": float(d.mean()),
+                     "se_seeds": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan"),
+                     "se_bootstrap": float(g["se"].mean()), "per_seed": [round(float(x), 2) for x in d]})
+    return pd.DataFrame(rows)
+
+
+def paired_markdown(rows: pd.DataFrame, reference: str, methods: list[str]) -> str:
+    if rows.empty:
+        return ""
+    lines = [f"### Paired with {reference}\n",
+             f"Each seed's evaluation pairs every model with {reference} on the same frames (bootstrap over episodes); "
+             "mean over seeds ± its standard error (SD over seeds / sqrt(n)), and the seeds' mean bootstrap SE.\n",
+             "| Task | Method | seeds | difference | SE over seeds | bootstrap SE | per seed |", "|---|---|---|---|---|---|---|"]
+    for task in ("bbox", "segm"):
+        for m in methods:
+            r = rows[(rows.model == m) & (rows.task == task)]
+            if r.empty:
+                continue
+            r = r.iloc[0]
+            se = "-" if np.isnan(r["se_seeds"]) else f"{r['se_seeds']:.2f}"
+            lines.append(f"| {task} | {m} | {r['n']} | {r['mean']:+.2f} | {se} | {r['se_bootstrap']:.2f} | "
+                         + ", ".join(f"{x:+.2f}" for x in r["per_seed"]) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def plot_methods(stats: pd.DataFrame, methods: list[str], path: Path) -> None:
     import matplotlib
 
@@ -156,7 +192,7 @@ def plot_vs_images(stats: pd.DataFrame, counts: dict[str, list[int]], path: Path
     plt.close(fig)
 
 
-@stage("report", params=ReportParams, outputs=(), version="1", needs=("metrics",))
+@stage("report", params=ReportParams, outputs=(), version="2", needs=("metrics",))
 def report(ctx: StageContext, params: ReportParams) -> dict:
     """Benchmark report: paper-shaped AP50 tables (mean ± std over seeds), comparisons, PNG plots."""
     metrics = pd.concat([t.read().to_pandas() for t in ctx.input_tables("metrics")], ignore_index=True)
@@ -176,6 +212,12 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     all_methods = list(dict.fromkeys(m for t in params.tables for m in t.methods))
     if params.reference:
         parts.append("### Differences to " + params.reference + "\n\n" + "\n".join(comparisons(stats, params.reference, all_methods)) + "\n")
+        diffs = [inp.table("ap50_differences").read().to_pandas() for inp in ctx.inputs.values()
+                 if "ap50_differences" in inp.manifest.tables]
+        if diffs:
+            paired = paired_rows(pd.concat(diffs, ignore_index=True), params.reference, all_methods)
+            parts.append(paired_markdown(paired, params.reference, all_methods))
+            paired.to_csv(ctx.stage_dir / "ap50_paired.csv", index=False)
     parts.append("![AP50 per method](ap50_by_method.png)\n\n![AP50 against labeled frames](ap50_vs_images.png)\n")
     text = "\n".join(parts)
     (ctx.stage_dir / "report.md").write_text(text)
@@ -184,6 +226,6 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     stats.to_csv(ctx.stage_dir / "ap50_summary.csv", index=False)
     (ctx.stage_dir / "counts.json").write_text(json.dumps(counts, indent=2))
     if params.publish_dir:
-        publish(ctx.stage_dir, ("report.md", "ap50_by_method.png", "ap50_vs_images.png", "ap50_summary.csv", "counts.json"),
-                params.publish_dir)
+        files = ("report.md", "ap50_by_method.png", "ap50_vs_images.png", "ap50_summary.csv", "counts.json")
+        publish(ctx.stage_dir, files + (("ap50_paired.csv",) if (ctx.stage_dir / "ap50_paired.csv").exists() else ()), params.publish_dir)
     return {"report": text, "seeds": n_seeds, "commit": commit}
