@@ -237,3 +237,32 @@ def test_source_weights_and_the_confidence_floor_choose_what_trains(world):
     assert floor["objects"] < both["objects"]
     with pytest.raises(StageFailed, match="params.min_confidence: no input has map labels"):
         run_stage_fn(tmp, "ft_nomap", "finetune", {**params, "min_confidence": 0.8}, [pretrain, collect, train_labels])
+
+
+def test_map_labeled_frames_can_leave_their_far_background_out_of_the_loss(world, monkeypatch):
+    from curator.perception.train import IGNORE_ID
+    from curator.training import finetune as finetune_lib
+
+    tmp, collect, train_labels, eval_labels, pretrain = world
+    rows = read_table(tmp, "label_eval", "labels").to_pylist()
+    for r in rows:
+        r["label_source"] = "map"
+    pseudo = write_stage(tmp, "pseudo_ignore", "pseudo_label", {"labels": rows})
+    seen = []
+    original = finetune_lib.FinetuneRun.__init__
+
+    def spy(self, net, train, *args, **kwargs):
+        seen.append(train.semantic.copy())
+        original(self, net, train, *args, **kwargs)
+
+    monkeypatch.setattr(finetune_lib.FinetuneRun, "__init__", spy)
+    params = {**PARAMS, "epochs": 1, "holdout_fraction": 0.0, "replay": 0.0}
+    run_stage_fn(tmp, "ft_bg", "finetune", params, [pretrain, collect, train_labels, pseudo], seed=1)
+    run_stage_fn(tmp, "ft_ignore", "finetune", {**params, "unlabeled_pixels": "ignore"}, [pretrain, collect, train_labels, pseudo],
+                 seed=1)
+    background, ignored = seen
+    n_sim = len({(r["episode_index"], r["frame_index"]) for r in read_table(tmp, "label_train", "labels").to_pylist()})
+    assert not (background == IGNORE_ID).any()
+    per_frame = (ignored == IGNORE_ID).reshape(len(ignored), -1).any(1)
+    assert per_frame.sum() == len(ignored) - n_sim > 0  # every map frame has unknown pixels, no simulator frame has
+    assert ((ignored != IGNORE_ID) == (background != IGNORE_ID))[~per_frame].all()

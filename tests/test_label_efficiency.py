@@ -192,7 +192,12 @@ def test_self_training_and_stability_presets_share_the_selection_benchmarks_stag
                                                                      "propagate_random_150_s2"]
     assert self_training["finetune_map_s2"]["inputs"] == ["pretrain", "pool_s2", "pseudo_pool_s2"]
     assert set(self_training["evaluate_self_s2"]["params"]["names"].values()) == {
-        "Pre-trained", "Map labels only", "random@150", "propagated@150", "random@300"}
+        "Pre-trained", "Map labels only", "random@150", "propagated@150", "random@300", pf.MAP_IGNORE_ROW, "propagated_ignore@150"}
+    # the ignore arms differ from their twins in the loss only
+    for twin in ("finetune_map_s2", "finetune_propagated_150_s2"):
+        ignore = self_training[twin.replace("map_", "map_ignore_").replace("propagated_", "propagated_ignore_")]
+        assert ignore["inputs"] == self_training[twin]["inputs"]
+        assert ignore["params"] == {**self_training[twin]["params"], "unlabeled_pixels": "ignore"}
     stability = {s["name"]: s for s in pf.build_finetune_stability()["stages"]}
     seeds = {s["seed"] for n, s in stability.items() if n.startswith("finetune_")}
     assert seeds == {0, 100, 101} and sum(s["params"].get("ema_decay", 0) > 0 for n, s in stability.items()

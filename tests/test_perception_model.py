@@ -346,3 +346,41 @@ def test_a_card_without_height_input_loads_the_rgbd_network_without_it(tmp_path)
     depth = np.full(frames.shape[:3], 2.0, np.float32)
     for a, b in zip(det.predict(frames, depth), loaded.predict(frames, depth, np.full(depth.shape, 0.5, np.float32))):
         np.testing.assert_allclose(a.probs, b.probs, atol=1e-6)
+
+
+def test_far_background_of_incomplete_labels_is_ignored_by_both_loss_terms():
+    from curator.perception.model import DenseOutput
+    from curator.perception.train import IGNORE_ID, LossConfig, TrainingBatch, augment, AugmentConfig, dense_loss, ignore_far_background
+
+    semantic = np.zeros((1, 20, 30), np.uint8)
+    semantic[0, 5:10, 5:10] = 2
+    out = ignore_far_background(semantic, margin=2)
+    assert (out[0, 5:10, 5:10] == 2).all()  # the object stays
+    assert out[0, 3, 7] == 0 and out[0, 7, 11] == 0  # its 2-pixel ring stays background
+    assert out[0, 7, 13] == IGNORE_ID and out[0, 19, 29] == IGNORE_ID  # the rest is unknown
+    assert (ignore_far_background(np.zeros((1, 4, 4), np.uint8), 2) == IGNORE_ID).all()  # no object: nothing known
+
+    target = torch.as_tensor(out).long()
+    batch = TrainingBatch(images=torch.zeros(1, 3, 20, 30), semantic=target, boundary=torch.zeros(1, 20, 30),
+                          small=torch.zeros(1, 20, 30, dtype=torch.bool))
+    logits = torch.randn(1, 7, 20, 30, generator=torch.Generator().manual_seed(0))
+    seams = torch.randn(1, 1, 20, 30, generator=torch.Generator().manual_seed(1))
+    loss = dense_loss(DenseOutput(class_logits=logits, boundary_logits=seams), batch, LossConfig(small_instance_weight=1.0))
+    known = target[0] != IGNORE_ID
+    per_pixel = torch.nn.functional.cross_entropy(logits, torch.where(target == IGNORE_ID, 0, target), reduction="none")[0]
+    w = torch.where(target[0] == 0, 0.3, 1.0) * known
+    torch.testing.assert_close(loss["loss_class"], (per_pixel * w).sum() / w.sum())
+    # what the ignored pixels predict changes nothing
+    changed = logits.clone()
+    changed[..., ~known] = 50.0
+    changed_seams = seams.clone()
+    changed_seams[..., ~known] = -50.0
+    again = dense_loss(DenseOutput(class_logits=changed, boundary_logits=changed_seams), batch, LossConfig(small_instance_weight=1.0))
+    torch.testing.assert_close(again["loss"], loss["loss"])
+    # an all-unknown batch trains nothing and is finite
+    nothing = TrainingBatch(images=batch.images, semantic=torch.full_like(target, IGNORE_ID), boundary=batch.boundary)
+    assert float(dense_loss(DenseOutput(class_logits=logits, boundary_logits=seams), nothing)["loss"]) == 0.0
+    # the unknown id survives the augmentations' warps and mosaics
+    big = TrainingBatch(images=torch.rand(4, 3, 20, 30), semantic=target.repeat(4, 1, 1), boundary=torch.zeros(4, 20, 30))
+    warped = augment(big, AugmentConfig(erase=0.0), torch.Generator().manual_seed(3))
+    assert set(warped.semantic.unique().tolist()) <= {0, 2, IGNORE_ID} and (warped.semantic == IGNORE_ID).any()

@@ -466,19 +466,55 @@ class LossConfig:
     (640 test-house frames, 2-core AMD EPYC, fp32). 1 = no extra weight."""
 
 
+IGNORE_ID = 255
+"""Semantic target of a pixel whose class nobody knows (see :func:`ignore_far_background`): it
+adds nothing to either loss term. It survives the augmentations (nearest warps and tiling);
+painted occluders set their pixels to background, which they are."""
+
+
+def ignore_far_background(semantic: np.ndarray, margin: int) -> np.ndarray:
+    """(N, H, W) targets with every background pixel farther than ``margin`` px from a labeled
+    object set to :data:`IGNORE_ID`.
+
+    Labels from the 3D map (and propagated ones) mark the objects the map is sure of, not every
+    object in view: trained as background, the rest of the frame teaches the detector that the
+    objects the map missed (most of them: map labels recall 0.24) are background. A ring of
+    ``margin`` pixels around each labeled object stays background, so its outline is still learned.
+    """
+    from scipy.ndimage import binary_dilation
+
+    out = semantic.copy()
+    for i in range(len(out)):
+        objects = (out[i] > 0) & (out[i] != IGNORE_ID)
+        near = binary_dilation(objects, iterations=margin) if margin > 0 and objects.any() else objects
+        out[i][(out[i] == 0) & ~near] = IGNORE_ID
+    return out
+
+
 def dense_loss(output: DenseOutput, batch: TrainingBatch, config: LossConfig = LossConfig()) -> dict[str, torch.Tensor]:
-    """Per-pixel cross-entropy over C + 1 classes + boundary BCE; returns the terms and 'loss'."""
+    """Per-pixel cross-entropy over C + 1 classes + boundary BCE; returns the terms and 'loss'.
+    Pixels whose target is :data:`IGNORE_ID` count in neither term."""
     class_logits, boundary_logits = output.class_logits.float(), output.boundary_logits.float()  # fp32 under autocast
     weight = torch.ones(class_logits.shape[1], device=class_logits.device)
     weight[0] = config.background_weight
-    if config.small_instance_weight == 1.0 or batch.small is None:
-        cls = F.cross_entropy(class_logits, batch.semantic, weight=weight)
-    else:  # the weighted mean F.cross_entropy takes, with per-pixel weights
-        pixel_weight = weight[batch.semantic] * torch.where(batch.small & (batch.semantic > 0), config.small_instance_weight, 1.0)
-        per_pixel = F.cross_entropy(class_logits, batch.semantic, reduction="none")
-        cls = (per_pixel * pixel_weight).sum() / pixel_weight.sum()
+    known = batch.semantic != IGNORE_ID
     pos_weight = torch.tensor(config.boundary_pos_weight, device=boundary_logits.device)
-    bnd = F.binary_cross_entropy_with_logits(boundary_logits[:, 0], batch.boundary, pos_weight=pos_weight)
+    if bool(known.all()):
+        if config.small_instance_weight == 1.0 or batch.small is None:
+            cls = F.cross_entropy(class_logits, batch.semantic, weight=weight)
+        else:  # the weighted mean F.cross_entropy takes, with per-pixel weights
+            pixel_weight = weight[batch.semantic] * torch.where(batch.small & (batch.semantic > 0), config.small_instance_weight, 1.0)
+            per_pixel = F.cross_entropy(class_logits, batch.semantic, reduction="none")
+            cls = (per_pixel * pixel_weight).sum() / pixel_weight.sum()
+        bnd = F.binary_cross_entropy_with_logits(boundary_logits[:, 0], batch.boundary, pos_weight=pos_weight)
+    else:  # the same weighted means over the known pixels only
+        target = torch.where(known, batch.semantic, 0)
+        small = batch.small if batch.small is not None and config.small_instance_weight != 1.0 else torch.zeros_like(known)
+        pixel_weight = weight[target] * torch.where(small & (target > 0), config.small_instance_weight, 1.0) * known
+        per_pixel = F.cross_entropy(class_logits, target, reduction="none")
+        cls = (per_pixel * pixel_weight).sum() / pixel_weight.sum().clamp_min(1e-6)
+        per_seam = F.binary_cross_entropy_with_logits(boundary_logits[:, 0], batch.boundary, pos_weight=pos_weight, reduction="none")
+        bnd = (per_seam * known).sum() / known.sum().clamp_min(1)
     return {"loss": cls + config.boundary_weight * bnd, "loss_class": cls, "loss_boundary": bnd}
 
 

@@ -102,6 +102,13 @@ class FinetuneParams(StageParams):
     min_confidence: float | None = Field(
         None, gt=0, le=1, description="Map labels (a pseudo_label input) of 3D objects whose confidence (map_objects) is below "
         "this are left out; frames left with none are dropped.", json_schema_extra={"cache": "when_set"})
+    unlabeled_pixels: Literal["background", "ignore"] = Field(
+        "background", description="Frames labeled from the 3D map or by propagation (label_source 'map', 'propagated') "
+        "mark only the objects the map is sure of: 'ignore' leaves their background pixels farther than ignore_margin_px "
+        "from a labeled object out of the loss, instead of training them as background (curator.perception.train."
+        "ignore_far_background). Human and simulator labels are always complete.", json_schema_extra={"cache": "when_set"})
+    ignore_margin_px: int = Field(4, ge=0, le=64, description="unlabeled_pixels 'ignore': the ring of background kept "
+                                  "around each labeled object.", json_schema_extra={"cache": "when_set"})
     torchvision: TorchvisionFinetuneParams = Field(
         default_factory=TorchvisionFinetuneParams,
         description="torchvision checkpoints only: optimiser, learning rate, frozen stages, proposals, input size, class map.",
@@ -180,6 +187,8 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     parent_id = start.model_id  # before training changes the weights in place
     sources = sorted({r["label_source"] for r in labels})
     labeled = labeled_set(ctx.input_table("frames"), labels, params.boundary_radius)
+    if params.unlabeled_pixels == "ignore":
+        _ignore_unlabeled(labeled, _frame_sources(labels, labeled.keys), params.ignore_margin_px)
     train_idx, hold_idx = holdout_split(labeled.keys, params.holdout_fraction)
     if params.source_weights is not None:
         train_idx = weighted_indices(train_idx, _frame_sources(labels, labeled.keys), params.source_weights, ctx.seed,
@@ -239,6 +248,21 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     )
     ctx.declare_output("model", WEIGHTS_FILE)
     return {"model_id": detector.model_id, "parent_model_id": parent_id, "labeled_frames": len(labeled.keys), **metrics}
+
+
+INCOMPLETE_SOURCES = ("map", "propagated")
+"""label_source values whose frames mark only some of the objects in view."""
+
+
+def _ignore_unlabeled(labeled, sources: list[str], margin: int) -> None:
+    """Far background of the frames from INCOMPLETE_SOURCES -> IGNORE_ID (in place)."""
+    import numpy as np
+
+    from curator.perception.train import ignore_far_background
+
+    idx = np.array([i for i, s in enumerate(sources) if s in INCOMPLETE_SOURCES], np.int64)
+    if len(idx):
+        labeled.data.semantic[idx] = ignore_far_background(labeled.data.semantic[idx], margin)
 
 
 def _load_options(params: FinetuneParams) -> dict:
@@ -330,6 +354,8 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
         raise StageInputError(f"stage {ctx.stage_name!r}: holdout_fraction applies to the built-in model only; set it to 0")
     if params.source_weights is not None:
         raise StageInputError(f"stage {ctx.stage_name!r}: source_weights applies to the built-in model only; remove it")
+    if params.unlabeled_pixels != "background":
+        raise StageInputError(f"stage {ctx.stage_name!r}: unlabeled_pixels applies to the built-in model only; remove it")
     block = params.torchvision
     parent_id = start.model_id
     labeled = labeled_frames(ctx.input_table("frames"), labels, columns=("rgb",))
