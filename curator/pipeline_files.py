@@ -395,6 +395,7 @@ def build_shipped_exploration(preset: ShippedExplorationPreset = SHIPPED_EXPLORA
     stages.append(_stage("compare", "compare_exploration", {
         "title": "How the shipped exploration policies walk held-out houses",
         "policies": rows, "thresholds": list(preset.thresholds), "reference": "Random", "collects": collects,
+        "publish_dir": "benchmarks/results", "files_prefix": "shipped_",
     }, [s for names in rows.values() for s in names] + list(collects.values())))
     return {"workdir": preset.workdir, "seed": 0,
             "settings": {"device": "auto", "image_width": 160, "image_height": 120}, "stages": stages}

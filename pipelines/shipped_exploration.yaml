@@ -424,6 +424,8 @@ stages:
       score_eits_s2: collect_eits_s2
       score_coverage_s2: collect_coverage_s2
       score_semantic_curiosity_s2: collect_semantic_curiosity_s2
+    publish_dir: benchmarks/results
+    files_prefix: shipped_
   inputs:
   - score_random_s0
   - score_random_s1

@@ -160,12 +160,15 @@ def test_the_report_adds_objects_seen_and_label_inconsistency_from_the_collect_s
     frames = read_table(work, "walk", "frames").to_pylist()
     rows = [_score_row(f["scene_id"], f["episode_index"], f["frame_index"], 0.3, 0.5) | {"label_inconsistency": 0.25} for f in frames]
     write_table_stage(work, "s0", "score", SCORES, rows)
-    params = cmp.CompareExplorationParams(policies={"Random": ["s0"]}, thresholds=[0.25], collects={"s0": "walk"})
+    params = cmp.CompareExplorationParams(policies={"Random": ["s0"]}, thresholds=[0.25], collects={"s0": "walk"}, files_prefix="x_",
+                                          publish_dir=str(tmp_path / "pub"))
     text = cmp.compare_exploration(_ctx(work, ["s0", "walk"]), params)["report"]
     seen = objects_seen(frames, instance_categories(read_table(work, "walk", "instances")))
     assert list(seen.values())[0] > 0
     assert (f"| Random | 1 | 21.0 ± 0.0 | 10.5 ± 0.0 | 5.2 ± 0.0 | {list(seen.values())[0]:.1f} ± 0.0 |") in text
     assert "objects seen/episode" in text and "label inconsistency/episode" in text
+    assert sorted(f.name for f in (tmp_path / "pub").iterdir()) == ["x_exploration.csv", "x_exploration.md", "x_uncertain_frames.png"]
+    assert "](x_uncertain_frames.png)" in text
     with pytest.raises(StageInputError, match="params.collects must name, for score stage 's0'"):
         cmp.compare_exploration(_fresh_ctx(work, ["s0"]), params.model_copy(update={"collects": {"s0": "x"}}))
 

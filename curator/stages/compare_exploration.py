@@ -22,7 +22,8 @@ n - 1 degrees of freedom over the n paired episodes). The report opens with its 
 commit, config hash (the stage's cache key) and CPU.
 
 Writes ``exploration.md`` (the table and the comparisons), ``exploration.csv`` (one row per policy,
-seed and threshold) and ``uncertain_frames.png`` (frames per episode against the threshold).
+seed and threshold) and ``uncertain_frames.png`` (frames per episode against the threshold), each
+name prefixed by ``files_prefix``.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ class CompareExplorationParams(StageParams):
     reference: str | None = Field(None, description="Row the others are compared with (e.g. Random).")
     title: str = Field("Uncertain frames gathered per exploration policy", description="Report heading.")
     publish_dir: str | None = Field(None, description="Also copy the report, CSV and plot here (e.g. benchmarks/results).")
+    files_prefix: str = Field("", pattern=r"^[A-Za-z0-9_-]*$", description="Prefix of the published files' names "
+                              "(shipped_ -> shipped_exploration.md), so two studies can publish to one folder.",
+                              json_schema_extra={"cache": "when_set"})
     collects: dict[str, str] = Field(
         {}, description="Score stage -> the collect stage whose frames it scored (an input too). Given for every score stage, "
                         "the report adds the distinct target objects seen per episode (ground-truth instance masks, >= 25 pixels).",
@@ -223,10 +227,11 @@ def compare_exploration(ctx: StageContext, params: CompareExplorationParams) -> 
         text += (f"\n### Paired with {params.reference}, episode by episode\n\nSeed k of each policy against seed k of "
                  f"{params.reference} (the same start poses); mean difference ± standard error over the paired episodes.\n\n"
                  + "\n".join(paired_lines(walks, params.reference, measures)) + "\n")
-    text += "\n![frames per episode against delta](uncertain_frames.png)\n"
-    (ctx.stage_dir / "exploration.md").write_text(text)
-    table.to_csv(ctx.stage_dir / "exploration.csv", index=False)
-    plot(stats, policies, params.thresholds, ctx.stage_dir / "uncertain_frames.png")
+    md, csv, png = (f"{params.files_prefix}{n}" for n in ("exploration.md", "exploration.csv", "uncertain_frames.png"))
+    text += f"\n![frames per episode against delta]({png})\n"
+    (ctx.stage_dir / md).write_text(text)
+    table.to_csv(ctx.stage_dir / csv, index=False)
+    plot(stats, policies, params.thresholds, ctx.stage_dir / png)
     if params.publish_dir:
-        publish(ctx.stage_dir, ("exploration.md", "exploration.csv", "uncertain_frames.png"), params.publish_dir)
+        publish(ctx.stage_dir, (md, csv, png), params.publish_dir)
     return {"report": text, "policies": len(policies), "seeds": int(stats["n"].max())}
