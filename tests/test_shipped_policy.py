@@ -175,7 +175,9 @@ def test_shipping_copies_a_workdirs_policies_with_the_module_command(trained, tm
 
     work = tmp_path / "work"
     shutil.copytree(trained / "policy_coverage", work / "policy_coverage")
-    main([str(work), "--dest", str(tmp_path / "out")])
+    main([str(work), "--dest", str(tmp_path / "out"), "--report", str(tmp_path / "policies.md")])
     out = capsys.readouterr().out
+    table = (tmp_path / "policies.md").read_text()
+    assert "| coverage | coverage | 200 | 2 | 0 @ " in table and "config hash `-`" in table
     assert "wrote" in out and "coverage" in out and "skip eits" in out and "skip semantic_curiosity" in out
     assert (tmp_path / "out" / "coverage" / CARD_FILE).is_file()

@@ -199,11 +199,39 @@ def _num_updates(cfg: dict[str, Any]) -> int:
     return max(1, math.ceil(cfg["total_env_steps"] / per_update))
 
 
+def cards_markdown(names: list[str]) -> str:
+    """A stamped table of the shipped policies' cards: how each was trained and how its curves ended."""
+    from curator.benchmarks import code_commit
+    from curator.stages.report import run_stamp
+
+    lines = ["# The shipped exploration policies", "",
+             f"> {run_stamp('-', code_commit(mark_dirty=True))} (the commit that wrote this table; each card names its own)", "",
+             "| policy | reward | env steps | PPO updates | training runs (first update @ commit) | training time | "
+             "explored m²/episode, first → last 10 updates | return, first → last 10 | r_u per episode, first → last 10 | file |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name in names:
+        card = read_card(name)
+        curve = card["training_curve"]
+
+        def ends(key: str) -> str:
+            vals = [row[key] for row in curve if key in row]
+            first, last = vals[:10], vals[-10:]
+            return f"{sum(first) / len(first):.1f} → {sum(last) / len(last):.1f}" if vals else "-"
+
+        runs = ", ".join(f"{r['first_update']} @ {r['commit']}" for r in card["training"]["runs"]) or "-"
+        lines.append(f"| {name} | {card['reward']['name']}" + (f" (delta {card['reward']['delta']:g})" if name.startswith("eits") else "")
+                     + f" | {card['env_steps']:,} | {card['updates']} | {runs} | {card['training']['seconds'] / 60:.1f} min | "
+                     f"{ends('explored_m2')} | {ends('episode_return')} | {ends('r_u_per_episode')} | "
+                     f"{card['bytes'] / 1e6:.2f} MB, sha256 {card['sha256'][:12]} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Copy the trained policies of a pipelines/policies.yaml workdir into the package.")
     ap.add_argument("workdir", type=Path, help="the workdir of pipelines/policies.yaml (its policy_<name> stages)")
     ap.add_argument("--names", nargs="*", default=list(SHIPPED_NAMES), help="which policies (default: all)")
     ap.add_argument("--dest", type=Path, default=None, help="target folder (default: the package's, or $CURATOR_POLICY_DIR)")
+    ap.add_argument("--report", type=Path, default=None, help="also write a Markdown table of every shipped policy's card here")
     args = ap.parse_args(argv)
     for name in args.names:
         stage = args.workdir / f"policy_{name}"
@@ -218,6 +246,11 @@ def main(argv: list[str] | None = None) -> None:
         card = json.loads((folder / CARD_FILE).read_text())
         print(f"wrote {folder}: {card['env_steps']:,} env steps, {card['bytes'] / 1e6:.2f} MB, "
               f"{len(card['training']['runs'])} training run(s)")
+    if args.report is not None:
+        if args.dest is not None:
+            os.environ["CURATOR_POLICY_DIR"] = str(args.dest)
+        args.report.write_text(cards_markdown(available()))
+        print(f"wrote {args.report}")
 
 
 if __name__ == "__main__":
