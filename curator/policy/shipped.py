@@ -93,6 +93,7 @@ def check_class_set(card: dict[str, Any], name: str) -> None:
 
 def load_shipped(name: str):
     """Shipped policy ``name`` as a :class:`curator.policy.train.LoadedPolicy` (digest and class set checked)."""
+    import torch
     from safetensors.torch import load_file
 
     from curator.pipeline.digests import sha256_file
@@ -114,8 +115,9 @@ def load_shipped(name: str):
     network = NetworkConfig.from_dict(card["network"])
     loop_d = dict(card["loop"])
     loop = LoopConfig(**{**loop_d, "planner": PlannerConfig(**loop_d["planner"])})
-    net = GlobalPolicyNet(network)
-    net.load_state_dict(load_file(weights))
+    with torch.device("meta"):  # no random init to overwrite: its QR decompositions took 1.1 s on two busy cores
+        net = GlobalPolicyNet(network)
+    net.load_state_dict(load_file(weights), assign=True)
     return LoadedPolicy(net.eval(), network, loop, RewardConfig(**card["reward"]), "learned")
 
 
