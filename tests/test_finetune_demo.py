@@ -70,3 +70,18 @@ def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
 
     again = plan(load_dict(spec, tmp_path, TINY))
     assert [i.action for i in again] == ["skip"] * len(again)
+
+
+def test_demo_walkers_reuses_the_demos_stages_and_differs_in_the_walker_only():
+    walkers = yaml.safe_load((DEMO.parent / "demo_walkers.yaml").read_text())
+    demo = yaml.safe_load(DEMO.read_text())
+    assert walkers["workdir"] == demo["workdir"] and walkers["settings"] == demo["settings"]
+    mine, theirs = {s["name"]: s for s in walkers["stages"]}, {s["name"]: s for s in demo["stages"]}
+    for name in ("pretrain", "collect", "detect", "score", "select", "label", "finetune", "collect_test", "label_test"):
+        assert mine[name] == theirs[name], name  # the same definition: the same cache key, run once
+    for name in ("collect", "detect", "score", "select", "label", "finetune"):
+        twin = mine[f"{name}_eits"]
+        assert twin["type"] == mine[name]["type"] and twin.get("params", {}) == {**mine[name].get("params", {}),
+                                                                              **({"policy": "eits"} if name == "collect" else {})}
+    p = load_pipeline(DEMO.parent / "demo_walkers.yaml")
+    assert p.stage("evaluate_walkers").params.reference == "finetune"
