@@ -5,8 +5,8 @@
 # pretrain      the built-in RGB-D detector pre-trained on simulator "catalog" images (the paper's COCO stand-in):
 #               these are the shipped model's params, so the stage copies it instead of training for 10 minutes
 # collect       random-goal walks through `train` houses: a long-term goal at random every 25 steps, Fast Marching
-#               between. A learned EITS policy takes this place once it beats them (pipelines/exploration.yaml trains
-#               one and measures that; a 4,000-step policy walks worse: 11 half-metre cells per episode against 15)
+#               between. The shipped EITS policy (policy: eits) finds more uncertain frames, but its walks' fine-tune
+#               scored -0.39 +- 0.95 AP50 bbox against these (pipelines/demo_walkers.yaml), so the demo keeps them
 # detect        the pre-trained detector's instances and class distributions on every frame
 # score         3D semantic distribution map per episode; per-frame uncertainty u (second-max)
 # select        frames with u > delta (0.1, as in the paper) spread over places (one view per uncertain object first),
