@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pyarrow as pa
 
 from curator import pipeline_files
@@ -172,16 +174,23 @@ def test_table_one_walks_with_the_shipped_policies_and_reuses_the_selection_benc
     by_name = {s.name: s for s in p.stages}
     selection = {s["name"]: s for s in pipeline_files.build_selection()["stages"]}
     table_one = {s["name"]: s for s in pipeline_files.build_table_one()["stages"]}
-    # the evaluation set and the random-goal rows are the selection benchmark's stages, unchanged
-    for name in ("pretrain", "eval_collect", "eval_label", "pool_s1", "finetune_random_150_s1"):
+    # the evaluation set is the selection benchmark's, unchanged; its random-goal rows are opt-in
+    for name in ("pretrain", "eval_collect", "eval_label"):
         assert table_one[name] == selection[name]
+    assert "finetune_random_150_s1" not in table_one
+    with_goals = pipeline_files.build_table_one(dataclasses.replace(pipeline_files.TABLE_ONE, random_goals_row=True))
+    with_goals_stages = {s["name"]: s for s in with_goals["stages"]}
+    for name in ("pool_s1", "finetune_random_150_s1"):
+        assert with_goals_stages[name] == selection[name]
+    assert pipeline_files.RANDOM_GOALS_ROW in with_goals["stages"][-1]["params"]["tables"][0]["methods"]
+    assert "finetune_random_150_s1" in with_goals_stages["evaluate_t1_s1"]["params"]["names"]
     for seed in (0, 1, 2):
         walks = {k: by_name[f"t1_{k}_s{seed}"].params for k in ("random", "coverage", "semantic_curiosity", "eits")}
         assert walks["random"].policy == "learned" and by_name[f"t1_random_s{seed}"].inputs == ["policy_random"]
         assert [walks[k].policy for k in ("coverage", "semantic_curiosity", "eits")] == ["coverage", "semantic_curiosity", "eits"]
         assert {w.first_scene for w in walks.values()} == {4 * seed} and {w.scene_set for w in walks.values()} == {"train"}
         assert by_name[f"select_t1_random_s{seed}"].params.rules == ("random",)
-        assert by_name[f"select_t1_eits_s{seed}"].params.rules == ("u",) and by_name[f"select_t1_eits_spread_s{seed}"].params.spread
+        assert by_name[f"select_t1_eits_s{seed}"].params.rules == ("u",)
         assert {by_name[f"select_t1_{k}_s{seed}"].params.budget for k, _, _ in pipeline_files.TABLE_ONE.methods} == {150}
         ev = by_name[f"evaluate_t1_s{seed}"].params
         assert ev.reference == f"finetune_t1_random_s{seed}" and ev.names[ev.reference] == "Random"
