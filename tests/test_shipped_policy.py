@@ -4,6 +4,7 @@ collect and as the start of train_policy, and the errors for a damaged or mismat
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import pytest
@@ -175,7 +176,9 @@ def test_shipping_copies_a_workdirs_policies_with_the_module_command(trained, tm
 
     work = tmp_path / "work"
     shutil.copytree(trained / "policy_coverage", work / "policy_coverage")
+    env_before = os.environ.get("CURATOR_POLICY_DIR")
     main([str(work), "--dest", str(tmp_path / "out"), "--report", str(tmp_path / "policies.md")])
+    assert os.environ.get("CURATOR_POLICY_DIR") == env_before  # --dest is read, not set for the rest of the process
     out = capsys.readouterr().out
     table = (tmp_path / "policies.md").read_text()
     assert "| coverage | coverage | 200 | 2 | 0 @ " in table and "config hash `-`" in table

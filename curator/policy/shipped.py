@@ -54,26 +54,27 @@ def policy_dir() -> Path:
     return Path(os.environ.get("CURATOR_POLICY_DIR") or SHIPPED_DIR)
 
 
-def available() -> list[str]:
-    """Names of the policies present in :func:`policy_dir` (a folder with a card)."""
-    root = policy_dir()
+def available(root: Path | None = None) -> list[str]:
+    """Names of the policies present in ``root`` (default :func:`policy_dir`): folders with a card."""
+    root = root or policy_dir()
     return sorted(p.name for p in root.iterdir() if (p / CARD_FILE).is_file()) if root.is_dir() else []
 
 
-def folder_of(name: str) -> Path:
+def folder_of(name: str, root: Path | None = None) -> Path:
     """The folder of shipped policy ``name``; an error that lists what is there when it is absent."""
-    folder = policy_dir() / name
+    root = root or policy_dir()
+    folder = root / name
     if not (folder / CARD_FILE).is_file():
-        have = ", ".join(available()) or "none"
+        have = ", ".join(available(root)) or "none"
         raise PolicyLoadError(
-            f"no shipped policy {name!r} in {policy_dir()} (present: {have}); train it with "
+            f"no shipped policy {name!r} in {root} (present: {have}); train it with "
             f"`curator run pipelines/policies.yaml` and `python -m curator.policy.shipped runs/policies`"
         )
     return folder
 
 
-def read_card(name: str) -> dict[str, Any]:
-    path = folder_of(name) / CARD_FILE
+def read_card(name: str, root: Path | None = None) -> dict[str, Any]:
+    path = folder_of(name, root) / CARD_FILE
     try:
         card = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -201,7 +202,7 @@ def _num_updates(cfg: dict[str, Any]) -> int:
     return max(1, math.ceil(cfg["total_env_steps"] / per_update))
 
 
-def cards_markdown(names: list[str]) -> str:
+def cards_markdown(names: list[str], root: Path | None = None) -> str:
     """A stamped table of the shipped policies' cards: how each was trained and how its curves ended."""
     from curator.benchmarks import code_commit
     from curator.stages.report import run_stamp
@@ -212,7 +213,7 @@ def cards_markdown(names: list[str]) -> str:
              "explored m²/episode, first → last 10 updates | return, first → last 10 | r_u per episode, first → last 10 | file |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for name in names:
-        card = read_card(name)
+        card = read_card(name, root)
         curve = card["training_curve"]
 
         def ends(key: str) -> str:
@@ -249,9 +250,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {folder}: {card['env_steps']:,} env steps, {card['bytes'] / 1e6:.2f} MB, "
               f"{len(card['training']['runs'])} training run(s)")
     if args.report is not None:
-        if args.dest is not None:
-            os.environ["CURATOR_POLICY_DIR"] = str(args.dest)
-        args.report.write_text(cards_markdown(available()))
+        args.report.write_text(cards_markdown(available(args.dest), args.dest))
         print(f"wrote {args.report}")
 
 
