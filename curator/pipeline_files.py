@@ -880,8 +880,8 @@ def render_table_one(preset: TableOnePreset = TABLE_ONE) -> str:
         "# the paper's Table I from the exploration policies that ship with curator, at 150 labels, on the\n"
         "# selection benchmark's evaluation set (same workdir: its pretrain and evaluation set are reused).\n"
         f"# {len(preset.seeds)} seeds x {len(preset.methods) + int(preset.random_goals_row)} fine-tunes (about 3 min each on two CPU cores) plus the\n"
-        "# walks, the evaluation set and the 6 + 16 classes source model (12 min): about 70 min from an\n"
-        "# empty workdir; resumable.\n#\n"
+        "# walks, the evaluation set and the 6 + 16 classes source model (13 min): 53 min on two Zen 3 EPYC\n"
+        "# cores from an empty workdir; resumable.\n#\n"
         "#   curator run pipelines/table1.yaml\n"
     )
     return _generated("TableOnePreset", comment, build_table_one(preset))

@@ -2,8 +2,8 @@
 # the paper's Table I from the exploration policies that ship with curator, at 150 labels, on the
 # selection benchmark's evaluation set (same workdir: its pretrain and evaluation set are reused).
 # 3 seeds x 4 fine-tunes (about 3 min each on two CPU cores) plus the
-# walks, the evaluation set and the 6 + 16 classes source model (12 min): about 70 min from an
-# empty workdir; resumable.
+# walks, the evaluation set and the 6 + 16 classes source model (13 min): 53 min on two Zen 3 EPYC
+# cores from an empty workdir; resumable.
 #
 #   curator run pipelines/table1.yaml
 workdir: runs/selection
