@@ -60,7 +60,7 @@ def test_report_means_stds_and_plots(tmp_path):
     a = stats[(stats.model == "A") & (stats.task == "bbox") & (stats.category == "average")].iloc[0]
     assert a["mean"] == 32.0 and a["std"] == 2.0 and a["n"] == 3
     lines = report_mod.comparisons(stats, "A", ["A", "B"])
-    assert lines == ["- A vs B: +10.00 AP50 (bbox average; spreads ±2.00 / ±2.00) — larger than the spread"]
+    assert lines == ["- B vs A: -10.00 AP50 (bbox average; spreads ±2.00 / ±2.00) — larger than the spread"]
     table = report_mod.markdown_table(stats, report_mod.ReportTable(title="T", methods=["A", "B"]), {"A": [5, 7, 9]})
     assert "| bbox | A | 7 | 32.00 ± 2.00 |" in table and "| segm | B | - |" in table
     # the real stage, from metrics tables of three 'evaluate' stages

@@ -109,6 +109,7 @@ def publish(stage_dir: Path, names: tuple[str, ...], dest: str | Path) -> None:
 
 
 def comparisons(stats: pd.DataFrame, reference: str, methods: list[str]) -> list[str]:
+    """One line per method: its mean minus the reference's (the paired table's sign), both spreads."""
     ref_m, ref_s = _mean_std(stats, reference)
     out = []
     for m in methods:
@@ -117,7 +118,7 @@ def comparisons(stats: pd.DataFrame, reference: str, methods: list[str]) -> list
         mm, ms = _mean_std(stats, m)
         if np.isnan(mm) or np.isnan(ref_m):
             continue
-        out.append(f"- {reference} vs {m}: {ref_m - mm:+.2f} AP50 (bbox average; spreads ±{ref_s:.2f} / ±{ms:.2f}) — "
+        out.append(f"- {m} vs {reference}: {mm - ref_m:+.2f} AP50 (bbox average; spreads ±{ms:.2f} / ±{ref_s:.2f}) — "
                    + spread_verdict(ref_m, ref_s, mm, ms, _seeds(stats, reference), _seeds(stats, m)))
     return out
 
