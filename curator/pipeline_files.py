@@ -872,7 +872,22 @@ def build_table_one(preset: TableOnePreset = TABLE_ONE, selection: SelectionPres
         ],
         "publish_dir": "benchmarks/results",
     }, evaluations))
+    stages.append(_table_one_walks_compare(preset))
     return {"workdir": selection.workdir, "seed": 0, "settings": dict(selection.settings), "stages": stages}
+
+
+def _table_one_walks_compare(preset: TableOnePreset) -> dict[str, Any]:
+    """How each policy walked Table I's houses, paired episode by episode with Random (seconds: it
+    reads the walks' score tables): frames with u > t, m², label inconsistency, objects seen."""
+    walkers = dict.fromkeys(k.removesuffix("_spread") for k, _, _ in preset.methods)
+    shown = {w: "Random" if w == "random" else SHIPPED_NAMES_SHOWN.get(w, w) for w in walkers}
+    rows = {shown[w]: [f"t1_{w}_s{seed}_score" for seed in preset.seeds] for w in walkers}
+    collects = {f"t1_{w}_s{seed}_score": f"t1_{w}_s{seed}" for w in walkers for seed in preset.seeds}
+    return _stage("compare_t1_walks", "compare_exploration", {
+        "title": "How the shipped policies walked Table I's train houses",
+        "policies": rows, "thresholds": list(SHIPPED_EXPLORATION.thresholds), "reference": "Random", "collects": collects,
+        "publish_dir": "benchmarks/results", "files_prefix": "table1_walks_",
+    }, [s for names in rows.values() for s in names] + list(collects.values()))
 
 
 def render_table_one(preset: TableOnePreset = TABLE_ONE) -> str:
@@ -881,7 +896,8 @@ def render_table_one(preset: TableOnePreset = TABLE_ONE) -> str:
         "# selection benchmark's evaluation set (same workdir: its pretrain and evaluation set are reused).\n"
         f"# {len(preset.seeds)} seeds x {len(preset.methods) + int(preset.random_goals_row)} fine-tunes (about 3 min each on two CPU cores) plus the\n"
         "# walks, the evaluation set and the 6 + 16 classes source model (13 min): 53 min on two Zen 3 EPYC\n"
-        "# cores from an empty workdir; resumable.\n#\n"
+        "# cores from an empty workdir; resumable. The last stage compares the policies' walks (m², uncertain\n"
+        "# frames, label inconsistency, objects seen) the way pipelines/shipped_exploration.yaml does.\n#\n"
         "#   curator run pipelines/table1.yaml\n"
     )
     return _generated("TableOnePreset", comment, build_table_one(preset))

@@ -3,7 +3,8 @@
 # selection benchmark's evaluation set (same workdir: its pretrain and evaluation set are reused).
 # 3 seeds x 4 fine-tunes (about 3 min each on two CPU cores) plus the
 # walks, the evaluation set and the 6 + 16 classes source model (13 min): 53 min on two Zen 3 EPYC
-# cores from an empty workdir; resumable.
+# cores from an empty workdir; resumable. The last stage compares the policies' walks (m², uncertain
+# frames, label inconsistency, objects seen) the way pipelines/shipped_exploration.yaml does.
 #
 #   curator run pipelines/table1.yaml
 workdir: runs/selection
@@ -774,3 +775,69 @@ stages:
   - select_t1_coverage_s2
   - select_t1_semantic_curiosity_s2
   - select_t1_eits_s2
+- name: compare_t1_walks
+  type: compare_exploration
+  params:
+    title: How the shipped policies walked Table I's train houses
+    policies:
+      Random:
+      - t1_random_s0_score
+      - t1_random_s1_score
+      - t1_random_s2_score
+      Coverage (shipped):
+      - t1_coverage_s0_score
+      - t1_coverage_s1_score
+      - t1_coverage_s2_score
+      Semantic Curiosity (shipped):
+      - t1_semantic_curiosity_s0_score
+      - t1_semantic_curiosity_s1_score
+      - t1_semantic_curiosity_s2_score
+      EITS (shipped):
+      - t1_eits_s0_score
+      - t1_eits_s1_score
+      - t1_eits_s2_score
+    thresholds:
+    - 0.1
+    - 0.2
+    - 0.3
+    reference: Random
+    collects:
+      t1_random_s0_score: t1_random_s0
+      t1_random_s1_score: t1_random_s1
+      t1_random_s2_score: t1_random_s2
+      t1_coverage_s0_score: t1_coverage_s0
+      t1_coverage_s1_score: t1_coverage_s1
+      t1_coverage_s2_score: t1_coverage_s2
+      t1_semantic_curiosity_s0_score: t1_semantic_curiosity_s0
+      t1_semantic_curiosity_s1_score: t1_semantic_curiosity_s1
+      t1_semantic_curiosity_s2_score: t1_semantic_curiosity_s2
+      t1_eits_s0_score: t1_eits_s0
+      t1_eits_s1_score: t1_eits_s1
+      t1_eits_s2_score: t1_eits_s2
+    publish_dir: benchmarks/results
+    files_prefix: table1_walks_
+  inputs:
+  - t1_random_s0_score
+  - t1_random_s1_score
+  - t1_random_s2_score
+  - t1_coverage_s0_score
+  - t1_coverage_s1_score
+  - t1_coverage_s2_score
+  - t1_semantic_curiosity_s0_score
+  - t1_semantic_curiosity_s1_score
+  - t1_semantic_curiosity_s2_score
+  - t1_eits_s0_score
+  - t1_eits_s1_score
+  - t1_eits_s2_score
+  - t1_random_s0
+  - t1_random_s1
+  - t1_random_s2
+  - t1_coverage_s0
+  - t1_coverage_s1
+  - t1_coverage_s2
+  - t1_semantic_curiosity_s0
+  - t1_semantic_curiosity_s1
+  - t1_semantic_curiosity_s2
+  - t1_eits_s0
+  - t1_eits_s1
+  - t1_eits_s2

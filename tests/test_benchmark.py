@@ -182,7 +182,7 @@ def test_table_one_walks_with_the_shipped_policies_and_reuses_the_selection_benc
     with_goals_stages = {s["name"]: s for s in with_goals["stages"]}
     for name in ("pool_s1", "finetune_random_150_s1"):
         assert with_goals_stages[name] == selection[name]
-    assert pipeline_files.RANDOM_GOALS_ROW in with_goals["stages"][-1]["params"]["tables"][0]["methods"]
+    assert pipeline_files.RANDOM_GOALS_ROW in with_goals_stages["report_table1"]["params"]["tables"][0]["methods"]
     assert "finetune_random_150_s1" in with_goals_stages["evaluate_t1_s1"]["params"]["names"]
     for seed in (0, 1, 2):
         walks = {k: by_name[f"t1_{k}_s{seed}"].params for k in ("random", "coverage", "semantic_curiosity", "eits")}
@@ -194,6 +194,9 @@ def test_table_one_walks_with_the_shipped_policies_and_reuses_the_selection_benc
         assert {by_name[f"select_t1_{k}_s{seed}"].params.budget for k, _, _ in pipeline_files.TABLE_ONE.methods} == {150}
         ev = by_name[f"evaluate_t1_s{seed}"].params
         assert ev.reference == f"finetune_t1_random_s{seed}" and ev.names[ev.reference] == "Random"
-    report = p.stages[-1]
-    assert report.name == "report_table1" and report.params.reference == "Random"
+    report = by_name["report_table1"]
+    assert report.params.reference == "Random"
+    walks = by_name["compare_t1_walks"].params  # the walks paired with Random, read from the same score tables
+    assert walks.reference == "Random" and walks.policies["Random"] == [f"t1_random_s{s}_score" for s in (0, 1, 2)]
+    assert set(walks.policies) == {"Random", "Coverage (shipped)", "Semantic Curiosity (shipped)", "EITS (shipped)"}
     assert report.params.tables[0].methods[:2] == [pipeline_files.EXTRA_CLASSES_ROW, "Pre-trained"]
