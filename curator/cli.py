@@ -35,11 +35,13 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def main(
+    ctx: typer.Context,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars; only errors and the final summary.")] = False,
     log_level: Annotated[str, typer.Option("--log-level", help="DEBUG, INFO, WARNING or ERROR.")] = "INFO",
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")] = False,
 ) -> None:
     _State.quiet = quiet
+    ctx.ensure_object(dict)["quiet"] = quiet  # for sub-apps (curator.viz.cli), which do not import this module
     level = "ERROR" if quiet else log_level.upper()
     logging.basicConfig(level=level, format="%(message)s", handlers=[RichHandler(console=console, show_path=False)], force=True)
 
@@ -175,7 +177,7 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
            pipeline_file: Annotated[Optional[Path], typer.Option("--pipeline", "-p", help="Compare against this pipeline file (shows stale stages).")] = None) -> None:
     """What is done, stale or missing in a workdir, and which files no longer match their manifest."""
     from curator.pipeline.commit import rerun_dir
-    from curator.pipeline.digests import digest_cache
+    from curator.store.digests import digest_cache
     from curator.pipeline.manifest import changed_outputs, read_manifest
     from curator.pipeline.runner import plan
 
@@ -236,7 +238,7 @@ def verify(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
 
     Every file of every finished stage is re-read (no digest cache), so this is the check to run
     after copying or restoring a workdir."""
-    from curator.pipeline.digests import sha256_file
+    from curator.store.digests import sha256_file
     from curator.pipeline.manifest import changed_outputs, read_manifest
 
     problems: list[str] = []
@@ -306,16 +308,27 @@ def schemas(
     out.print("schemas/ is up to date")
 
 
-def _register_optional_commands() -> None:
-    """Commands from optional modules (e.g. `inspect` from curator.viz) register themselves."""
+@app.command()
+def bundle(
+    stage_dir: Annotated[Path, typer.Argument(help="A finished pretrain stage folder, e.g. runs/pretrain/pretrain.", exists=True, file_okay=False)],
+) -> None:
+    """Pack a pretrain stage's detector as the one that ships with curator (curator/detectors/builtin/bundled/)."""
+    from curator.stages.pretrain import pack_bundle
+
     try:
-        from curator.viz import cli as viz_cli  # noqa: F401
-    except ImportError as e:  # pragma: no cover - only when the module is absent
-        if "curator.viz.cli" not in str(e) and "cannot import name 'cli'" not in str(e):
-            raise
+        out.print(f"wrote {pack_bundle(stage_dir)}")
+    except (ValueError, OSError) as exc:  # ModelLoadError is a ValueError
+        _fail(str(exc))
 
 
-_register_optional_commands()
+def _add_sub_apps() -> None:
+    """Sub-apps: their commands join the main app's (``curator inspect`` from curator.viz.cli)."""
+    from curator.viz.cli import app as viz_app
+
+    app.add_typer(viz_app)
+
+
+_add_sub_apps()
 
 if __name__ == "__main__":  # pragma: no cover
     app()

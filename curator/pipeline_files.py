@@ -322,7 +322,7 @@ def render_exploration(preset: ExplorationPreset = EXPLORATION) -> str:
 
 @dataclass(frozen=True)
 class PoliciesPreset:
-    """The exploration policies that ship with curator (curator/policy/shipped/): one per trained
+    """The exploration policies that ship with curator (curator/exploration/shipped/): one per trained
     reward, on the exploration comparison's settings, at a budget the comparison showed to pay."""
 
     workdir: str = "runs/policies"
@@ -355,7 +355,7 @@ def render_policies(preset: PoliciesPreset = SHIPPED_POLICIES) -> str:
         "# Two CPU cores: about 47 min for EITS and for Semantic Curiosity each (107 steps/s), less for\n"
         "# coverage (no detector). Every PPO update is checkpointed, so a killed run goes on where it stopped:\n#\n"
         "#   curator run pipelines/policies.yaml\n"
-        "#   python -m curator.policy.shipped runs/policies    # copy the trained policies into the package\n"
+        "#   python -m curator.exploration.shipped runs/policies    # copy the trained policies into the package\n"
     )
     return _generated("PoliciesPreset", comment, build_policies(preset))
 
@@ -439,7 +439,7 @@ class LabelEfficiencyPreset:
     and the cost per fine-tuning stays flat as the budget grows. 1,200 labeled and as many replayed
     images keeps the preset under 2 hours on two cores in fp32 even on a Zen 4 EPYC (1 h 32 min
     from an empty workdir there, about 33 s per fine-tuning; a Zen 5 one trains 2x faster). More steps gain more at the
-    fixed 1e-4 (150 frames: 20 epochs +0.7 AP50, 40 epochs +2.6, curator.training.finetune), so
+    fixed 1e-4 (150 frames: 20 epochs +0.7 AP50, 40 epochs +2.6, curator.detectors.builtin.finetune), so
     raise it where the CPU allows; the demo trains 6,000 presentations."""
     min_epochs: int
     max_epochs: int
@@ -567,7 +567,7 @@ def render_label_efficiency(preset: LabelEfficiencyPreset = LABEL_EFFICIENCY) ->
         f"# pre-trained detector ({preset.images_per_finetune} labeled-frame presentations each, as many replayed catalog images), and\n"
         f"# evaluate on the same {preset.eval_frames} frames of held-out `test` houses. Rules:\n{rules}"
         f"# plus the paper's no-budget rows (every frame with u > {', '.join(f'{d:g}' for d in preset.deltas)}). The label_efficiency\n"
-        "# stage pairs every rule with random frames at the same budget and seed (curator.training.curves).\n"
+        "# stage pairs every rule with random frames at the same budget and seed (curator.evaluation.curves).\n"
     )
     return _generated(f"LabelEfficiencyPreset {preset.name!r}", comment, build_label_efficiency(preset))
 
@@ -865,7 +865,7 @@ def build_table_one(preset: TableOnePreset = TABLE_ONE, selection: SelectionPres
             f"Walks: per seed {pool['scenes']} `train` houses from house {selection.houses_per_seed} x seed, "
             f"{pool['episodes_per_scene']} episodes of {pool['steps']} steps; Random is random long-term goals on the agent's own "
             f"map{goals_note}; coverage, Semantic Curiosity and EITS are the policies that ship with curator "
-            "(curator/policy/shipped/, their cards say how they were trained).",
+            "(curator/exploration/shipped/, their cards say how they were trained).",
             f"Fine-tuning: the pre-trained detector, {epochs} epochs at lr {selection.finetune['lr']:g}, batch "
             f"{selection.finetune['batch_size']}, labeled frames mixed with as many catalog images; \"Pre-trained\" is the "
             f"paper's Re-trained (six categories only), \"{EXTRA_CLASSES_ROW}\" its source model.",

@@ -56,7 +56,7 @@ stages:
 
   - name: finetune
     type: finetune
-    # all 40 epochs at lr 1e-4, no held-out early stopping (see curator.training.finetune); the labeled frames
+    # all 40 epochs at lr 1e-4, no held-out early stopping (see curator.detectors.builtin.finetune); the labeled frames
     # mixed with as many catalog images (replay 0.5, the default).
     params: {epochs: 40, batch_size: 16, lr: 0.0001}
     inputs: [pretrain, collect, label]

@@ -1,5 +1,5 @@
 # The demo's loop twice, from the same houses, start poses, budget and evaluation set: once with
-# the demo's random-goal walks, once with the shipped EITS policy (curator/policy/shipped/eits),
+# the demo's random-goal walks, once with the shipped EITS policy (curator/exploration/shipped/eits),
 # and one evaluation that pairs the two fine-tunes. It decides which walker the demo uses.
 # Shares runs/demo with pipelines/demo.yaml, so the demo's own stages are reused when cached.
 #

@@ -15,7 +15,7 @@
 #   disagreement      Disagreement with the map (KL)
 #   spread            u > 0.02 spread over places (curator)
 # plus the paper's no-budget rows (every frame with u > 0, 0.01, 0.02). The label_efficiency
-# stage pairs every rule with random frames at the same budget and seed (curator.training.curves).
+# stage pairs every rule with random frames at the same budget and seed (curator.evaluation.curves).
 workdir: runs/label_efficiency_tiny
 seed: 0
 settings:

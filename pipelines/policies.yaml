@@ -4,7 +4,7 @@
 # coverage (no detector). Every PPO update is checkpointed, so a killed run goes on where it stopped:
 #
 #   curator run pipelines/policies.yaml
-#   python -m curator.policy.shipped runs/policies    # copy the trained policies into the package
+#   python -m curator.exploration.shipped runs/policies    # copy the trained policies into the package
 workdir: runs/policies
 seed: 0
 settings:

@@ -21,7 +21,7 @@
 #
 # Budgets are CPU-sized: the paper trains each policy for 500k steps at lr 2.5e-5; here 20k steps
 # per round at lr 1e-3 (the paper's rate barely moves the policy in 20k steps; see
-# curator/policy/ppo.py and tests/test_policy_learning.py). Everything else is the paper's PPO.
+# curator/exploration/ppo.py and tests/test_policy_learning.py). Everything else is the paper's PPO.
 workdir: runs/progressive
 seed: 0
 settings: {device: auto, image_width: 160, image_height: 120}

@@ -754,7 +754,7 @@ stages:
     - 'Evaluation: 1,000 frames of 20 `test` houses with at least 60 objects per class (the selection benchmark''s set), the
       same for every row and seed.'
     - 'Walks: per seed 4 `train` houses from house 4 x seed, 2 episodes of 150 steps; Random is random long-term goals on
-      the agent''s own map; coverage, Semantic Curiosity and EITS are the policies that ship with curator (curator/policy/shipped/,
+      the agent''s own map; coverage, Semantic Curiosity and EITS are the policies that ship with curator (curator/exploration/shipped/,
       their cards say how they were trained).'
     - 'Fine-tuning: the pre-trained detector, 40 epochs at lr 0.0001, batch 16, labeled frames mixed with as many catalog
       images; "Pre-trained" is the paper''s Re-trained (six categories only), "Pre-trained, 6 + 16 classes" its source model.'

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from curator.perception.rle import box_from_mask, mask_to_rle
+from curator.detectors.rle import box_from_mask, mask_to_rle
 from curator.pipeline.runner import StageFailed
 from curator.scoring.audit import attribute
 from curator.store.codecs import decode_ids

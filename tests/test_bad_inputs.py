@@ -64,7 +64,7 @@ def wide_output(wide_cli_output):
 def base(tmp_path_factory) -> Base:
     import torch
 
-    from curator.perception.builtin import BuiltinDetector
+    from curator.detectors.builtin.detector import BuiltinDetector
 
     tmp = tmp_path_factory.mktemp("bad_inputs")
     torch.manual_seed(0)
@@ -174,7 +174,7 @@ def _schema_mismatch(b: Base):
     table = pq.read_table(path)
     i = table.schema.get_field_index("timestamp")
     pq.write_table(table.set_column(i, "timestamp", pa.array([str(t) for t in table.column(i).to_pylist()])), path)
-    from curator.pipeline.digests import sha256_file
+    from curator.store.digests import sha256_file
 
     shard.update(bytes=path.stat().st_size, sha256=sha256_file(path))
     manifest["output_digest"] = "0" * 64

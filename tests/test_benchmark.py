@@ -98,7 +98,7 @@ model name\t: another CPU
 
 def test_cpu_model_names_family_and_vector_units(monkeypatch, tmp_path):
     """A bare "AMD EPYC" says too little: the figures of two such CPUs differed 2x."""
-    import curator.benchmarks as machine
+    import curator.provenance as machine
 
     assert machine._cpuinfo_first_block(CPUINFO)["model name"] == "AMD EPYC"
     fake = tmp_path / "cpuinfo"

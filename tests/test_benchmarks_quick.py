@@ -63,7 +63,7 @@ def test_bench_scale_quick():
 
 
 def test_bench_policy_quick():
-    from curator.policy.shipped import available
+    from curator.exploration.shipped import available
 
     result = _bench(["bench", "policy", "--json", "--quick"])
     assert result["policies"] == len(available())

@@ -8,10 +8,10 @@ import pytest
 import torch
 from pydantic import Field
 
-import curator.perception.detect as detect_mod
+import curator.detectors.detect as detect_mod
 from curator.categories import NUM_CLASSES_WITH_BG
-from curator.perception import BuiltinDetector, DenseDetectorNet
-from curator.perception.rle import box_from_mask, rle_to_mask
+from curator.detectors import BuiltinDetector, DenseDetectorNet
+from curator.detectors.rle import box_from_mask, rle_to_mask
 from curator.pipeline import StageContext, StageParams, stage
 from curator.store.codecs import encode_depth, encode_rgb
 from curator.store.schemas import DETECTIONS

@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from curator.categories import CATEGORIES
-from curator.perception.builtin import BuiltinDetector
-from curator.perception.model import DenseDetectorNet
-from curator.perception.postprocess import PostprocessConfig
+from curator.detectors.builtin.detector import BuiltinDetector
+from curator.detectors.builtin.model import DenseDetectorNet
+from curator.detectors.builtin.postprocess import PostprocessConfig
 from curator.pipeline.runner import StageFailed
 from curator.stages.evaluate import format_report
-from curator.training.evaluation import AP50Result
+from curator.evaluation.ap import AP50Result
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from support.pipelines import read_table
 

@@ -8,10 +8,10 @@ import numpy as np
 import pyarrow as pa
 
 from curator.categories import CATEGORIES
-from curator.perception import FrameDetections
-from curator.perception.rle import mask_to_rle
+from curator.detectors import FrameDetections
+from curator.detectors.rle import mask_to_rle
 from curator.store.schemas import METRICS
-from curator.training.evaluation import (
+from curator.evaluation.ap import (
     MEAN_KEY,
     EvalImage,
     evaluate_ap50,

@@ -12,8 +12,8 @@ from pycocotools.coco import COCO
 
 from curator.categories import CATEGORIES
 from curator.labeling.coco import segmentation_of
-from curator.labeling.frames import frame_stem, key_of
-from curator.perception.rle import rle_to_mask
+from curator.store.frames import frame_stem, key_of
+from curator.detectors.rle import rle_to_mask
 from curator.store.codecs import decode_rgb
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from support.pipelines import read_table
@@ -26,7 +26,7 @@ def _coco(path) -> COCO:
 
 def _detections(frames, model_id="curator-fcn-test"):
     """Two predictions per frame: one good (the first object), one spurious."""
-    from curator.perception.rle import box_from_mask, mask_to_rle
+    from curator.detectors.rle import box_from_mask, mask_to_rle
     from curator.store.codecs import decode_ids
 
     rows = []

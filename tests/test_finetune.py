@@ -8,12 +8,12 @@ import json
 import pytest
 import torch
 
-from curator.labeling.frames import FrameKey
-from curator.perception.builtin import BuiltinDetector
-from curator.perception.model import DenseDetectorNet
+from curator.store.frames import FrameKey
+from curator.detectors.builtin.detector import BuiltinDetector
+from curator.detectors.builtin.model import DenseDetectorNet
 from curator.pipeline.runner import StageFailed
 from curator.sim.catalog import CATALOG_VERSION
-from curator.training.finetune import EpochRecord, FinetuneConfig, History, holdout_split
+from curator.detectors.builtin.finetune import EpochRecord, FinetuneConfig, History, holdout_split
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from support.pipelines import read_table
 
@@ -68,7 +68,7 @@ def test_resume_after_a_kill_gives_the_same_model(world, monkeypatch, ema_decay)
     params = {**PARAMS, "epochs": 3, "holdout_fraction": 0.0, "ema_decay": ema_decay}
     ref, _ = run_stage_fn(tmp, f"ft_ref_{int(ema_decay * 10)}", "finetune", params, [pretrain, collect, train_labels], seed=2)
 
-    from curator.training import finetune as ft
+    from curator.detectors.builtin import finetune as ft
 
     original = ft.FinetuneRun.epoch
 
@@ -153,7 +153,7 @@ def test_replay_mixes_the_models_own_pretraining_images_into_every_epoch(world):
 
 def test_replayed_images_are_the_pretraining_images():
     from curator.sim.catalog import catalog_samples
-    from curator.training.finetune import pretraining_data, replay_count, replay_set
+    from curator.detectors.builtin.finetune import pretraining_data, replay_count, replay_set
 
     replayed = replay_set(CATALOG_CARD, 5, width=64, height=48)
     originals = list(catalog_samples(8, 3, width=64, height=48, split="train"))[:5]
@@ -175,8 +175,8 @@ def test_replay_without_catalog_pretraining_is_a_clear_error(world):
 def test_learning_rate_schedule_fixed_or_cosine_over_all_epochs(tmp_path, schedule, last_factor):
     import numpy as np
 
-    from curator.perception.train import TrainingSet
-    from curator.training.finetune import FinetuneRun
+    from curator.detectors.builtin.train import TrainingSet
+    from curator.detectors.builtin.finetune import FinetuneRun
 
     rng = np.random.default_rng(0)
     masks = [np.zeros((1, 24, 32), bool) for _ in range(4)]
@@ -198,7 +198,7 @@ def test_learning_rate_schedule_fixed_or_cosine_over_all_epochs(tmp_path, schedu
 def test_small_object_weight_reaches_the_loss_and_labeled_frames_mark_small_objects():
     import numpy as np
 
-    from curator.perception.train import SMALL_INSTANCE_AREA, TrainingSet
+    from curator.detectors.builtin.train import SMALL_INSTANCE_AREA, TrainingSet
     from curator.stages.finetune import FinetuneParams
 
     assert FinetuneParams().run_config(0, "fp32").train_config().loss.small_instance_weight == 3.0
@@ -240,8 +240,8 @@ def test_source_weights_and_the_confidence_floor_choose_what_trains(world):
 
 
 def test_map_labeled_frames_can_leave_their_far_background_out_of_the_loss(world, monkeypatch):
-    from curator.perception.train import IGNORE_ID
-    from curator.training import finetune as finetune_lib
+    from curator.detectors.builtin.train import IGNORE_ID
+    from curator.detectors.builtin import finetune as finetune_lib
 
     tmp, collect, train_labels, eval_labels, pretrain = world
     rows = read_table(tmp, "label_eval", "labels").to_pylist()

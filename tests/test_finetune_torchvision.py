@@ -11,8 +11,8 @@ import pytest
 import torch
 import torchvision
 
-from curator.perception.loading import load_detector
-from curator.perception.torchvision_adapter import TorchvisionDetector
+from curator.detectors.loading import load_detector
+from curator.detectors.torchvision.adapter import TorchvisionDetector
 from curator.pipeline.runner import StageFailed
 from curator.store.codecs import decode_rgb
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
@@ -87,7 +87,7 @@ def test_resume_after_a_kill_gives_the_same_model(world, monkeypatch):
     params = {**PARAMS, "epochs": 3, "checkpoint": str(checkpoint)}
     ref, _ = run_stage_fn(tmp, "ft_ref", "finetune", params, [collect, round1], seed=3)
 
-    from curator.training import torchvision_finetune
+    from curator.detectors.torchvision import finetune as torchvision_finetune
 
     real = torchvision_finetune.TorchvisionFinetune.train_epoch
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from curator.labeling.coco_import import CocoImportError, FrameInfo, import_coco
-from curator.labeling.frames import frame_stem, key_of
+from curator.store.frames import frame_stem, key_of
 from curator.pipeline.runner import StageFailed
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from support.pipelines import read_table

@@ -1,4 +1,4 @@
-"""Bootstrap AP50 intervals and paired differences (curator.training.intervals)."""
+"""Bootstrap AP50 intervals and paired differences (curator.evaluation.intervals)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from curator.categories import CATEGORIES
-from curator.perception.rle import mask_to_rle
-from curator.training.evaluation import MEAN_KEY, EvalImage, EvalObject, evaluate_ap50
-from curator.training.intervals import ap50_from_weights, bootstrap_ap50, image_matches, resample_weights
+from curator.detectors.rle import mask_to_rle
+from curator.evaluation.ap import MEAN_KEY, EvalImage, EvalObject, evaluate_ap50
+from curator.evaluation.intervals import ap50_from_weights, bootstrap_ap50, image_matches, resample_weights
 
 H = W = 32
 

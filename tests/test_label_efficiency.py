@@ -16,7 +16,7 @@ from curator.pipeline.context import InputStage, StageContext
 from curator.pipeline.manifest import read_manifest
 from curator.stages import label_efficiency as le
 from curator.store.schemas import METRICS, SELECTIONS
-from curator.training.curves import labels_needed, paired_differences, standard_error
+from curator.evaluation.curves import labels_needed, paired_differences, standard_error
 from support.labeling import write_stage
 from support.pipelines import run_pipeline, write_table_stage
 

@@ -6,10 +6,10 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from curator.labeling.frames import FrameKey, frame_stem
+from curator.store.frames import FrameKey, frame_stem
 from curator.labeling.oracle import OracleError, instance_categories, oracle_frame_labels, oracle_labels
 from curator.labeling.polygons import mask_to_polygons, outer_polygons, polygons_to_mask
-from curator.perception.rle import box_from_mask, rle_to_mask
+from curator.detectors.rle import box_from_mask, rle_to_mask
 from curator.pipeline.runner import StageFailed
 from curator.store.codecs import decode_ids, encode_ids
 from support.labeling import run_stage_fn, synthetic_frames, write_stage

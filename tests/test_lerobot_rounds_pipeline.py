@@ -10,7 +10,7 @@ from pathlib import Path
 import pyarrow as pa
 import yaml
 
-from curator.labeling.frames import FrameKey
+from curator.store.frames import FrameKey
 from curator.labeling.oracle import instance_categories
 from curator.pipeline import load_pipeline
 from curator.sources.lerobot_write import write_lerobot
@@ -30,7 +30,7 @@ def test_pipeline_file_is_valid():
 
 def _dataset(tmp: Path, name: str, scene_id: str, episodes: int, steps: int, version: str):
     """A LeRobot dataset of simulator episodes; (its root, {key: sim row}, categories by key scene)."""
-    from curator.sim.episodes import EpisodeSpec, instance_rows, run_episode
+    from curator.exploration.episodes import EpisodeSpec, instance_rows, run_episode
 
     rows = [r for e in range(episodes) for r in run_episode(EpisodeSpec(
         scene_id=scene_id, episode_index=e, seed=e, steps=steps, width=96, height=72, policy="random_goal"))]

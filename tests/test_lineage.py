@@ -14,8 +14,8 @@ from typer.testing import CliRunner
 from curator import cli
 from curator.cli import app
 from curator.pipeline import StageContext, StageParams, stage
-from curator.pipeline import digests
-from curator.pipeline.digests import sha256_file
+from curator.store import digests
+from curator.store.digests import sha256_file
 from curator.pipeline.manifest import MANIFEST_FORMAT, path_params_fingerprint, read_manifest
 from curator.pipeline.runner import plan, run_pipeline
 from support.pipelines import load_dict

@@ -9,8 +9,8 @@ import torch
 import torchvision
 
 from curator.categories import CATEGORY_IDS, NUM_CLASSES_WITH_BG
-from curator.perception import ModelLoadError, load_detector
-from curator.perception.torchvision_adapter import (
+from curator.detectors import ModelLoadError, load_detector
+from curator.detectors.torchvision.adapter import (
     COCO91_TO_CURATOR,
     ClassMap,
     TorchvisionDetector,
@@ -125,7 +125,7 @@ def test_files_that_are_not_models_get_a_clear_error(tmp_path):
 def test_fine_tune_step_maps_curator_ids_to_model_classes(maskrcnn):
     import copy
 
-    from curator.perception.torchvision_adapter import torchvision_targets, torchvision_train_step
+    from curator.detectors.torchvision.adapter import torchvision_targets, torchvision_train_step
 
     det = TorchvisionDetector(copy.deepcopy(maskrcnn), min_size=120, max_size=200)
     masks = np.zeros((2, 120, 160), bool)

@@ -2,7 +2,7 @@
 
 When one of these fails, the detector's code moved away from the shipped weights (architecture,
 pretrain stage version or default params): run ``curator run pipelines/pretrain.yaml`` and
-``python -m curator.perception.bundle runs/pretrain/pretrain`` to make a new bundle.
+``curator bundle runs/pretrain/pretrain`` to make a new bundle.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from dataclasses import asdict
 import pytest
 from safetensors.torch import load_file
 
-from curator.perception import bundle
-from curator.perception.builtin import ARCHITECTURE, CARD_VERSION, BuiltinDetector
-from curator.perception.model import DenseDetectorNet, ModelConfig
-from curator.stages.pretrain import VERSION, PretrainParams
+from curator.detectors.builtin import bundle
+from curator.detectors.builtin.detector import ARCHITECTURE, CARD_VERSION, BuiltinDetector
+from curator.detectors.builtin.model import DenseDetectorNet, ModelConfig
+from curator.stages.pretrain import VERSION, PretrainParams, pack_bundle
 from support.pipelines import run_pipeline
 
 
@@ -59,7 +59,7 @@ def test_pretrain_with_default_params_reuses_the_bundle(tmp_path):
     assert get_stage_type("pretrain").fingerprint(PretrainParams(bundled=False)) == ""
     # packing it again as a bundle is refused with the fix; so is a folder that is no pretrain stage
     with pytest.raises(ValueError, match="bundled: false"):
-        bundle.write_bundle(tmp_path / "work" / "pretrain", dest=tmp_path / "new_bundle")
+        pack_bundle(tmp_path / "work" / "pretrain", dest=tmp_path / "new_bundle")
     with pytest.raises(ValueError, match="not a finished pretrain stage"):
-        bundle.write_bundle(tmp_path, dest=tmp_path / "new_bundle")
+        pack_bundle(tmp_path, dest=tmp_path / "new_bundle")
     assert not (tmp_path / "new_bundle").exists()

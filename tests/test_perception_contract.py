@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from curator.categories import NUM_CLASSES_WITH_BG
-from curator.perception import BuiltinDetector, DenseDetectorNet, DetectionError, FrameDetections, PostprocessConfig
-from curator.perception.detect import detections_to_rows
-from curator.perception.postprocess import instances_from_dense, most_likely_class
-from curator.perception.rle import box_from_mask, mask_to_rle, masks_to_rles, rle_to_mask
+from curator.detectors import BuiltinDetector, DenseDetectorNet, DetectionError, FrameDetections, PostprocessConfig
+from curator.detectors.detect import detections_to_rows
+from curator.detectors.builtin.postprocess import instances_from_dense, most_likely_class
+from curator.detectors.rle import box_from_mask, mask_to_rle, masks_to_rles, rle_to_mask
 
 H, W = 40, 60
 
@@ -149,7 +149,7 @@ def test_components_per_class_equal_full_frame_labelling():
     that labelling it on the whole frame gives."""
     from scipy import ndimage
 
-    from curator.perception.postprocess import _components_per_class
+    from curator.detectors.builtin.postprocess import _components_per_class
 
     rng = np.random.default_rng(5)
     eight = np.ones((3, 3), bool)

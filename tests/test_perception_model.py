@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from curator.perception import (
+from curator.detectors import (
     AugmentConfig,
     BuiltinDetector,
     DenseDetectorNet,
@@ -24,9 +24,9 @@ from curator.perception import (
     make_targets,
 )
 from curator.device import bf16_is_fast, resolve_precision
-from curator.perception.train import mosaic
-from curator.perception.builtin import CARD_FILE, WEIGHTS_FILE
-from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
+from curator.detectors.builtin.train import mosaic
+from curator.detectors.builtin.detector import CARD_FILE, WEIGHTS_FILE
+from curator.evaluation.ap import evaluate_detector, objects_from_instance_ids
 
 
 @dataclass
@@ -86,8 +86,8 @@ def test_extra_class_targets_are_kept_and_draw_no_seams():
 
 
 def test_small_instances_are_marked_and_weigh_more_in_the_loss():
-    from curator.perception.model import DenseOutput
-    from curator.perception.train import LossConfig, TrainingBatch, dense_loss, small_instance_map
+    from curator.detectors.builtin.model import DenseOutput
+    from curator.detectors.builtin.train import LossConfig, TrainingBatch, dense_loss, small_instance_map
 
     ids = np.zeros((30, 40), np.int32)
     ids[2:6, 2:6] = 1  # a 16 px chair: small
@@ -115,8 +115,8 @@ def test_small_instances_are_marked_and_weigh_more_in_the_loss():
 
 
 def test_extra_classes_fold_into_background_at_inference_and_train_unfolded(tmp_path):
-    from curator.perception.model import ModelConfig, fold_extra_classes
-    from curator.perception.train import TrainConfig, TrainingSet, fit
+    from curator.detectors.builtin.model import ModelConfig, fold_extra_classes
+    from curator.detectors.builtin.train import TrainConfig, TrainingSet, fit
 
     logits = torch.randn(2, 10, 4, 5)
     p, q = logits.softmax(1), fold_extra_classes(logits, 7).softmax(1)
@@ -201,7 +201,7 @@ def trained():
 def test_short_training_lowers_the_loss_and_beats_the_untrained_model(trained):
     """Scored with the depth and height it was trained with: without them the same network scored
     5.1 bbox on an AMD EPYC in fp32 and 3.0 in bf16 (with them 33.2 and 33.7; untrained 0)."""
-    from curator.perception.train import sample_height
+    from curator.detectors.builtin.train import sample_height
 
     samples, untrained, net, result = trained
     assert result.epoch_losses[-1] < 0.4 * result.epoch_losses[0]
@@ -307,7 +307,7 @@ def test_bf16_training_lowers_the_loss():
 
 
 def test_height_above_the_floor_is_an_input_and_unknown_height_is_a_known_input():
-    from curator.perception.model import InputEncoding
+    from curator.detectors.builtin.model import InputEncoding
 
     enc = InputEncoding(depth_input=True, height_input=True)
     images, depth = torch.rand(2, 3, 12, 16), torch.full((2, 12, 16), 2.0)
@@ -328,7 +328,7 @@ def test_height_above_the_floor_is_an_input_and_unknown_height_is_a_known_input(
 
 
 def test_a_card_without_height_input_loads_the_rgbd_network_without_it(tmp_path):
-    from curator.perception.model import ModelConfig
+    from curator.detectors.builtin.model import ModelConfig
 
     det = BuiltinDetector(DenseDetectorNet(ModelConfig(height_input=False)))
     det.save(tmp_path / "model")
@@ -349,8 +349,8 @@ def test_a_card_without_height_input_loads_the_rgbd_network_without_it(tmp_path)
 
 
 def test_far_background_of_incomplete_labels_is_ignored_by_both_loss_terms():
-    from curator.perception.model import DenseOutput
-    from curator.perception.train import IGNORE_ID, LossConfig, TrainingBatch, augment, AugmentConfig, dense_loss, ignore_far_background
+    from curator.detectors.builtin.model import DenseOutput
+    from curator.detectors.builtin.train import IGNORE_ID, LossConfig, TrainingBatch, augment, AugmentConfig, dense_loss, ignore_far_background
 
     semantic = np.zeros((1, 20, 30), np.uint8)
     semantic[0, 5:10, 5:10] = 2

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-import curator.perception.train as train_mod
-from curator.perception import load_detector
+import curator.detectors.builtin.train as train_mod
+from curator.detectors import load_detector
 from support.pipelines import run_pipeline
 
 PARAMS = {"images": 32, "val_images": 8, "epochs": 2, "batch_size": 16}
@@ -51,7 +51,7 @@ def test_pretrain_writes_model_and_card_and_resumes(tmp_path, monkeypatch):
 def test_pretrain_with_extra_classes_reads_them_as_background(tmp_path):
     import numpy as np
 
-    from curator.perception.model import depth_to_tensor, images_to_tensor
+    from curator.detectors.builtin.model import depth_to_tensor, images_to_tensor
     from curator.sim.catalog import EXTRA_CLASSES, catalog_samples
 
     params = {"images": 16, "val_images": 4, "epochs": 1, "batch_size": 8, "extra_classes": True}
@@ -72,7 +72,7 @@ def test_pretrain_with_extra_classes_reads_them_as_background(tmp_path):
 def test_augmentation_levels_and_the_older_boolean_form():
     from pydantic import ValidationError
 
-    from curator.perception.train import AugmentConfig, augment_config
+    from curator.detectors.builtin.train import AugmentConfig, augment_config
     from curator.stages.pretrain import PretrainParams
 
     assert PretrainParams().augment == "light" and PretrainParams().homes == 0.8

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from curator.geometry import Intrinsics, camera_to_world
-from curator.scoring.places import NO_PLACE, PLACE_M, object_places, place_key
+from curator.mapping.places import NO_PLACE, PLACE_M, object_places, place_key
 
 W, H = 40, 30
 K = Intrinsics(fx=40.0, fy=40.0, cx=20.0, cy=15.0, width=W, height=H)  # 0.5 m sideways at 2 m = 10 columns

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from curator.policy.planner import FORWARD, TURN_LEFT, TURN_RIGHT, FMMPlanner, PlannerConfig
+from curator.exploration.planner import FORWARD, TURN_LEFT, TURN_RIGHT, FMMPlanner, PlannerConfig
 
 RES = 0.1
 STEP_M, TURN = 0.25, math.radians(30)

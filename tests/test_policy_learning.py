@@ -26,10 +26,10 @@ import numpy as np
 import pytest
 import torch
 
-from curator.policy.ppo import PPOConfig
-from curator.policy.rewards import RewardConfig
-from curator.policy.rollout import LoopConfig, RandomGoals
-from curator.policy.train import TrainConfig, evaluate, load_policy, train
+from curator.exploration.ppo import PPOConfig
+from curator.exploration.rewards import RewardConfig
+from curator.exploration.rollout import LoopConfig, RandomGoals
+from curator.exploration.train import TrainConfig, evaluate, load_policy, train
 
 RES, ENVS, STEPS = 32, 8, 200
 

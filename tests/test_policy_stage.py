@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from curator.pipeline import PipelineError
-from curator.policy.rewards import REWARD_NAMES, RewardConfig
-from curator.policy.rollout import LoopConfig, RandomGoals
-from curator.policy.train import CHECKPOINT_FILE, LearnedGoals, TrainConfig, load_policy, train
-from curator.policy.ppo import PPOConfig
+from curator.exploration.rewards import REWARD_NAMES, RewardConfig
+from curator.exploration.rollout import LoopConfig, RandomGoals
+from curator.exploration.train import CHECKPOINT_FILE, LearnedGoals, TrainConfig, load_policy, train
+from curator.exploration.ppo import PPOConfig
 from support.pipelines import load_dict, read_table, run_pipeline
 
 TINY = {"env_steps": 100, "num_envs": 2, "width": 48, "height": 48, "episode_steps": 50, "num_steps": 2, "num_minibatches": 2,
@@ -59,14 +59,14 @@ def test_reward_weights_and_ablations():
 
 
 def test_every_reward_term_has_its_policy_curves_column():
-    from curator.policy.rewards import TERMS
+    from curator.exploration.rewards import TERMS
     from curator.store.schemas import POLICY_CURVES
 
     assert {f"{k}_per_episode" for k in TERMS} <= set(POLICY_CURVES.schema.names)
 
 
 def test_uncertainty_reward_counts_frames_with_a_confused_object():
-    from curator.policy.rewards import uncertainty_reward
+    from curator.exploration.rewards import uncertainty_reward
 
     sure = torch.tensor([[0.05, 0.9, 0.01, 0.01, 0.01, 0.01, 0.01]])  # u = 0.01
     confused = torch.tensor([[0.1, 0.5, 0.3, 0.05, 0.05, 0.0, 0.0]])  # u = 0.3
@@ -108,7 +108,7 @@ def test_eits_stage_trains_with_the_frozen_detector_and_collect_follows_it(tmp_p
 
 def test_killed_stage_resumes_from_its_checkpoint_through_the_runner(tmp_path, monkeypatch):
     """A kill mid-training must not empty the stage folder: the next `curator run` goes on."""
-    from curator.policy import train as train_module
+    from curator.exploration import train as train_module
 
     spec = _spec("coverage", env_steps=300)  # 3 updates
     spec["stages"] = [spec["stages"][1] | {"inputs": []}]
@@ -175,7 +175,7 @@ def test_continuing_with_another_detector_is_refused(tmp_path):
 
 
 def test_collect_can_take_the_learned_policys_most_likely_goals(tmp_path, monkeypatch):
-    from curator.policy import collect as collect_module
+    from curator.exploration import collect as collect_module
 
     made = []
     original = collect_module.LearnedExplorationPolicy.__init__
@@ -233,7 +233,7 @@ def test_training_resumes_from_its_checkpoint_to_the_same_weights(tmp_path):
 
 
 def test_eits_terms_are_balanced_by_their_running_means():
-    from curator.policy.rewards import TermBalance, combine
+    from curator.exploration.rewards import TermBalance, combine
 
     cfg = RewardConfig(name="eits")
     balance = TermBalance()

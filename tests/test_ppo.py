@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from curator.policy.network import (
+from curator.exploration.network import (
     GlobalPolicyNet,
     NetworkConfig,
     goal_block_features,
@@ -16,7 +16,7 @@ from curator.policy.network import (
     observation_shapes,
     policy_observation,
 )
-from curator.policy.ppo import PPOConfig, RolloutBuffer, compute_gae, ppo_losses, ppo_update
+from curator.exploration.ppo import PPOConfig, RolloutBuffer, compute_gae, ppo_losses, ppo_update
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -34,7 +34,7 @@ def test_robot_log_pipeline_file_is_valid():
 def test_robot_log_pipeline_end_to_end(tmp_path):
     import torch
 
-    from curator.perception.builtin import BuiltinDetector
+    from curator.detectors.builtin.detector import BuiltinDetector
 
     spec = _spec()
     spec.pop("workdir")

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from curator.scoring.measures import (
+from curator.measures import (
     aggregate,
     batch_u_max,
     category_probs,

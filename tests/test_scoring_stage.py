@@ -10,7 +10,7 @@ import pytest
 from curator.categories import CATEGORY_IDS, NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.mapping import encode_mask
-from curator.scoring.places import object_places
+from curator.mapping.places import object_places
 from curator.pipeline import StageContext, StageParams, stage
 from curator.store.codecs import encode_depth, encode_rgb
 from support.pipelines import read_table, run_pipeline

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from curator.scoring.select import EmptySelectionError, Rule, resolve_rules, select_frames
+from curator.selection.rules import EmptySelectionError, Rule, resolve_rules, select_frames
 
 # One episode of 8 frames (plus one frame of another episode), u_max per frame chosen by hand.
 SCORES = pd.DataFrame(
@@ -80,7 +80,7 @@ def test_unknown_rule():
 
 
 def test_random_rule_draws_budget_frames_uniformly_and_reproducibly():
-    from curator.scoring.select import with_random_key
+    from curator.selection.rules import with_random_key
 
     scored = with_random_key(SCORES, seed=3)
     out = select_frames(scored, resolve_rules(scored, ("random",)), budget=4)
@@ -148,7 +148,7 @@ BALANCE = pd.DataFrame(
 def test_class_share_caps_the_budget_of_one_predicted_class():
     rules = resolve_rules(BALANCE, ("u",))
     assert select_frames(BALANCE, rules, budget=5).column("frame_index").to_pylist() == [0, 1, 2, 3, 4]
-    from curator.scoring.select import choose_frames, frame_class
+    from curator.selection.rules import choose_frames, frame_class
 
     # frame 3's uncertain objects are mostly couches; frame 8 ties couch and tv: the first (most uncertain) wins
     assert [frame_class(x) for x in BALANCE["places_label"]] == [1, 1, 1, 2, 1, 1, 2, 6, 2, 0]
@@ -165,7 +165,7 @@ def test_class_share_caps_the_budget_of_one_predicted_class():
 
 
 def test_frames_of_earlier_rounds_are_never_chosen_again_and_keep_the_gap():
-    from curator.scoring.select import choose_frames
+    from curator.selection.rules import choose_frames
 
     rules = resolve_rules(SCORES, ("u",))
     first = choose_frames(SCORES, rules, budget=2)

@@ -10,10 +10,10 @@ import shutil
 import pytest
 import torch
 
-from curator.policy.shipped import (
+from curator.exploration.shipped import (
     CARD_FILE, MAX_POLICY_BYTES, SHIPPED_DIR, SHIPPED_NAMES, WEIGHTS_FILE, PolicyMismatchError, available, export, load_shipped,
 )
-from curator.policy.train import PolicyLoadError, load_policy
+from curator.exploration.train import PolicyLoadError, load_policy
 from support.pipelines import read_table, run_pipeline
 
 TINY = {"env_steps": 200, "num_envs": 2, "width": 48, "height": 48, "episode_steps": 50, "num_steps": 2, "num_minibatches": 2,
@@ -117,7 +117,7 @@ def test_collect_refuses_a_damaged_shipped_policy_before_any_episode(shipped, tm
 
 
 def test_train_policy_starts_from_a_shipped_policy_and_refuses_one_of_another_map(shipped, tmp_path):
-    from curator.policy.train import CHECKPOINT_FILE
+    from curator.exploration.train import CHECKPOINT_FILE
 
     start = {"name": "start", "type": "train_policy", "params": {**TINY, "reward": "coverage", "init_policy": "coverage"}}
     [result] = run_pipeline({"seed": 5, "stages": [start]}, tmp_path)
@@ -138,7 +138,7 @@ def test_train_policy_starts_from_a_shipped_policy_and_refuses_one_of_another_ma
 
 
 def test_train_with_init_weights_and_no_update_saves_those_weights(shipped, tmp_path):
-    from curator.policy.train import train
+    from curator.exploration.train import train
 
     loaded = load_shipped("coverage")
     cfg_dir = tmp_path / "run"
@@ -172,7 +172,7 @@ def test_each_policy_in_the_package_loads_and_matches_its_card(name, monkeypatch
 
 
 def test_shipping_copies_a_workdirs_policies_with_the_module_command(trained, tmp_path, capsys):
-    from curator.policy.shipped import main
+    from curator.exploration.shipped import main
 
     work = tmp_path / "work"
     shutil.copytree(trained / "policy_coverage", work / "policy_coverage")

@@ -25,7 +25,7 @@ FULL = {"camera": CAMERA, "depth": DEPTH, "pose": POSE, "intrinsics_key": INTRIN
 
 @pytest.fixture(scope="module")
 def sim_rows():
-    from curator.sim.episodes import EpisodeSpec, run_episode
+    from curator.exploration.episodes import EpisodeSpec, run_episode
 
     rows = []
     for e in range(3):
@@ -79,7 +79,7 @@ def test_episodes_rate_and_size_options(tmp_path, sim_rows):
 def test_collect_and_score_without_depth_or_pose_score_per_frame_and_say_so(tmp_path, sim_rows):
     import torch
 
-    from curator.perception.builtin import BuiltinDetector
+    from curator.detectors.builtin.detector import BuiltinDetector
 
     root = tmp_path / "rgb_only"
     write_lerobot(sim_rows, root, version="v2.1", depth=False, pose=False, intrinsics=False, codec="h264")
@@ -107,7 +107,7 @@ def test_collect_and_score_without_depth_or_pose_score_per_frame_and_say_so(tmp_
 def test_collect_with_depth_and_pose_scores_with_the_map(tmp_path, sim_rows):
     import torch
 
-    from curator.perception.builtin import BuiltinDetector
+    from curator.detectors.builtin.detector import BuiltinDetector
 
     root = tmp_path / "rgbd"
     write_lerobot(sim_rows[:10], root, version="v3.0")

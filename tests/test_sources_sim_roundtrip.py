@@ -12,7 +12,7 @@ from curator.store.codecs import decode_depth, decode_rgb
 
 @pytest.fixture(scope="module")
 def sim_rows():
-    from curator.sim.episodes import EpisodeSpec, run_episode
+    from curator.exploration.episodes import EpisodeSpec, run_episode
 
     return run_episode(EpisodeSpec(scene_id="train-0000", episode_index=0, seed=3, steps=5, width=64, height=48))
 

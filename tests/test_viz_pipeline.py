@@ -21,7 +21,7 @@ def workdir(tmp_path_factory):
         pytest.skip(f"stage types not implemented yet: {', '.join(sorted(missing))}")
     import torch
 
-    from curator.perception.builtin import BuiltinDetector
+    from curator.detectors.builtin.detector import BuiltinDetector
 
     tmp = tmp_path_factory.mktemp("viz_run")
     torch.manual_seed(0)

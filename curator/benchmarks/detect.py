@@ -42,7 +42,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from curator.benchmarks import CpuSteal, cpu_model, peak_rss_mb
+from curator.benchmarks import CpuSteal, peak_rss_mb
+from curator.provenance import cpu_model
 
 WIDTH, HEIGHT = 160, 120
 INDOMAIN_EPOCHS = 60
@@ -63,20 +64,20 @@ def house_frames(split: str, houses: int, per_house: int, seed: int) -> list:
 
 
 def _truths(frames: list) -> list:
-    from curator.training.evaluation import objects_from_instance_ids
+    from curator.evaluation.ap import objects_from_instance_ids
 
     return [objects_from_instance_ids(f.instance_ids, f.categories) for f in frames]
 
 
 def _inputs(frames: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N, H, W, 3) RGB, (N, H, W) depth and height above the floor of HouseFrames."""
-    from curator.perception.train import sample_height
+    from curator.detectors.builtin.train import sample_height
 
     return np.stack([f.rgb for f in frames]), np.stack([f.depth for f in frames]), np.stack([sample_height(f) for f in frames])
 
 
 def _ap(detector, frames: list, prefix: str) -> dict:
-    from curator.training.evaluation import evaluate_detector
+    from curator.evaluation.ap import evaluate_detector
 
     rgbs, depths, heights = _inputs(frames)
     res = evaluate_detector(detector, rgbs, _truths(frames), depths=depths, heights=heights)
@@ -90,9 +91,9 @@ def _ap(detector, frames: list, prefix: str) -> dict:
 
 def grouping_ceiling(frames: list, boundaries: bool) -> float:
     """AP50 bbox of one-hot ground-truth semantics (and boundaries) through the post-processing."""
-    from curator.perception.postprocess import instances_from_dense
-    from curator.perception.train import make_targets
-    from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections
+    from curator.detectors.builtin.postprocess import instances_from_dense
+    from curator.detectors.builtin.train import make_targets
+    from curator.evaluation.ap import EvalImage, evaluate_ap50, objects_from_detections
 
     images = []
     for f, truth in zip(frames, _truths(frames)):
@@ -114,7 +115,7 @@ def _dense_probs(detector, frames: list) -> np.ndarray:
 def classifier_ceiling(frames: list, probs: np.ndarray) -> float:
     """AP50 bbox of the ground-truth instance masks, each labelled by the mean of the model's
     per-pixel distribution over it: what perfect grouping would give with these semantics."""
-    from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_masks
+    from curator.evaluation.ap import EvalImage, evaluate_ap50, objects_from_masks
 
     images = []
     for f, p, truth in zip(frames, probs, _truths(frames)):
@@ -136,7 +137,7 @@ SIZE_BUCKETS = ((0, 64), (64, 256), (256, 1024), (1024, None))
 def semantic_figures(frames: list, probs: np.ndarray, prefix: str) -> dict:
     """IoU per class of the argmax semantics, and the share of each object's pixels given its class."""
     from curator.categories import CATEGORIES
-    from curator.perception.train import make_targets
+    from curator.detectors.builtin.train import make_targets
 
     pred = probs.argmax(1)
     sem = np.stack([make_targets(f.instance_ids, f.categories)[0] for f in frames])
@@ -182,7 +183,7 @@ def _train_ms_per_image(net, data, precision: str, steps: int = 6) -> float:
     """Wall ms per training image of pre-training's step (light augmentation + forward + backward + AdamW)."""
     import copy
 
-    from curator.perception.train import augment, augment_config, train_step
+    from curator.detectors.builtin.train import augment, augment_config, train_step
 
     net = copy.deepcopy(net).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
@@ -201,9 +202,9 @@ def _train_ms_per_image(net, data, precision: str, steps: int = 6) -> float:
 
 def train_in_domain(data, params, precision: str, seed: int = 0):
     """The pretrain stage's network and schedule, trained on house frames instead of the catalog."""
-    from curator.perception import BuiltinDetector
-    from curator.perception.model import DenseDetectorNet
-    from curator.perception.train import LossConfig, TrainConfig, augment_config, fit
+    from curator.detectors import BuiltinDetector
+    from curator.detectors.builtin.model import DenseDetectorNet
+    from curator.detectors.builtin.train import LossConfig, TrainConfig, augment_config, fit
 
     torch.manual_seed(seed)
     net = DenseDetectorNet()
@@ -222,10 +223,10 @@ def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precis
     """The demo's fine-tuning (DEMO_FINETUNE) on ``count`` frames drawn at random (oracle labels)."""
     import json
 
-    from curator.perception import BuiltinDetector
-    from curator.perception.train import TrainingSet
+    from curator.detectors import BuiltinDetector
+    from curator.detectors.builtin.train import TrainingSet
     from curator.stages.finetune import FinetuneParams
-    from curator.training.finetune import FinetuneRun, concat, replay_count, replay_set
+    from curator.detectors.builtin.finetune import FinetuneRun, concat, replay_count, replay_set
 
     params = FinetuneParams(**DEMO_FINETUNE)
     pick = np.random.default_rng([seed, 150]).choice(len(frames), size=min(count, len(frames)), replace=False)
@@ -259,8 +260,8 @@ def indomain_epochs(default: int) -> int:
 
 def run(quick: bool = False) -> dict:
     from curator.device import bf16_is_fast, resolve_precision
-    from curator.perception import BuiltinDetector
-    from curator.perception.train import TrainingSet
+    from curator.detectors import BuiltinDetector
+    from curator.detectors.builtin.train import TrainingSet
     from curator.pipeline import validate_pipeline
     from curator.pipeline.runner import plan, run_pipeline
     from curator.stages.pretrain import PretrainParams

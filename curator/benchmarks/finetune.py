@@ -1,5 +1,5 @@
 """Fine-tuning speed of torchvision detectors on CPU or CUDA: labeled frames per second of
-torchvision's recipe (curator.training.torchvision_finetune) for a MobileNetV3-FPN Faster R-CNN
+torchvision's recipe (curator.detectors.torchvision.finetune) for a MobileNetV3-FPN Faster R-CNN
 and a ResNet-50-FPN Mask R-CNN, initialised at random (no download), on simulator frames
 labeled by the oracle. fp32: torchvision models train in fp32 here.
 
@@ -17,10 +17,10 @@ import pyarrow as pa
 import torch
 import torchvision
 
-from curator.benchmarks import code_commit, cpu_model
+from curator.provenance import code_commit, cpu_model
 from curator.device import resolve_device
-from curator.perception.torchvision_adapter import TorchvisionDetector, freeze_batch_norm
-from curator.training.torchvision_finetune import TorchvisionFinetune, TorchvisionFinetuneConfig, TrainingFrame
+from curator.detectors.torchvision.adapter import TorchvisionDetector, freeze_batch_norm
+from curator.detectors.torchvision.finetune import TorchvisionFinetune, TorchvisionFinetuneConfig, TrainingFrame
 
 BUILDERS = {
     "fasterrcnn_mobilenet_v3_large_fpn": torchvision.models.detection.fasterrcnn_mobilenet_v3_large_fpn,
@@ -31,8 +31,8 @@ BUILDERS = {
 def labeled_frames(n: int, width: int, height: int) -> list[TrainingFrame]:
     """``n`` simulator frames of one `train` house with their oracle masks and categories."""
     from curator.labeling.oracle import instance_categories, oracle_frame_labels
-    from curator.perception.rle import rle_to_mask
-    from curator.sim.episodes import EpisodeSpec, instance_rows, run_episode
+    from curator.detectors.rle import rle_to_mask
+    from curator.exploration.episodes import EpisodeSpec, instance_rows, run_episode
     from curator.store.codecs import decode_rgb
 
     rows = run_episode(EpisodeSpec(scene_id="train-0002", episode_index=0, seed=0, steps=n - 1, width=width, height=height,

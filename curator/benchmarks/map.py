@@ -22,7 +22,7 @@ from curator.benchmarks import peak_rss_mb
 from curator.categories import NUM_CLASSES_WITH_BG
 from curator.geometry import camera_to_world, intrinsics_from_hfov
 from curator.mapping import SemanticVoxelMap, dense_from_instances, map_memory_bytes
-from curator.scoring.measures import category_probs, entropy, least_confidence, margin_uncertainty, second_max
+from curator.measures import category_probs, entropy, least_confidence, margin_uncertainty, second_max
 
 WIDTH, HEIGHT, HFOV = 160, 120, 79.0
 ROOM = (6.0, 5.0, 2.8)

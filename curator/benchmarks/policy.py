@@ -1,5 +1,5 @@
 """Loading the shipped exploration policies: seconds per load (digest check, card, network
-rebuild, weights) and file size, per policy present in curator.policy.shipped's folder.
+rebuild, weights) and file size, per policy present in curator.exploration.shipped's folder.
 
 The target is under 1 s per load and 20 MB per file (a policy is package data, read at every
 ``collect`` unit). The reference in the same run is ``torch.load`` of the same weights saved as a
@@ -26,7 +26,7 @@ def _seconds(fn, repeats: int) -> float:
 def run(quick: bool = False) -> dict:
     import torch
 
-    from curator.policy.shipped import WEIGHTS_FILE, available, folder_of, load_shipped
+    from curator.exploration.shipped import WEIGHTS_FILE, available, folder_of, load_shipped
 
     repeats = 3 if quick else 20
     names = available()

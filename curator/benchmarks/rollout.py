@@ -1,12 +1,12 @@
 """Speed of the exploration policy's loop, phase by phase, and of training a policy with it.
 
-The timed loop is what training pays per environment step (curator.policy.rollout.run_episode),
+The timed loop is what training pays per environment step (curator.exploration.rollout.run_episode),
 for N environments at once:
 
 - ``render``: the simulator (curator.sim.VectorEnv: actions, batched RGB-D render, depth noise);
 - ``height``: each pixel's height above the floor, the detector's third input;
 - ``detector_network`` and ``detector_postprocess``: the built-in detector's network and its
-  instance extraction (curator.perception.postprocess);
+  instance extraction (curator.detectors.builtin.postprocess);
 - ``paint``: per-pixel distributions painted from the instances (curator.mapping.paint);
 - ``map``: the 3D semantic distribution map's fusion with r_d, coverage and inconsistency;
 - ``rewards``: the reward terms (r_u from the instances);
@@ -16,7 +16,7 @@ for N environments at once:
   the paper's settings) spread over the 500 local steps of its rollout.
 
 Every ``ms_*`` figure is milliseconds per loop step of all N envs (N env steps). The detector
-is the pre-trained built-in model that ships with curator (curator.perception.bundle), so the
+is the pre-trained built-in model that ships with curator (curator.detectors.builtin.bundle), so the
 load the figures carry (instances per frame, ``detector_instances_per_frame``) is today's.
 
 Precision: fp32, whatever the machine (``precision``), so figures compare across CPUs; where
@@ -24,7 +24,7 @@ Precision: fp32, whatever the machine (``precision``), so figures compare across
 (``*_auto``), alternating with fp32 episode by episode in the same run. Each figure is the
 fastest of ``episodes_per_figure`` episodes (the least disturbed one on a shared machine).
 
-``train_policy_steps_per_s_*``: ``curator.policy.train.train`` with reward ``eits`` for one PPO
+``train_policy_steps_per_s_*``: ``curator.exploration.train.train`` with reward ``eits`` for one PPO
 update from scratch, PPO update included (what the ``train_policy`` stage runs), and the
 minutes a 300k-step policy would take at that speed.
 
@@ -40,7 +40,8 @@ from pathlib import Path
 
 import torch
 
-from curator.benchmarks import cpu_model, peak_rss_mb
+from curator.benchmarks import peak_rss_mb
+from curator.provenance import cpu_model
 from curator.device import resolve_precision
 
 WIDTH = HEIGHT = 128
@@ -49,7 +50,7 @@ PHASES = ("render", "height", "detector_network", "detector_postprocess", "paint
 
 
 def _detector(precision: str):
-    from curator.perception.bundle import load_bundled
+    from curator.detectors.builtin.bundle import load_bundled
 
     return load_bundled(precision=precision)
 
@@ -72,8 +73,8 @@ class _TimedEnv:
 
 def _loop(num_envs: int, steps: int, with_detector: bool, precisions: tuple[str, ...], repeats: int, seed: int = 0) -> dict[str, dict[str, float]]:
     """Timed episodes on one set of envs: per precision, the fastest of ``repeats`` episodes."""
-    from curator.policy.rewards import RewardConfig
-    from curator.policy.rollout import ExplorationAgent, LoopConfig, RandomGoals, run_episode
+    from curator.exploration.rewards import RewardConfig
+    from curator.exploration.rollout import ExplorationAgent, LoopConfig, RandomGoals, run_episode
     from curator.sim import VectorEnv, scene_ids
 
     env = _TimedEnv(VectorEnv(scene_ids("train", num_envs), WIDTH, HEIGHT, seed, max_steps=steps))
@@ -116,8 +117,8 @@ def _loop(num_envs: int, steps: int, with_detector: bool, precisions: tuple[str,
 
 def _ppo_update(num_envs: int) -> float:
     """Seconds of one PPO update on a full rollout of random observations."""
-    from curator.policy.network import GlobalPolicyNet, NetworkConfig, observation_shapes
-    from curator.policy.ppo import PPOConfig, RolloutBuffer, ppo_update
+    from curator.exploration.network import GlobalPolicyNet, NetworkConfig, observation_shapes
+    from curator.exploration.ppo import PPOConfig, RolloutBuffer, ppo_update
 
     cfg, ppo = NetworkConfig(), PPOConfig()
     net = GlobalPolicyNet(cfg)
@@ -137,18 +138,18 @@ def _ppo_update(num_envs: int) -> float:
 
 def _loop_steps_per_update() -> int:
     """Local steps (of all envs at once) in one PPO rollout: the horizon's global steps x 25."""
-    from curator.policy.ppo import PPOConfig
-    from curator.policy.rollout import LoopConfig
+    from curator.exploration.ppo import PPOConfig
+    from curator.exploration.rollout import LoopConfig
 
     return PPOConfig().num_steps * LoopConfig().local_steps
 
 
 def _train_policy_speed(num_envs: int, episode_steps: int) -> float:
     """env steps/s of one PPO update of ``train`` with reward eits, from scratch."""
-    from curator.policy.ppo import PPOConfig
-    from curator.policy.rewards import RewardConfig
-    from curator.policy.rollout import LoopConfig
-    from curator.policy.train import TrainConfig, train
+    from curator.exploration.ppo import PPOConfig
+    from curator.exploration.rewards import RewardConfig
+    from curator.exploration.rollout import LoopConfig
+    from curator.exploration.train import TrainConfig, train
     from curator.sim import VectorEnv, scene_ids
 
     loop = LoopConfig(episode_steps=episode_steps)

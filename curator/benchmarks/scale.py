@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from curator.benchmarks import cpu_model
+from curator.provenance import cpu_model
 
 
 def _pipeline(workdir: Path, executor: str, precision: str, episodes: int, steps: int, num_cpus: int, stages: int = 4):

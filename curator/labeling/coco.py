@@ -35,9 +35,9 @@ import numpy as np
 
 from curator import __version__
 from curator.categories import CATEGORIES, category_name
-from curator.labeling.frames import FrameKey, frame_stem, key_of
+from curator.store.frames import FrameKey, frame_stem, key_of
 from curator.labeling.polygons import mask_to_polygons, outer_polygons
-from curator.perception.rle import rle_to_mask, xyxy_to_xywh
+from curator.detectors.rle import rle_to_mask, xyxy_to_xywh
 from curator.store.codecs import decode_rgb, encode_rgb
 
 IMAGES_DIR = "images"

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from curator.categories import CATEGORIES, COCO_NAMES
-from curator.labeling.frames import FrameKey
+from curator.store.frames import FrameKey
 from curator.labeling.oracle import label_rows
 from curator.labeling.polygons import segmentation_to_mask
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from curator.perception.rle import box_from_mask, mask_to_rle
+from curator.detectors.rle import box_from_mask, mask_to_rle
 
 NO_OBJECT = 0
 

@@ -17,8 +17,8 @@ import numpy as np
 import pyarrow as pa
 
 from curator.categories import CATEGORIES
-from curator.labeling.frames import key_of
-from curator.perception.rle import box_from_mask, mask_to_rle
+from curator.store.frames import key_of
+from curator.detectors.rle import box_from_mask, mask_to_rle
 from curator.store.codecs import decode_ids
 
 ORACLE_SOURCE = "simulator"

@@ -11,7 +11,7 @@ Storage layout here (same information, less memory, O(points) work per step):
   extra "trash" row receives pixels without a valid voxel, so no per-step boolean compaction.
 * **Background**: the per-pixel distributions have C+1 entries, background at index 0. The map
   keeps only the C category channels; a voxel's background share is ``1 - sum_k M_k``
-  (:func:`curator.scoring.measures.with_background`). The EMA is linear, so fusing the C channels
+  (:func:`curator.measures.with_background`). The EMA is linear, so fusing the C channels
   and restoring background afterwards equals fusing all C+1.
 * ``explored``: ``(B * V,)`` bool, a surface point landed in the voxel at some step.
 * obstacle: not stored; it is ``explored & (obstacle_min_height_m <= voxel centre height <
@@ -49,7 +49,7 @@ import torch
 
 from curator.categories import NUM_CLASSES
 from curator.mapping.pointcloud import IntrinsicsLike, intrinsics_tensor, pixel_rays, valid_depth
-from curator.scoring.measures import KL_EPS, map_disagreement, second_max
+from curator.measures import KL_EPS, map_disagreement, second_max
 
 DEFAULT_LAMBDA = 0.3
 """The paper's EMA weight on the old map (Sec. Implementation details)."""

@@ -18,7 +18,7 @@ from typing import Any, Literal
 import pyarrow as pa
 from pydantic import Field
 
-from curator.pipeline.digests import sha256_file
+from curator.store.digests import sha256_file
 from curator.store.schemas import get_table
 from curator.store.tables import ShardInfo, ShardWriter
 from curator.strict_model import StrictModel

@@ -21,7 +21,7 @@ from typing import Any
 
 from curator import __version__
 from curator.pipeline.config import Pipeline, Stage
-from curator.pipeline.digests import file_digest
+from curator.store.digests import file_digest
 from curator.store.schemas import get_table
 from curator.store.tables import atomic_write_bytes
 
@@ -35,7 +35,7 @@ MANIFEST_FORMAT = 2  # 2: content digests of outputs, inputs' output digests, de
 def file_fingerprint(paths: Any) -> str:
     """Content (SHA-256) of each existing file, or of every file under a folder, as one hash.
 
-    Digests come from the current ``digest_cache`` (curator.pipeline.digests), so an unchanged
+    Digests come from the current ``digest_cache`` (curator.store.digests), so an unchanged
     file is read once, not at every plan.
     """
     parts = []

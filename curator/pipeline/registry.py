@@ -83,6 +83,9 @@ def load_stages() -> dict[str, StageType]:
     """Import every module of ``curator.stages`` once and return the registry."""
     global _LOADED
     if not _LOADED:
+        # The one import from the pipeline floor up to the stages floor (tests/test_layout.py allows
+        # it): stage types register themselves when their module is imported, and they import this
+        # registry, so the import waits until the first lookup, when this module is fully loaded.
         import curator.stages as pkg
 
         for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):

@@ -54,7 +54,7 @@ from curator.pipeline.manifest import (
     write_manifest,
 )
 from curator.store.schemas import get_table
-from curator.pipeline.digests import digest_cache, sha256_file
+from curator.store.digests import digest_cache, sha256_file
 from curator.store.tables import atomic_write_bytes
 
 log = logging.getLogger("curator")

@@ -1,6 +1,8 @@
-"""Uncertainty and disagreement measures, per-frame scoring of episodes, and frame selection."""
+"""Scoring: each episode replayed through the 3D map into per-frame scores (``episode``), and where
+uncertain detections lie (``audit``). The measures themselves are in :mod:`curator.measures`, the
+ground floor, since the map and the exploration rewards use them too."""
 
-from curator.scoring.measures import (
+from curator.measures import (
     KL_EPS,
     aggregate,
     batch_u_max,

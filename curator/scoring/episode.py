@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from curator.geometry import frame_intrinsics, frame_pose
 from curator.mapping import DEFAULT_LAMBDA, MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, StepMeasures, decode_masks, dense_from_instances
-from curator.scoring.measures import (
+from curator.measures import (
     aggregate,
     category_probs,
     entropy,
@@ -27,7 +27,7 @@ from curator.scoring.measures import (
     margin_uncertainty,
     second_max,
 )
-from curator.scoring.places import NO_PLACE, object_places
+from curator.mapping.places import NO_PLACE, object_places
 from curator.store.codecs import decode_depth
 
 FRAME_COLUMNS = [
@@ -57,7 +57,7 @@ class ScoreSettings(BaseModel):
 
 
 def object_measures(probs: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Per-object measures of ``(N, C+1)`` distributions (see curator.scoring.measures for which
+    """Per-object measures of ``(N, C+1)`` distributions (see curator.measures for which
     entries each one reads): u, entropy (nats), margin uncertainty, least confidence, each ``(N,)``."""
     cats = category_probs(probs)
     return {
@@ -76,7 +76,7 @@ def frame_row(
     settings: ScoreSettings,
     places: list[int] | None = None,
 ) -> dict[str, Any]:
-    """One ``scores`` row from a frame's objects, their places (curator.scoring.places; none
+    """One ``scores`` row from a frame's objects, their places (curator.mapping.places; none
     known when not given) and the frame's map measures.
 
     A frame with no objects has n_objects = 0, 0.0 for every object measure and no drivers.

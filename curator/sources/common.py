@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from pydantic import Field, field_validator
 
-from curator.geometry import Intrinsics, yaw_from_matrix
+from curator.geometry import Intrinsics
 from curator.strict_model import StrictModel
 from curator.sources.errors import SourceError
 
@@ -199,45 +199,3 @@ def resize_frame(
     depth_m = cv2.resize(depth_m, (nw, nh), interpolation=cv2.INTER_NEAREST)
     K = Intrinsics(fx=K.fx * sx, fy=K.fy * sy, cx=K.cx * sx, cy=K.cy * sy, width=nw, height=nh)
     return rgb, depth_m, K, True
-
-
-def frame_row(
-    *,
-    source: str,
-    episode: Episode,
-    frame_index: int,
-    timestamp: float,
-    T_world_cam: np.ndarray | None,
-    K: Intrinsics,
-    rgb: bytes,
-    rgb_format: str,
-    depth_png: bytes,
-) -> dict:
-    """One row of the ``frames`` table (curator.store.schemas.FRAMES); no ground truth.
-
-    ``T_world_cam`` None (a source without poses): position and yaw NaN, ``pose_matrix`` null.
-    ``depth_png`` empty: a source without depth."""
-    T = np.full((4, 4), np.nan) if T_world_cam is None else np.asarray(T_world_cam, dtype=np.float64)
-    return {
-        "source": source,
-        "scene_id": episode.scene_id,
-        "episode_index": episode.index,
-        "frame_index": frame_index,
-        "timestamp": float(timestamp),
-        "pose_x": float(T[0, 3]),
-        "pose_y": float(T[1, 3]),
-        "pose_z": float(T[2, 3]),
-        "pose_yaw": float("nan") if T_world_cam is None else float(yaw_from_matrix(T)),
-        "pose_matrix": None if T_world_cam is None else T.reshape(-1).tolist(),
-        "fx": K.fx,
-        "fy": K.fy,
-        "cx": K.cx,
-        "cy": K.cy,
-        "width": K.width,
-        "height": K.height,
-        "rgb": rgb,
-        "rgb_format": rgb_format,
-        "depth": depth_png,
-        "instance_ids": None,
-        "action": None,
-    }

@@ -43,13 +43,12 @@ from pydantic import Field, field_validator
 
 from curator.geometry import Intrinsics
 from curator.sources.align import SourceStats
+from curator.store.frames import frame_row
 from curator.sources.common import (
-    Episode,
     IntrinsicsParams,
     SourceModel,
     as_path_list,
     check_image_size,
-    frame_row,
     override_intrinsics,
     resize_frame,
     scene_name,
@@ -401,7 +400,7 @@ def iter_lerobot_episode(params: LerobotSourceParams, episode: LerobotEpisode, s
             depth_m = resized_depth if depth_m is not None else None
             K = K2 if K.fx > 0 else _no_intrinsics(*params.image_size)
         yield frame_row(
-            source=SOURCE_NAME, episode=Episode(episode.episode_index, episode.path, episode.scene_id), frame_index=int(frame_index[i]), timestamp=float(timestamps[i]),
+            source=SOURCE_NAME, scene_id=episode.scene_id, episode_index=episode.episode_index, frame_index=int(frame_index[i]), timestamp=float(timestamps[i]),
             T_world_cam=T, K=K, rgb=encode_rgb(rgb, "png"), rgb_format="png",
             depth_png=b"" if depth_m is None else encode_depth(depth_m),
         )

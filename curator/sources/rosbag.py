@@ -36,12 +36,12 @@ from pydantic import Field, model_validator
 
 from curator.store.codecs import encode_depth, encode_rgb
 from curator.sources.align import Plan, SourceStats, nearest, plan_frames
+from curator.store.frames import frame_row
 from curator.sources.common import (
     Episode,
     RecordedSourceParams,
     SourceModel,
     discover,
-    frame_row,
     make_episodes,
     override_intrinsics,
     resize_frame,
@@ -542,7 +542,8 @@ class RosbagReader:
             rgb_bytes, rgb_fmt = encode_rgb(rgb, "png"), "png"
         return frame_row(
             source=SOURCE_NAME,
-            episode=self.episode,
+            scene_id=self.episode.scene_id,
+            episode_index=self.episode.index,
             frame_index=frame_index,
             timestamp=color.times[i],
             T_world_cam=plan.poses[i],

@@ -29,12 +29,12 @@ from pydantic import Field
 
 from curator.store.codecs import decode_rgb, encode_depth, encode_rgb
 from curator.sources.align import SourceStats, plan_frames
+from curator.store.frames import frame_row
 from curator.sources.common import (
     Episode,
     IntrinsicsParams,
     RecordedSourceParams,
     discover,
-    frame_row,
     make_episodes,
     override_intrinsics,
     resize_frame,
@@ -173,7 +173,8 @@ def iter_tum_episode(params: TumSourceParams, episode: Episode, stats: SourceSta
             rgb_bytes = encode_rgb(rgb, "png")
         yield frame_row(
             source=SOURCE_NAME,
-            episode=episode,
+            scene_id=episode.scene_id,
+            episode_index=episode.index,
             frame_index=frame_index,
             timestamp=float(rgb_times[i]),
             T_world_cam=poses[i],

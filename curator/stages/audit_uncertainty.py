@@ -43,7 +43,7 @@ def _second_max(probs: pd.Series) -> np.ndarray:
     import torch
 
     from curator.categories import NUM_CLASSES_WITH_BG
-    from curator.scoring.measures import category_probs, second_max
+    from curator.measures import category_probs, second_max
 
     if probs.empty:
         return np.zeros(0)
@@ -54,7 +54,7 @@ def _second_max(probs: pd.Series) -> np.ndarray:
 @stage("audit_uncertainty", params=AuditUncertaintyParams, outputs=(), version="1", needs=("frames", "instances", "detections"))
 def audit_uncertainty(ctx: StageContext, params: AuditUncertaintyParams) -> dict:
     """Share of (uncertain) detections on targets, other furniture and structure."""
-    from curator.perception.rle import rle_to_mask
+    from curator.detectors.rle import rle_to_mask
     from curator.scoring.audit import attribute, audit_table, markdown
 
     frames = ctx.input_table("frames").read(["scene_id", "episode_index", "frame_index", "width", "height", "instance_ids"]).to_pandas()

@@ -37,7 +37,7 @@ class CollectParams(StageParams):
         "random_goal",
         description="Policy: 'random' (random actions), 'random_goal' (walk to random navigable goals), 'learned' "
         "(the exploration policy of the train_policy stage among the inputs: eits, coverage, semantic_curiosity, random goals), "
-        "or a policy that ships with curator by name: 'eits', 'coverage', 'semantic_curiosity' (curator.policy.shipped).",
+        "or a policy that ships with curator by name: 'eits', 'coverage', 'semantic_curiosity' (curator.exploration.shipped).",
     )
     goals: Literal["sample", "argmax"] = Field(
         "sample", description="policy 'learned': draw each long-term goal from the policy's distribution (as in training) "
@@ -66,14 +66,14 @@ class CollectParams(StageParams):
 
 def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
     from curator.sim.house import scene_ids
-    from curator.sim.policies import POLICIES, SHIPPED
+    from curator.exploration.walkers import POLICIES, SHIPPED
     from curator.viz.live import live_recorder
 
     if params.policy not in POLICIES:
         raise ValueError(f"unknown policy {params.policy!r}; known: {', '.join(POLICIES)}")
     policy_kwargs: tuple = ()
     warning = None
-    if params.policy == "learned":  # curator.policy: the policy of a train_policy input stage
+    if params.policy == "learned":  # curator.exploration: the policy of a train_policy input stage
         source = ctx.input_of_types("train_policy")
         if source is None:
             raise ValueError(f"stage {ctx.stage_name!r}: policy 'learned' needs a train_policy stage among its inputs")
@@ -113,10 +113,10 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
 def _check_shipped(ctx: StageContext, name: str) -> str | None:
     """Refuse a shipped policy whose file, class set or map does not hold up, naming both values;
     warn when the bundled detector is not the one it was trained with (it still walks, on other inputs)."""
-    from curator.perception.bundle import bundle_digest
+    from curator.detectors.builtin.bundle import bundle_digest
     from curator.pipeline import StageInputError
-    from curator.policy.shipped import load_shipped, read_card
-    from curator.policy.train import PolicyLoadError
+    from curator.exploration.shipped import load_shipped, read_card
+    from curator.exploration.train import PolicyLoadError
 
     try:
         card = read_card(name)
@@ -132,7 +132,7 @@ def _check_shipped(ctx: StageContext, name: str) -> str | None:
 
 def _episode_spec(ctx: StageContext, params: CollectParams, unit: str, k: int, sid: str, e: int, width: int, height: int,
                   policy_kwargs: tuple):
-    from curator.sim.episodes import EpisodeSpec
+    from curator.exploration.episodes import EpisodeSpec
 
     return EpisodeSpec(
         scene_id=sid,
@@ -152,7 +152,7 @@ def _episode_spec(ctx: StageContext, params: CollectParams, unit: str, k: int, s
 def collect_episode(state: None, out: UnitOutput, episode: tuple) -> int:
     """One unit: run an episode, write its frames (and, for a house's first episode, the house's
     instances); the number of frames. Runs in-process or on a Ray worker."""
-    from curator.sim.episodes import instance_rows, run_episode
+    from curator.exploration.episodes import instance_rows, run_episode
 
     spec, first_of_scene = episode
     rows = run_episode(spec)

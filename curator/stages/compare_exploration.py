@@ -36,8 +36,9 @@ import scipy.stats
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.benchmarks import code_commit
-from curator.stages.report import publish, run_stamp, spread_verdict
+from curator.provenance import code_commit
+from curator.stages.report import publish, spread_verdict
+from curator.provenance import run_stamp
 
 
 class CompareExplorationParams(StageParams):

@@ -5,7 +5,7 @@ torchvision .pt state dict; its content enters the cache key, so replacing the f
 stage) or, when that is not set, from the declared ``model`` output of the one input stage of
 type ``pretrain`` or ``finetune``. One unit of work per episode, so a killed run resumes at the
 first episode it had not finished; each worker loads the model once (``executor: ray`` runs the
-episodes on a pool of them). The real work is curator.perception.detect.detect_batch.
+episodes on a pool of them). The real work is curator.detectors.detect.detect_batch.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def detect(ctx: StageContext, params: DetectParams) -> dict:
 def load_model(path: str, device: str, precision: str, options: dict, score_threshold: float | None):
     """A worker's detector (its setup): device and precision resolve where it runs."""
     from curator.device import resolve_device
-    from curator.perception.loading import load_detector
+    from curator.detectors.loading import load_detector
 
     detector = load_detector(path, device=resolve_device(device), precision=precision, **options)
     if score_threshold is not None:
@@ -81,7 +81,7 @@ def load_model(path: str, device: str, precision: str, options: dict, score_thre
 
 def detect_episode(detector, out: UnitOutput, frames: RowSlice, batch_size: int) -> int:
     """One unit: detect every frame of one episode, ``batch_size`` frames per forward pass."""
-    from curator.perception.detect import FRAME_COLUMNS, detect_batch
+    from curator.detectors.detect import FRAME_COLUMNS, detect_batch
 
     table = frames.read(FRAME_COLUMNS)
     for start in range(0, table.num_rows, batch_size):

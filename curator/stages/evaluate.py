@@ -7,13 +7,13 @@ so every method is scored on the same frames) plus the ``frames`` table it refer
 as input stages of type pretrain / finetune (each declares its output ``model``), and/or files
 named in ``checkpoints`` (their content enters the cache key). Frames labeled empty count as
 images with no object (false positives there cost precision). Metrics come from
-curator.training.evaluation (pycocotools COCOeval at IoU 0.5).
+curator.evaluation.ap (pycocotools COCOeval at IoU 0.5).
 
 Writes the ``metrics`` table and ``report.txt``; the summary's ``report`` (printed by
 ``curator run``) is the text table: rows = models, columns = the six categories and the average,
 one block for bbox and one for segm, each AP50 with its 95 % bootstrap interval, then the paired
 difference of every model to the ``reference`` (default: the first model) with its standard
-error and interval (curator.training.intervals). The intervals resample whole episodes by
+error and interval (curator.evaluation.intervals). The intervals resample whole episodes by
 default: consecutive frames of one walk are alike, so drawing frames one by one would give
 intervals that are too narrow. Paired differences are in the ``ap50_differences`` table.
 """
@@ -62,13 +62,13 @@ class EvaluateParams(StageParams):
 def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: dict[str, str] | None = None,
                   boot=None) -> str:
     """Table I: a bbox block and a segm block, one row per model, AP50 (0-100) per category; with
-    ``boot`` (curator.training.intervals.BootstrapAP50) each mean's interval and the paired
+    ``boot`` (curator.evaluation.intervals.BootstrapAP50) each mean's interval and the paired
     differences to the reference follow.
 
     Columns are as narrow as their names allow, so the table fits 80 characters with short model names.
     """
     from curator.categories import CATEGORIES
-    from curator.training.evaluation import MEAN_KEY
+    from curator.evaluation.ap import MEAN_KEY
 
     cols = [*CATEGORIES, MEAN_KEY]
     widths = [max(len(c) + 1, 7) for c in cols]
@@ -105,12 +105,12 @@ def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: 
        fingerprint=path_params_fingerprint("checkpoints"))
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
-    from curator.labeling.frames import iter_frames, key_of
-    from curator.perception.detect import POSE_COLUMNS, frame_height, predict_frames
-    from curator.perception.loading import is_builtin, load_detector
+    from curator.store.frames import iter_frames, key_of
+    from curator.detectors.detect import POSE_COLUMNS, frame_height, predict_frames
+    from curator.detectors.loading import is_builtin, load_detector
     from curator.store.codecs import decode_depth, decode_rgb
-    from curator.training.evaluation import EvalImage, evaluate_ap50, objects_from_detections, objects_from_rows
-    from curator.training.intervals import bootstrap_ap50
+    from curator.evaluation.ap import EvalImage, evaluate_ap50, objects_from_detections, objects_from_rows
+    from curator.evaluation.intervals import bootstrap_ap50
 
     models: dict[str, tuple[str, object]] = {}
     notes: dict[str, str] = {}

@@ -59,7 +59,7 @@ class ExportParams(StageParams):
 def export(ctx: StageContext, params: ExportParams) -> dict:
     """COCO export (images/ + annotations.json) of the chosen frames, plus COCO-results and Label Studio pre-annotations."""
     from curator.labeling.coco import ExportOptions, group_by_key, write_export
-    from curator.labeling.frames import frame_keys, iter_frames, keys_of_table
+    from curator.store.frames import frame_keys, iter_frames, keys_of_table
 
     frames = ctx.input_table("frames")
     machine = [inp for inp in ctx.inputs.values() if inp.manifest.type in MACHINE_LABEL_STAGES]

@@ -5,10 +5,10 @@ Inputs: the starting model (an input stage of type ``pretrain`` or ``finetune``,
 train together) and the ``frames`` table those labels refer to (collect or a robot-log source).
 
 A torchvision Faster / Mask R-CNN checkpoint trains with torchvision's recipe
-(curator.training.torchvision_finetune; params under ``torchvision:``) and writes ``model.pt`` +
+(curator.detectors.torchvision.finetune; params under ``torchvision:``) and writes ``model.pt`` +
 ``model_card.json``, which detect, evaluate and a further finetune load. The built-in model's
-work is curator.training.finetune on top of
-curator.perception.train: a fixed or cosine learning rate, seeded data order and augmentation, all
+work is curator.detectors.builtin.finetune on top of
+curator.detectors.builtin.train: a fixed or cosine learning rate, seeded data order and augmentation, all
 ``epochs`` by default, the labeled frames mixed with as many of the model's own pre-training
 images (``replay``); optionally the tail of each episode's labeled frames held out for early
 stopping, the best epoch kept.
@@ -40,7 +40,7 @@ MODEL_STAGE_TYPES = ("pretrain", "finetune")
 
 
 class TorchvisionFinetuneParams(StrictModel):
-    """torchvision's detection recipe (curator.training.torchvision_finetune); the stage's
+    """torchvision's detection recipe (curator.detectors.torchvision.finetune); the stage's
     ``epochs``, ``batch_size``, ``warmup_steps``, ``schedule`` and ``augment`` (flips) apply too."""
 
     optimizer: Literal["sgd", "adamw"] = Field("sgd", description="SGD with momentum (torchvision's recipe) or AdamW.")
@@ -69,7 +69,7 @@ class FinetuneParams(StageParams):
     epochs: int = Field(60, ge=1, description="Most passes over the labeled training frames (early stopping may end sooner).")
     batch_size: int = Field(16, ge=1, description="Frames per optimisation step.")
     lr: float = Field(1e-4, gt=0, description="AdamW learning rate after the warm-up: fixed, or the cosine schedule's peak "
-                                               "(the built-in model: a fixed 1e-4; see curator.training.finetune).")
+                                               "(the built-in model: a fixed 1e-4; see curator.detectors.builtin.finetune).")
     schedule: Literal["constant", "cosine"] = Field(
         "constant", description="'constant': a fixed rate; 'cosine': decay over all epochs to 5 % of lr (pre-training's schedule).")
     weight_decay: float = Field(1e-4, ge=0, description="AdamW weight decay.")
@@ -78,13 +78,13 @@ class FinetuneParams(StageParams):
     holdout_fraction: float = Field(
         0.0, ge=0, lt=1,
         description="Tail of each episode's labeled frames held out for early stopping (default 0: none, train all epochs; "
-                    "on a few hundred frames the held-out loss stops far too early, see curator.training.finetune).",
+                    "on a few hundred frames the held-out loss stops far too early, see curator.detectors.builtin.finetune).",
     )
     patience: int = Field(8, ge=1, description="Stop after this many epochs without a better held-out loss.")
     boundary_radius: int = Field(1, ge=1, le=4, description="Half-width (px) of the seam targets between touching objects.")
     small_instance_weight: float = Field(
         3.0, ge=1.0, le=20.0,
-        description="Loss weight of the pixels of objects under 400 px (curator.perception.train.SMALL_INSTANCE_AREA), "
+        description="Loss weight of the pixels of objects under 400 px (curator.detectors.builtin.train.SMALL_INSTANCE_AREA), "
                     "on top of their class's; 1 = none. Small objects are most of what the detector misses.",
     )
     ema_decay: float = Field(
@@ -105,7 +105,7 @@ class FinetuneParams(StageParams):
     unlabeled_pixels: Literal["background", "ignore"] = Field(
         "background", description="Frames labeled from the 3D map or by propagation (label_source 'map', 'propagated') "
         "mark only the objects the map is sure of: 'ignore' leaves their background pixels farther than ignore_margin_px "
-        "from a labeled object out of the loss, instead of training them as background (curator.perception.train."
+        "from a labeled object out of the loss, instead of training them as background (curator.detectors.builtin.train."
         "ignore_far_background). Human and simulator labels are always complete.", json_schema_extra={"cache": "when_set"})
     ignore_margin_px: int = Field(4, ge=0, le=64, description="unlabeled_pixels 'ignore': the ring of background kept "
                                   "around each labeled object.", json_schema_extra={"cache": "when_set"})
@@ -119,14 +119,14 @@ class FinetuneParams(StageParams):
         description="Share of the training set made of the starting model's own pre-training images (catalog images "
                     "rendered again from its model card), so that fine-tuning on a few hundred frames does not forget the "
                     "categories they lack; 0.5 doubles the steps per epoch. Needs a model pre-trained by curator's "
-                    "pretrain stage (0 for others; torchvision models have no replay). See curator.training.finetune "
+                    "pretrain stage (0 for others; torchvision models have no replay). See curator.detectors.builtin.finetune "
                     "for the measurement.",
     )
 
     def run_config(self, seed: int, precision: str):
-        """The curator.training.finetune.FinetuneConfig these params describe (the stage and
+        """The curator.detectors.builtin.finetune.FinetuneConfig these params describe (the stage and
         ``bench detect``'s fine-tuning both train through it)."""
-        from curator.training.finetune import FinetuneConfig
+        from curator.detectors.builtin.finetune import FinetuneConfig
 
         return FinetuneConfig(
             max_epochs=self.epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
@@ -148,7 +148,7 @@ def _model_path(ctx: StageContext, params: FinetuneParams):
 
 def _replay(ctx: StageContext, params: FinetuneParams, pretraining: dict | None, train):
     """The pre-training images to mix into ``train`` (None when ``replay`` is 0)."""
-    from curator.training.finetune import replay_count, replay_set
+    from curator.detectors.builtin.finetune import replay_count, replay_set
 
     if params.replay <= 0:
         return None
@@ -171,12 +171,12 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     """Fine-tune the detector on labeled frames (fixed or cosine lr, seeded, held-out early stopping, resumable)."""
     import torch
 
-    from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
-    from curator.perception.loading import load_detector
+    from curator.detectors.builtin.detector import WEIGHTS_FILE, BuiltinDetector
+    from curator.detectors.loading import load_detector
     from curator.sim.catalog import CATALOG_VERSION
     from curator.store.schemas import LOSS_CURVE
     from curator.store.tables import TableReader
-    from curator.training.finetune import (
+    from curator.detectors.builtin.finetune import (
         FinetuneRun, concat, holdout_split, labeled_set, plot_loss_curve, pretraining_data, subset,
     )
 
@@ -258,7 +258,7 @@ def _ignore_unlabeled(labeled, sources: list[str], margin: int) -> None:
     """Far background of the frames from INCOMPLETE_SOURCES -> IGNORE_ID (in place)."""
     import numpy as np
 
-    from curator.perception.train import ignore_far_background
+    from curator.detectors.builtin.train import ignore_far_background
 
     idx = np.array([i for i, s in enumerate(sources) if s in INCOMPLETE_SOURCES], np.int64)
     if len(idx):
@@ -274,7 +274,7 @@ def _load_options(params: FinetuneParams) -> dict:
 
 def _frame_sources(labels: list[dict], keys: list) -> list[str]:
     """The label_source of each labeled frame (in ``keys`` order; one input labels a frame)."""
-    from curator.labeling.frames import key_of
+    from curator.store.frames import key_of
 
     source = {key_of(r): r["label_source"] for r in labels}
     return [source[k] for k in keys]
@@ -344,11 +344,11 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
 
     import torch
 
-    from curator.perception.torchvision_adapter import TORCHVISION_WEIGHTS, save_torchvision_detector
+    from curator.detectors.torchvision.adapter import TORCHVISION_WEIGHTS, save_torchvision_detector
     from curator.store.schemas import LOSS_CURVE
     from curator.store.tables import TableReader
-    from curator.training.finetune import labeled_frames, plot_loss_curve
-    from curator.training.torchvision_finetune import TorchvisionFinetune, TorchvisionFinetuneConfig, training_frames
+    from curator.detectors.builtin.finetune import labeled_frames, plot_loss_curve
+    from curator.detectors.torchvision.finetune import TorchvisionFinetune, TorchvisionFinetuneConfig, training_frames
 
     if params.holdout_fraction > 0:
         raise StageInputError(f"stage {ctx.stage_name!r}: holdout_fraction applies to the built-in model only; set it to 0")

@@ -40,7 +40,7 @@ class ImportParams(StageParams):
 def import_labels(ctx: StageContext, params: ImportParams) -> dict:
     """Import a COCO file from annotators as labels, matched to frames by file name; every problem reported at once."""
     from curator.labeling.coco_import import FrameInfo, import_coco
-    from curator.labeling.frames import frame_stem, iter_frames, key_of
+    from curator.store.frames import frame_stem, iter_frames, key_of
 
     path = Path(params.annotations)
     if params.images is not None:

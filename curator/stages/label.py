@@ -43,7 +43,7 @@ class LabelParams(StageParams):
 
 def chosen_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tuple[list, str]:
     """The frame keys to label (in frames-table order) and how they were chosen."""
-    from curator.labeling.frames import keys_of_table
+    from curator.store.frames import keys_of_table
 
     selections = ctx.input_tables("selections")
     if selections:
@@ -68,7 +68,7 @@ def chosen_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tuple
 
 def _balanced_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tuple[list, str]:
     """``sample_frames`` keys holding ``min_instances_per_class`` objects of every category."""
-    from curator.labeling.frames import iter_frames, key_of
+    from curator.store.frames import iter_frames, key_of
     from curator.labeling.oracle import instance_categories, object_counts
     from curator.labeling.sampling import ClassMinimumError, balanced_sample
 
@@ -87,7 +87,7 @@ def _balanced_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tu
 @stage("label", params=LabelParams, outputs=("labels",), version="1", needs=("frames", "instances"))
 def label(ctx: StageContext, params: LabelParams) -> dict:
     """Oracle labels (masks, boxes, categories) for the selected frames, from the simulator's ground truth."""
-    from curator.labeling.frames import frame_keys, iter_frames
+    from curator.store.frames import frame_keys, iter_frames
     from curator.labeling.oracle import instance_categories, oracle_frame_labels
 
     frames = ctx.input_table("frames")

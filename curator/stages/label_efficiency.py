@@ -3,7 +3,7 @@
 Each input ``evaluate`` stage is one seed (in the order of ``evaluations``). Its metrics name the
 fine-tuned models ``<rule>@<budget>`` (budgeted rows) or by a display name (the no-budget rows,
 e.g. every frame with u > 0.1), plus ``Pre-trained``. Input ``select`` stages give each model's
-number of labeled frames. Statistics are in curator.training.curves. Writes
+number of labeled frames. Statistics are in curator.evaluation.curves. Writes
 ``label_efficiency.md`` (the tables, the targets as measured, stamped with commit, config hash
 and CPU), ``label_efficiency.csv`` (one row per model and seed) and ``label_efficiency.png``
 (one curve per rule, mean ± standard error over seeds, log-scaled budget axis).
@@ -18,10 +18,11 @@ import numpy as np
 import pandas as pd
 from pydantic import Field
 
-from curator.benchmarks import code_commit
+from curator.provenance import code_commit
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.stages.report import publish, run_stamp
-from curator.training.curves import labels_needed, paired_differences
+from curator.stages.report import publish
+from curator.provenance import run_stamp
+from curator.evaluation.curves import labels_needed, paired_differences
 
 PRETRAINED = "Pre-trained"
 

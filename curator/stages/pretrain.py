@@ -18,7 +18,7 @@ epoch); the RGB-D network then scores 14.3 on those frames.
 
 ``extra_classes`` pre-trains on the same images with the catalog's 16 other furniture kinds labeled
 as classes of their own, folded into background at inference and in fine-tuning
-(curator.perception.model.fold_extra_classes): the stand-in for a source detector of more classes
+(curator.detectors.builtin.model.fold_extra_classes): the stand-in for a source detector of more classes
 than the six (COCO's 80 in the paper's Pre-trained row), against the default six-class one (its
 Re-trained row). The benchmark evaluates both.
 
@@ -62,14 +62,14 @@ class PretrainParams(StageParams):
     weight_decay: float = Field(1e-4, ge=0, description="AdamW weight decay.")
     augment: Literal["light", "full", "off"] = Field(
         "light",
-        description="Augmentation level (curator.perception.train.augment_config): 'light' = flips, mild zoom and shifts, "
+        description="Augmentation level (curator.detectors.builtin.train.augment_config): 'light' = flips, mild zoom and shifts, "
                     "colour jitter, noise; 'full' adds mosaics of shrunk images and painted occluders; 'off'. "
                     "true/false mean 'full'/'off' (the older boolean form).",
     )
     boundary_radius: int = Field(1, ge=1, le=4, description="Half-width (px) of the seam targets between touching objects.")
     small_instance_weight: float = Field(
         3.0, ge=1.0, le=20.0,
-        description="Loss weight of the pixels of objects under 400 px (curator.perception.train.SMALL_INSTANCE_AREA), "
+        description="Loss weight of the pixels of objects under 400 px (curator.detectors.builtin.train.SMALL_INSTANCE_AREA), "
                     "on top of their class's; 1 = none. Small objects are most of what the detector misses.",
     )
     context: float = Field(
@@ -95,7 +95,7 @@ class PretrainParams(StageParams):
     bundled: bool = Field(
         True,
         description="Reuse the pre-trained detector that ships with curator when these params, the seed, the image size and "
-                    "this stage's version equal the ones that made it (curator.perception.bundle); it saves the 11-13 minutes "
+                    "this stage's version equal the ones that made it (curator.detectors.builtin.bundle); it saves the 11-13 minutes "
                     "of training on two CPU cores. false: train anyway (pipelines/pretrain.yaml, which re-creates the bundle).",
     )
 
@@ -112,7 +112,7 @@ class PretrainParams(StageParams):
 
 
 def _save_data(path: Path, data) -> None:
-    from curator.perception.train import TRAINING_ARRAYS
+    from curator.detectors.builtin.train import TRAINING_ARRAYS
     from curator.store.tables import atomic_path
 
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
@@ -120,7 +120,7 @@ def _save_data(path: Path, data) -> None:
 
 
 def _load_data(path: Path):
-    from curator.perception.train import TRAINING_ARRAYS, TrainingSet
+    from curator.detectors.builtin.train import TRAINING_ARRAYS, TrainingSet
 
     with np.load(path) as z:
         return TrainingSet(*(z[k] if k in z else None for k in TRAINING_ARRAYS))
@@ -145,7 +145,7 @@ VERSION = "4"
 
 def _bundle_fingerprint(params: PretrainParams) -> str:
     """The shipped bundle's weights digest, in the cache key of every stage that may reuse it."""
-    from curator.perception.bundle import bundle_digest
+    from curator.detectors.builtin.bundle import bundle_digest
 
     return f"bundle:{bundle_digest()}" if params.bundled else ""
 
@@ -154,8 +154,8 @@ def _bundle_fingerprint(params: PretrainParams) -> str:
 def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in),
     or reuse the shipped pre-trained one where it was made with these params."""
-    from curator.perception import bundle
-    from curator.perception.builtin import WEIGHTS_FILE
+    from curator.detectors.builtin import bundle
+    from curator.detectors.builtin.detector import WEIGHTS_FILE
 
     wanted = bundle.recipe(params.model_dump(mode="json"), ctx.seed, ctx.settings.image_width, ctx.settings.image_height, VERSION)
     if params.bundled and bundle.matches(wanted):
@@ -169,11 +169,11 @@ def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
 
 def _train(ctx: StageContext, params: PretrainParams) -> dict:
     """Train from nothing: catalog images, epochs, held-out catalog AP50, weights + card."""
-    from curator.perception.builtin import WEIGHTS_FILE, BuiltinDetector
-    from curator.perception.model import DenseDetectorNet, ModelConfig
-    from curator.perception.train import LossConfig, TrainConfig, Trainer, TrainingSet, augment_config, sample_height
+    from curator.detectors.builtin.detector import WEIGHTS_FILE, BuiltinDetector
+    from curator.detectors.builtin.model import DenseDetectorNet, ModelConfig
+    from curator.detectors.builtin.train import LossConfig, TrainConfig, Trainer, TrainingSet, augment_config, sample_height
     from curator.sim.catalog import CATALOG_VERSION, EXTRA_CLASSES
-    from curator.training.evaluation import evaluate_detector, objects_from_instance_ids
+    from curator.evaluation.ap import evaluate_detector, objects_from_instance_ids
 
     width, height = ctx.settings.image_width, ctx.settings.image_height
     seed = ctx.seed
@@ -247,3 +247,16 @@ def _train(ctx: StageContext, params: PretrainParams) -> dict:
     save_loss_plot(result.step_losses, ctx.stage_dir / "loss_curve.png", "pretrain (catalog)")
     cache.unlink(missing_ok=True)
     return {"model_id": detector.model_id, "steps": result.steps, **{k: round(v, 4) for k, v in metrics.items()}}
+
+
+def pack_bundle(stage_dir: Path, dest: Path | None = None) -> Path:
+    """Pack a finished pretrain stage folder as the detector that ships with curator
+    (``curator bundle STAGE_DIR``): its manifest says which params and code version made it."""
+    from curator.detectors.builtin import bundle
+    from curator.pipeline.manifest import read_manifest
+
+    manifest = read_manifest(Path(stage_dir))
+    if manifest is None or manifest.type != "pretrain":
+        raise ValueError(f"{stage_dir}: not a finished pretrain stage (no pretrain manifest.json)")
+    return bundle.write_bundle(Path(stage_dir), manifest.params, manifest.cache_key, manifest.code_version, VERSION,
+                               dest=bundle.BUNDLE_DIR if dest is None else Path(dest))

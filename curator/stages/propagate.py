@@ -35,9 +35,9 @@ def propagate(ctx: StageContext, params: PropagateParams) -> dict:
     """Spread every labeled object to the other frames of its episode that see it."""
     from curator.categories import CATEGORIES
     from curator.geometry import frame_pose
-    from curator.labeling.frames import key_of
+    from curator.store.frames import key_of
     from curator.labeling.map_labels import frame_label_rows, object_of_rows, pixel_objects, propagation_grid
-    from curator.perception.rle import rle_to_mask
+    from curator.detectors.rle import rle_to_mask
     from curator.scoring.episode import FRAME_COLUMNS, ScoreSettings, make_map, map_input_flags
     from curator.stages.pseudo_label import _has_instance_ids, _written, frame_voxel_rows, label_quality
 

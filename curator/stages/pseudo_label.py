@@ -148,10 +148,10 @@ def _written(ctx: StageContext, table: str):
 def label_quality(ctx: StageContext, frames, labels, min_area: int, only_labeled: bool = False):
     """Precision and recall of written labels against the oracle's, over every frame (or, with
     ``only_labeled``, the frames the labels cover: propagation never claims to label the rest)."""
-    from curator.labeling.frames import iter_frames, key_of
+    from curator.store.frames import iter_frames, key_of
     from curator.labeling.map_labels import Quality
     from curator.labeling.oracle import instance_categories, oracle_frame_labels
-    from curator.perception.rle import rle_to_mask
+    from curator.detectors.rle import rle_to_mask
 
     categories = instance_categories(ctx.input_table("instances").read(["scene_id", "instance_id", "category_id"]))
     by_key = defaultdict(list)

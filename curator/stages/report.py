@@ -11,7 +11,6 @@ seeds' bootstrap SE.
 
 from __future__ import annotations
 
-import datetime
 import json
 import shutil
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 import pandas as pd
 from pydantic import Field
 
-from curator.benchmarks import code_commit, cpu_model
+from curator.provenance import code_commit, run_stamp
 from curator.categories import CATEGORIES
 from curator.pipeline import StageContext, StageParams, stage
 from curator.strict_model import StrictModel
@@ -45,11 +44,6 @@ class ReportParams(StageParams):
     publish_dir: str | None = Field(None, description="Also copy report.md and the plots here (e.g. benchmarks/results).")
     notes: list[str] = Field(default_factory=list, description="Paragraphs under the heading: which detector and policies "
                              "the rows used, what a row stands for.", json_schema_extra={"cache": "when_set"})
-
-
-def run_stamp(cache_key: str, commit: str) -> str:
-    """What every published report opens with, so a figure can be traced: date, commit, config hash, CPU."""
-    return f"{datetime.date.today().isoformat()}, commit `{commit}`, config hash `{cache_key}`, CPU {cpu_model()}"
 
 
 def summarize(metrics: pd.DataFrame) -> pd.DataFrame:

@@ -1,6 +1,6 @@
 """``select``: choose the frames to label from ``scores`` by threshold rules, a budget and a gap.
 
-See curator.scoring.select for the rules. An empty selection stops the pipeline here with a
+See curator.selection.rules for the rules. An empty selection stops the pipeline here with a
 message naming the rules, thresholds and the best values seen (set ``allow_empty: true`` to write
 an empty ``selections`` table instead).
 
@@ -20,7 +20,7 @@ from pydantic import Field, model_validator
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.context import InputStage
 from curator.pipeline.manifest import read_manifest
-from curator.scoring.select import RuleName, choose_frames, class_cap, resolve_rules, with_random_key
+from curator.selection.rules import RuleName, choose_frames, class_cap, resolve_rules, with_random_key
 
 
 class SelectParams(StageParams):
@@ -37,13 +37,13 @@ class SelectParams(StageParams):
     allow_empty: bool = Field(False, description="Write an empty selection instead of failing when nothing passes.")
     spread: bool = Field(
         False, description="Rank greedily by new places: a frame gains the u of its uncertain objects at world cells no "
-        "chosen frame shows yet, so a budget goes to distinct objects, not to many views of one (curator.scoring.select).",
+        "chosen frame shows yet, so a budget goes to distinct objects, not to many views of one (curator.selection.rules).",
         json_schema_extra={"cache": "when_set"},
     )
     max_class_share: float | None = Field(
         None, gt=0, le=1,
         description="Cap on the share of the budget given to frames whose uncertain objects are of one predicted class "
-        "(e.g. 0.4: at most 40 of 100); needs budget. A cap can leave the budget unfilled (curator.scoring.select).",
+        "(e.g. 0.4: at most 40 of 100); needs budget. A cap can leave the budget unfilled (curator.selection.rules).",
         json_schema_extra={"cache": "when_set"},
     )
 
@@ -67,7 +67,7 @@ def frames_sources(stage: InputStage) -> set[str]:
 
 def earlier_rounds(ctx: StageContext) -> dict[str, set[tuple[str, int, int]]]:
     """Frame keys labeled by each label / import input, checked to be frames these scores scored."""
-    from curator.labeling.frames import keys_of_table
+    from curator.store.frames import keys_of_table
 
     scores = next(s for s in ctx.inputs.values() if "scores" in s.manifest.tables)
     scored_from = frames_sources(scores)

@@ -14,7 +14,7 @@ Training longer without starting over: give the stage a shorter ``train_policy``
 settings (only ``env_steps`` larger) as an input; it starts from that run's last checkpoint and
 ends with the weights a run of the whole budget would have (nothing depends on the budget).
 
-Starting from a shipped policy (curator.policy.shipped) instead of a random network:
+Starting from a shipped policy (curator.exploration.shipped) instead of a random network:
 ``init_policy: eits``; its map and network settings must equal the stage's.
 
 Stage folder (``collect`` loads a policy from it: give collect this stage as an input)::
@@ -36,9 +36,9 @@ import numpy as np
 from pydantic import BaseModel, Field, model_validator
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.policy.ppo import PPOSettings
-from curator.policy.rewards import RewardConfig, RewardName, RewardWeights, check_reward
-from curator.policy.rollout import LoopSettings
+from curator.exploration.ppo import PPOSettings
+from curator.exploration.rewards import RewardConfig, RewardName, RewardWeights, check_reward
+from curator.exploration.rollout import LoopSettings
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 SEMANTIC_REWARDS = ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity")
@@ -67,7 +67,7 @@ class TrainPolicyParams(StageParams, RewardWeights, PPOSettings, LoopSettings):
         "auto", description="auto: run the detector when the reward needs it (eits*, semantic_curiosity)."
     )
     init_policy: str | None = Field(
-        None, description="Start from a shipped policy's weights (eits, coverage, semantic_curiosity; see curator.policy.shipped) "
+        None, description="Start from a shipped policy's weights (eits, coverage, semantic_curiosity; see curator.exploration.shipped) "
                           "instead of a random network; its map and network settings must equal this stage's.",
         json_schema_extra={"cache": "when_set"},
     )
@@ -97,10 +97,10 @@ def _fields_of(params: TrainPolicyParams, config: type[BaseModel]) -> dict:
 
 
 def _train_config(ctx: StageContext, params: TrainPolicyParams):
-    from curator.policy.network import NetworkConfig
-    from curator.policy.ppo import PPOConfig
-    from curator.policy.rollout import LoopConfig
-    from curator.policy.train import TrainConfig
+    from curator.exploration.network import NetworkConfig
+    from curator.exploration.ppo import PPOConfig
+    from curator.exploration.rollout import LoopConfig
+    from curator.exploration.train import TrainConfig
     from curator.sim.house import scene_ids
 
     return TrainConfig(
@@ -123,9 +123,9 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     """Train the exploration policy with PPO (eits, ablations, coverage, semantic_curiosity) or write 'random'."""
     import torch
 
-    from curator.policy.curves import curve_table, plot_curves
-    from curator.policy.network import GlobalPolicyNet
-    from curator.policy.train import CHECKPOINT_FILE, PLOT_FILE, POLICY_FILE, continue_from, save_policy, train, updates_done
+    from curator.exploration.curves import curve_table, plot_curves
+    from curator.exploration.network import GlobalPolicyNet
+    from curator.exploration.train import CHECKPOINT_FILE, PLOT_FILE, POLICY_FILE, continue_from, save_policy, train, updates_done
     from curator.sim.env import VectorEnv
 
     cfg = _train_config(ctx, params)
@@ -143,7 +143,7 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
             raise StageInputError(
                 f"stage {ctx.stage_name!r} (reward {params.reward!r}) needs a detector: add a pretrain or finetune stage to its inputs"
             )
-        from curator.perception.loading import load_detector
+        from curator.detectors.loading import load_detector
 
         model = source.artifact("model")
         detector = load_detector(model, device=ctx.device, precision=ctx.precision)
@@ -214,8 +214,8 @@ def curve_ends(rows: list[dict], keys: tuple[str, ...], window: int = 10) -> dic
 
 def _shipped_weights(name: str, cfg, stage_name: str) -> dict:
     """The weights of shipped policy ``name``, refused unless its map and network settings are the run's."""
-    from curator.policy.shipped import check_fits, load_shipped, read_card
-    from curator.policy.train import PolicyLoadError
+    from curator.exploration.shipped import check_fits, load_shipped, read_card
+    from curator.exploration.train import PolicyLoadError
 
     try:
         card = read_card(name)
@@ -229,7 +229,7 @@ def _check_same_detector(previous, detector, stage_name: str) -> None:
     """A continued run must see the detector its first part was trained with."""
     import json
 
-    from curator.perception.builtin import CARD_FILE
+    from curator.detectors.builtin.detector import CARD_FILE
 
     card = previous.dir / "detector" / CARD_FILE
     theirs = json.loads(card.read_text()).get("model_id") if card.exists() else None
@@ -243,7 +243,7 @@ def _check_same_detector(previous, detector, stage_name: str) -> None:
 
 def _copy_detector(src, dst) -> None:
     """Keep the detector the policy was trained with beside it (collect uses the same one)."""
-    from curator.perception.builtin import CARD_FILE, WEIGHTS_FILE
+    from curator.detectors.builtin.detector import CARD_FILE, WEIGHTS_FILE
 
     dst.mkdir(parents=True, exist_ok=True)
     for name in (WEIGHTS_FILE, CARD_FILE):

@@ -113,7 +113,7 @@ SCORES = table_schema(
     "with no detection have n_objects = 0 and 0.0 for every object measure; episodes without depth "
     "or pose (no 3D map) have 0.0 for disagreement, coverage_gain_m2 and label_inconsistency. drivers: "
     "instance_index of the object(s) that set u_max. places / places_u: for each object with "
-    "u > delta, most uncertain first, the world cell of its 3D centre (curator.scoring.places; -1 "
+    "u > delta, most uncertain first, the world cell of its 3D centre (curator.mapping.places; -1 "
     "when its mask has no depth or the frame no pose), its u and its predicted category (places_label).",
     [
         *FRAME_KEY_FIELDS,
@@ -188,7 +188,7 @@ METRICS = table_schema(
     2,
     "AP50 (0-100) per category and averaged ('average'), for bbox and segm, per evaluated model; "
     "ap50_se / ap50_low / ap50_high: bootstrap standard error and 95 % percentile interval over "
-    "the evaluation set's frames or episodes (curator.training.intervals; null without resampling).",
+    "the evaluation set's frames or episodes (curator.evaluation.intervals; null without resampling).",
     [
         pa.field("model", pa.string(), nullable=False),
         pa.field("task", pa.string(), nullable=False),
@@ -239,7 +239,7 @@ LOSS_CURVE = table_schema(
 POLICY_CURVE_FLOAT_COLUMNS = (
     "episode_return",
     "explored_m2",
-    # one per reward term of curator.policy.rewards (TERMS)
+    # one per reward term of curator.exploration.rewards (TERMS)
     "r_d_per_episode",
     "r_u_per_episode",
     "coverage_m2_per_episode",

@@ -1,4 +1,5 @@
-"""`curator inspect`: registered on the main typer app (curator.cli imports this module)."""
+"""`curator inspect`: a Typer sub-app that curator.cli adds to the main app. It imports nothing from
+curator.cli; ``--quiet`` reaches it through the click context's ``obj``."""
 
 from __future__ import annotations
 
@@ -7,12 +8,24 @@ from typing import Annotated, Optional
 
 import typer
 
-from curator.cli import _fail, _State, app, console, out
+from rich.console import Console
+from rich.markup import escape
+
 from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, is_loopback, signals_interrupt, wait_then_stop
+
+app = typer.Typer(add_completion=False)
+console = Console(stderr=True)
+out = Console()
+
+
+def _fail(message: str, code: int = 1) -> None:
+    console.print("[bold red]error:[/] " + escape(message), highlight=False)
+    raise typer.Exit(code)
 
 
 @app.command("inspect")
 def inspect_command(
+    ctx: typer.Context,
     workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exists=True, file_okay=False)],
     episode: Annotated[Optional[list[int]], typer.Option("--episode", "-e", help="Episode index to show (repeatable; default: all).")] = None,
     save: Annotated[Optional[Path], typer.Option("--save", help="Write the recording here (default: WORKDIR/inspect.rrd).", dir_okay=False)] = None,
@@ -37,7 +50,7 @@ def inspect_command(
                       "authentication; anyone who reaches it sees the run's camera frames", soft_wrap=True)
 
     def progress(done: int, total: int) -> None:
-        if not _State.quiet:
+        if not (ctx.obj or {}).get("quiet"):
             console.print(f"inspect: episode {done}/{total} logged", highlight=False, soft_wrap=True)
 
     try:

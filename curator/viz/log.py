@@ -19,7 +19,7 @@ import torch
 from curator.categories import CATEGORIES, CATEGORY_COLORS, category_name
 from curator.mapping import decode_masks
 from curator.geometry import frame_intrinsics, frame_pose
-from curator.scoring.measures import category_probs, entropy, second_max
+from curator.measures import category_probs, entropy, second_max
 from curator.store.codecs import DEPTH_SCALE_MM, decode_ids
 from curator.viz import paths
 from curator.viz.map_data import TOPDOWN_MARGIN_CELLS, MapView, topdown_image
@@ -93,7 +93,7 @@ def log_frame(rec: rr.RecordingStream, p: EpisodePaths, row: dict[str, Any], sta
 
 def detection_measures(d: Detection) -> tuple[float, float]:
     """(u, entropy) of one detection: u = second max of the category probs (paper Eq. 4),
-    entropy over all C+1 entries in nats (curator.scoring.measures' conventions)."""
+    entropy over all C+1 entries in nats (curator.measures' conventions)."""
     p = torch.from_numpy(d.probs)
     return float(second_max(category_probs(p))), float(entropy(p))
 

@@ -21,7 +21,7 @@ import torch
 from curator.mapping import decode_masks, dense_from_instances
 from curator.geometry import frame_pose
 from curator.scoring.episode import FRAME_COLUMNS, ScoreSettings, make_map
-from curator.scoring.measures import map_disagreement, with_background
+from curator.measures import map_disagreement, with_background
 from curator.store.codecs import decode_depth
 from curator.viz.run_data import EpisodeData, RunStages
 

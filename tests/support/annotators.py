@@ -9,7 +9,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from curator.labeling.frames import FrameKey, frame_names
+from curator.store.frames import FrameKey, frame_names
 from curator.labeling.oracle import oracle_frame_labels
 
 

@@ -1,0 +1,3 @@
+"""Evaluation: AP50 bbox and segm with pycocotools (``ap``), bootstrap intervals and paired
+differences over resampled episodes or frames (``intervals``), and label curves over budgets and
+seeds (``curves``)."""

@@ -1,0 +1,297 @@
+"""Choose the frames to label from the ``scores`` table: threshold rules, a budget and a gap.
+
+Rules (each a named threshold on one ``scores`` column; a frame passes when value > threshold):
+
+* ``u``: ``u_max > delta`` (paper Eq. 4, delta = 0.1): some object's second-largest category
+  probability exceeds delta.
+* ``entropy``: ``entropy_max > 0.4`` nats (the paper's ECS variant).
+* ``disagreement``: ``disagreement > its q-quantile over all scored frames`` (the quantile is
+  computed on the input table, so the threshold adapts to the run).
+* ``random``: every frame passes, ranked by a seeded uniform key: a budget then draws frames at
+  random from the trajectories (the paper's "label the trajectory" baselines, without hard-sample
+  selection, at the same label budget).
+
+Rules combine with ``any`` (union) or ``all`` (intersection). Passing frames are ranked by one
+column (default: the first rule's), best first, ties broken by (scene_id, episode_index,
+frame_index). With ``min_frame_gap`` > 0 a frame is skipped when an already chosen frame of
+the same episode lies fewer than ``min_frame_gap`` frames away (greedy in rank order, so the
+budget is not spent on near-duplicate consecutive frames); ``budget`` keeps the first k.
+
+With ``spread`` the passing frames are instead ranked greedily by what is new in them: a frame's
+gain is the summed u of its uncertain objects (u > delta) at places, world cells of about one
+piece of furniture (curator.mapping.places), that no frame chosen before it shows. One confusing
+couch seen from ten frames is then charged once, and the budget moves on to other objects and
+rooms; frames whose places are all taken follow in order of the ranking column. The ``score``
+of a frame chosen this way is its gain when chosen.
+
+Rounds: frames in ``exclude`` (labeled in an earlier round) never pass, and ``min_frame_gap``
+also keeps the new frames that far from them.
+
+Class balance (``max_class_share``, Lightly's balance strategy as a cap): a frame's class is the
+predicted category most of its uncertain objects (u > delta, ``places_label``) share, the most
+uncertain one's on a tie; at most ``max_class_share`` of the budget goes to frames of one class,
+so one confusing category cannot take every label. Frames without an uncertain object have no
+class and are not capped. A cap can leave the budget unfilled: the walk never lifts it.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import Counter
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from curator.mapping.places import NO_PLACE
+from curator.store.schemas import SELECTIONS
+
+RuleName = Literal["u", "entropy", "disagreement", "random"]
+RULE_COLUMNS: dict[str, str] = {"u": "u_max", "entropy": "entropy_max", "disagreement": "disagreement", "random": "random_key"}
+KEY_COLUMNS = ["scene_id", "episode_index", "frame_index"]
+
+
+class EmptySelectionError(ValueError):
+    """No frame passed the rules; the message names the rules and the best values seen."""
+
+
+@dataclass(frozen=True)
+class Rule:
+    name: str
+    column: str
+    threshold: float
+    note: str = ""
+
+    @property
+    def description(self) -> str:
+        """E.g. ``u_max>0.1`` or ``disagreement>0.35(q0.9)``."""
+        return f"{self.column}>{self.threshold:.6g}{self.note}"
+
+
+def resolve_rules(
+    scores: pd.DataFrame,
+    names: tuple[str, ...],
+    u_threshold: float = 0.1,
+    entropy_threshold: float = 0.4,
+    disagreement_quantile: float = 0.9,
+) -> list[Rule]:
+    """Named rules -> concrete thresholds (the disagreement quantile is taken over ``scores``)."""
+    rules = []
+    for name in names:
+        if name == "u":
+            rules.append(Rule("u", "u_max", u_threshold))
+        elif name == "entropy":
+            rules.append(Rule("entropy", "entropy_max", entropy_threshold))
+        elif name == "disagreement":
+            values = scores["disagreement"].to_numpy(dtype=np.float64)
+            q = float(np.quantile(values, disagreement_quantile)) if len(values) else 0.0
+            rules.append(Rule("disagreement", "disagreement", q, f"(q{disagreement_quantile:g})"))
+        elif name == "random":
+            rules.append(Rule("random", "random_key", -1.0, "(uniform)"))
+        else:
+            raise ValueError(f"unknown rule {name!r}; known: {', '.join(RULE_COLUMNS)}")
+    return rules
+
+
+def with_random_key(scores: pd.DataFrame, seed: int) -> pd.DataFrame:
+    """Add the ``random_key`` column (uniform in [0, 1), fixed by ``seed`` and the frame order)."""
+    ordered = scores.sort_values(KEY_COLUMNS, kind="mergesort")
+    key = pd.Series(np.random.default_rng(seed).random(len(ordered)), index=ordered.index)
+    return scores.assign(random_key=key.reindex(scores.index).to_numpy())
+
+
+def passing(scores: pd.DataFrame, rules: list[Rule], combine: Literal["any", "all"]) -> tuple[np.ndarray, list[str]]:
+    """Boolean mask of frames passing the combined rules, and per frame the rules it passed."""
+    hits = np.stack([scores[r.column].to_numpy(dtype=np.float64) > r.threshold for r in rules])
+    mask = hits.any(axis=0) if combine == "any" else hits.all(axis=0)
+    names = [",".join(r.description for r, hit in zip(rules, col) if hit) for col in hits.T]
+    return mask, names
+
+
+NO_CLASS = 0
+"""The class of a frame without an uncertain object (never capped)."""
+
+
+def frame_class(places_label: Sequence[int]) -> int:
+    """The predicted category most of a frame's uncertain objects share (the first, most
+    uncertain, on a tie); NO_CLASS for none."""
+    if len(places_label) == 0:
+        return NO_CLASS
+    counts = Counter(int(c) for c in places_label)
+    top = max(counts.values())
+    return next(int(c) for c in places_label if counts[int(c)] == top)
+
+
+def class_cap(max_class_share: float | None, budget: int | None) -> int | None:
+    """Frames of one class the budget may take (at least 1); None without a cap."""
+    if max_class_share is None:
+        return None
+    if budget is None:
+        raise ValueError("max_class_share caps a share of the budget: set budget too")
+    return max(1, math.floor(max_class_share * budget))
+
+
+@dataclass
+class Walk:
+    """What a greedy walk down ranked frames may keep: no two frames of an episode closer than
+    ``min_frame_gap`` (counting frames kept before, e.g. by earlier rounds), at most ``cap``
+    frames of one class."""
+
+    min_frame_gap: int = 0
+    cap: int | None = None
+    kept_frames: dict[tuple[str, int], list[int]] = field(default_factory=dict)
+    per_class: Counter = field(default_factory=Counter)
+    capped: Counter = field(default_factory=Counter)
+    """Frames passed over because their class was full, per class."""
+
+    def allows(self, scene: str, episode: int, frame: int, cls: int = NO_CLASS) -> bool:
+        if self.min_frame_gap > 1 and any(abs(frame - f) < self.min_frame_gap for f in self.kept_frames.get((scene, episode), ())):
+            return False
+        if self.cap is not None and cls != NO_CLASS and self.per_class[cls] >= self.cap:
+            self.capped[cls] += 1
+            return False
+        return True
+
+    def keep(self, scene: str, episode: int, frame: int, cls: int = NO_CLASS) -> None:
+        self.kept_frames.setdefault((scene, episode), []).append(frame)
+        if cls != NO_CLASS:
+            self.per_class[cls] += 1
+
+
+def _classes(ranked: pd.DataFrame, walk: Walk) -> list[int]:
+    if walk.cap is None:
+        return [NO_CLASS] * len(ranked)
+    return [frame_class(labels) for labels in ranked["places_label"]]
+
+
+def apply_gap_and_budget(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None, walk: Walk | None = None) -> pd.DataFrame:
+    """Greedy walk down ``ranked``: keep a frame unless ``walk`` forbids it (a kept frame of its
+    episode closer than ``min_frame_gap``, its class full); stop after ``budget`` frames."""
+    walk = walk or Walk(min_frame_gap)
+    if walk.min_frame_gap <= 1 and walk.cap is None and not walk.kept_frames:  # nothing to check
+        return ranked if budget is None else ranked.head(budget)
+    kept_idx: list[int] = []
+    columns = zip(ranked.index, ranked["scene_id"], ranked["episode_index"], ranked["frame_index"], _classes(ranked, walk))
+    for idx, scene, ep, frame, cls in columns:
+        if budget is not None and len(kept_idx) >= budget:
+            break
+        if not walk.allows(scene, int(ep), int(frame), cls):
+            continue
+        walk.keep(scene, int(ep), int(frame), cls)
+        kept_idx.append(idx)
+    return ranked.loc[kept_idx]
+
+
+def _gain(places, places_u, scene: str, covered: set) -> float:
+    return float(sum(u for p, u in zip(places, places_u) if p == NO_PLACE or (scene, p) not in covered))
+
+
+def spread_over_places(ranked: pd.DataFrame, min_frame_gap: int, budget: int | None, walk: Walk | None = None) -> pd.DataFrame:
+    """Greedy by new places (the module docstring's ``spread``) over ``ranked``, which is in
+    order of the ranking column (the tie-break, and the order of frames that add nothing new).
+
+    Lazy greedy: a frame's gain only falls as places are covered, so a stale heap entry is
+    re-scored and pushed back instead of re-scoring every frame at every step.
+    """
+    walk = walk or Walk(min_frame_gap)
+    n = len(ranked) if budget is None else min(budget, len(ranked))
+    scenes = ranked["scene_id"].tolist()
+    places, places_u = ranked["places"].tolist(), ranked["places_u"].tolist()
+    classes = _classes(ranked, walk)
+    heap = [(-_gain(places[i], places_u[i], scenes[i], set()), i) for i in range(len(ranked))]
+    heapq.heapify(heap)
+    covered: set = set()
+    episodes, frames = ranked["episode_index"].tolist(), ranked["frame_index"].tolist()
+    order: list[int] = []
+    gains: list[float] = []
+    while heap and len(order) < n:
+        neg, i = heapq.heappop(heap)
+        gain = _gain(places[i], places_u[i], scenes[i], covered)
+        if gain < -neg - 1e-12:  # stale: re-score and let it compete again
+            heapq.heappush(heap, (-gain, i))
+            continue
+        if gain <= 0:
+            break  # nothing new anywhere: the rest follow in ranking order
+        if not walk.allows(scenes[i], int(episodes[i]), int(frames[i]), classes[i]):
+            continue
+        walk.keep(scenes[i], int(episodes[i]), int(frames[i]), classes[i])
+        order.append(i)
+        gains.append(gain)
+        covered.update((scenes[i], p) for p in places[i] if p != NO_PLACE)
+    chosen = ranked.iloc[order].assign(score=gains)
+    if len(order) < n:
+        rest = ranked.drop(index=ranked.index[order]).assign(score=0.0)
+        chosen = pd.concat([chosen, apply_gap_and_budget(rest, min_frame_gap, n - len(order), walk)])
+    return chosen
+
+
+@dataclass
+class Selection:
+    """The ``selections`` table and what shaped it."""
+
+    table: pa.Table
+    excluded: int = 0
+    """Scored frames left out because an earlier round labeled them."""
+    capped: dict[int, int] = field(default_factory=dict)
+    """Per class id, passing frames passed over because the class had its share of the budget."""
+
+
+def choose_frames(
+    scores: pd.DataFrame,
+    rules: list[Rule],
+    combine: Literal["any", "all"] = "any",
+    rank_by: str | None = None,
+    budget: int | None = None,
+    min_frame_gap: int = 0,
+    allow_empty: bool = False,
+    spread: bool = False,
+    exclude: Collection[tuple[str, int, int]] = (),
+    max_class_share: float | None = None,
+) -> Selection:
+    """The selection for ``scores`` (a DataFrame with the scores columns), leaving out the frame
+    keys in ``exclude`` (labeled in earlier rounds).
+
+    Raises :class:`EmptySelectionError` when nothing passes, unless ``allow_empty``.
+    """
+    if not rules:
+        raise ValueError("select needs at least one rule")
+    rank_by = rank_by or rules[0].column
+    walk = Walk(min_frame_gap, class_cap(max_class_share, budget))
+    if len(scores) == 0:
+        if allow_empty:
+            return Selection(SELECTIONS.schema.empty_table())
+        raise EmptySelectionError("select: the scores table is empty (no frames were scored); nothing to select")
+    excluded = np.zeros(len(scores), bool)
+    if exclude:
+        exclude = set(exclude)
+        keys = zip(scores["scene_id"], scores["episode_index"], scores["frame_index"])
+        excluded = np.fromiter(((str(s), int(e), int(f)) in exclude for s, e, f in keys), bool, len(scores))
+        for s, e, f in exclude:  # earlier rounds' frames count for the gap
+            walk.kept_frames.setdefault((s, e), []).append(f)
+    mask, passed = passing(scores, rules, combine)
+    mask &= ~excluded
+    if not mask.any() and not allow_empty:
+        best = ", ".join(f"max {r.column} = {scores[r.column][~excluded].max():.4g}" for r in rules) if (~excluded).any() else ""
+        left = f"; {int(excluded.sum())} frames were labeled in earlier rounds" if excluded.any() else ""
+        raise EmptySelectionError(
+            f"select: no frame passes {f' {combine} '.join(r.description for r in rules)} "
+            f"over {len(scores)} scored frames ({best}{left}); lower the threshold(s) or set allow_empty: true"
+        )
+    chosen = scores.assign(rule=passed, score=scores[rank_by].astype(np.float64))[mask]
+    chosen = chosen.sort_values(["score", *KEY_COLUMNS], ascending=[False, True, True, True], kind="mergesort")
+    if spread:
+        chosen = spread_over_places(chosen, min_frame_gap, budget, walk)
+    else:
+        chosen = apply_gap_and_budget(chosen, min_frame_gap, budget, walk)
+    out = chosen[[*KEY_COLUMNS, "rule", "score"]].assign(rank=np.arange(len(chosen), dtype=np.int32))
+    table = pa.Table.from_pandas(out.reset_index(drop=True), schema=SELECTIONS.schema, preserve_index=False)
+    return Selection(table, int(excluded.sum()), dict(walk.capped))
+
+
+def select_frames(scores: pd.DataFrame, rules: list[Rule], **options) -> pa.Table:
+    """:func:`choose_frames`' ``selections`` table alone."""
+    return choose_frames(scores, rules, **options).table
