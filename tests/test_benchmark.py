@@ -3,19 +3,26 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import pyarrow as pa
+import pytest
 
-from curator import pipeline_files
+from curator import studies
 from curator.pipeline import load_pipeline
-from curator.store.schemas import METRICS
+from curator.store.schemas import METRICS, SELECTIONS
+from curator.studies import benchmark, table1
+from curator.studies.__main__ import main as studies_main
+from curator.studies.common import EXTRA_CLASSES_ROW, PIPELINES
+from curator.studies.selection import build_selection
+from support.images import assert_figure
 from support.pipelines import write_table_stage
 
 
 def test_generated_benchmark_pipelines_are_fresh_and_valid():
-    presets = {"benchmark.yaml": pipeline_files.SMALL, "benchmark_paper.yaml": pipeline_files.PAPER}
-    for path, text in pipeline_files.files().items():
-        assert path.exists() and path.read_text() == text, f"{path} is stale: run python -m curator.pipeline_files"
+    presets = {"benchmark.yaml": benchmark.SMALL, "benchmark_paper.yaml": benchmark.PAPER}
+    for path, text in studies.files().items():
+        assert path.exists() and path.read_text() == text, f"{path} is stale: run python -m curator.studies"
         if path.name not in presets:  # exploration.yaml: tests/test_compare_exploration.py
             continue
         preset = presets[path.name]
@@ -23,8 +30,8 @@ def test_generated_benchmark_pipelines_are_fresh_and_valid():
         assert p.stages[-1].name == "report"
         # every fine-tuning method except the delta rows (Table III) uses the same label budget
         selects = [s for s in p.stages if s.type.name == "select"]
-        assert all(s.params.budget == preset.budget for s in selects if "delta" not in s.name)
-        assert all(s.params.budget is None for s in selects if "delta" in s.name)
+        assert {s.params.budget for s in selects if "delta" not in s.name} == {preset.budget}  # (a set: no select, no pass)
+        assert {s.params.budget for s in selects if "delta" in s.name} == {None}
         # one shared pretrain (and its extra-classes twin, evaluated only) and evaluation set; one evaluate per seed
         pretrains = {s.name: s.params for s in p.stages if s.type.name == "pretrain"}
         assert set(pretrains) == {"pretrain", "pretrain_extra"}
@@ -33,10 +40,26 @@ def test_generated_benchmark_pipelines_are_fresh_and_valid():
         assert not any("pretrain_extra" in s.inputs for s in p.stages if s.type.name not in ("evaluate",))
         evaluates = [s for s in p.stages if s.type.name == "evaluate"]
         assert len(evaluates) == len(preset.seeds) >= 3
-        assert all("eval_label" in s.inputs and s.params.names["pretrain_extra"] == pipeline_files.EXTRA_CLASSES_ROW for s in evaluates)
+        assert all("eval_label" in s.inputs and s.params.names["pretrain_extra"] == EXTRA_CLASSES_ROW for s in evaluates)
         report = p.stages[-1].params
-        assert report.tables[0].methods[:2] == [pipeline_files.EXTRA_CLASSES_ROW, "Pre-trained"]
+        assert report.tables[0].methods[:2] == [EXTRA_CLASSES_ROW, "Pre-trained"]
         assert any("Re-trained" in n for n in report.notes) and any(f"{preset.policy['env_steps']:,}" in n for n in report.notes)
+
+
+def test_each_generated_pipeline_publishes_to_its_own_study_folder(monkeypatch):
+    """A study's reports land in benchmarks/results/<the file's stem>/, so no two studies overwrite
+    each other's report.md (benchmark.yaml and table1.yaml both write one); `--check` passes."""
+    folders = {}
+    for path in studies.files():
+        dirs = {s.params.publish_dir for s in load_pipeline(path).stages if getattr(s.params, "publish_dir", None)}
+        assert dirs <= {f"benchmarks/results/{path.stem}"}, (path.name, dirs)
+        folders.update(dict.fromkeys(dirs, path.name))
+    assert set(folders.values()) == {"benchmark.yaml", "table1.yaml", "shipped_exploration.yaml", "label_efficiency.yaml",
+                                     "selection.yaml", "self_training.yaml"}
+    monkeypatch.setattr(sys, "argv", ["python -m curator.studies", "--check"])
+    with pytest.raises(SystemExit) as done:
+        studies_main()
+    assert done.value.code == 0
 
 
 def _metrics_stage(workdir, name, rows):
@@ -44,7 +67,8 @@ def _metrics_stage(workdir, name, rows):
 
 
 def test_report_means_stds_and_plots(tmp_path):
-    from curator.stages import report as report_mod
+    from curator.evaluation import report as report_mod
+    from curator.stages.report import ReportParams, report
 
     cats = [*report_mod.CATEGORIES, "average"]
 
@@ -67,21 +91,80 @@ def test_report_means_stds_and_plots(tmp_path):
     work = tmp_path / "work"
     for i, shift in enumerate((0, 2, 4)):
         _metrics_stage(work, f"ev{i}", rows(shift))
+    images = {"A": [f"select_A{i}" for i in range(3)], "B": [f"select_B{i}" for i in range(3)]}
+    for i in range(3):  # A labels 5, 7, 9 frames, B 3 every seed: the points of ap50_vs_images.png
+        for m, n in (("A", 5 + 2 * i), ("B", 3)):
+            write_table_stage(work, f"select_{m}{i}", "select", SELECTIONS, [
+                {"scene_id": "s", "episode_index": 0, "frame_index": f, "rule": "r", "score": 1.0, "rank": f} for f in range(n)])
     from curator.pipeline.config import Settings
     from curator.pipeline.context import InputStage, StageContext
     from curator.pipeline.manifest import read_manifest
 
     ctx = StageContext(stage_name="report", stage_type="report", stage_dir=work / "report", workdir=work, seed=0,
                        settings=Settings(), outputs=(), cache_key="abc",
-                       inputs={f"ev{i}": InputStage(f"ev{i}", work / f"ev{i}", read_manifest(work / f"ev{i}")) for i in range(3)})
+                       inputs={n: InputStage(n, work / n, read_manifest(work / n))
+                               for n in [f"ev{i}" for i in range(3)] + [s for sels in images.values() for s in sels]})
     (work / "report").mkdir()
-    params = report_mod.ReportParams(tables=[{"title": "T", "methods": ["A", "B"]}], reference="A",
-                                     publish_dir=str(tmp_path / "pub"), notes=["Detector: A and B."])
-    summary = report_mod.report(ctx, params)
+    params = ReportParams(tables=[{"title": "T", "methods": ["A", "B"]}], reference="A", images=images,
+                          publish_dir=str(tmp_path / "pub"), notes=["Detector: A and B."])
+    summary = report(ctx, params)
     assert summary["seeds"] == 3 and "32.00 ± 2.00" in summary["report"] and "config hash `abc`" in summary["report"]
     assert "\nDetector: A and B.\n" in summary["report"]
-    for f in ("report.md", "ap50_by_method.png", "ap50_vs_images.png"):
-        assert (tmp_path / "pub" / f).stat().st_size > 0
+    assert "| bbox | A | 7 | 32.00 ± 2.00 |" in summary["report"] and "| bbox | B | 3 |" in summary["report"]
+    pub = tmp_path / "pub"
+    assert (pub / "report.md").read_text() == summary["report"]
+    # figsize (6, 4) at 110 dpi; bars (and error bars) and points drawn in colour
+    assert_figure(pub / "ap50_by_method.png", 660, 440, min_data_pixels=2000)
+    assert_figure(pub / "ap50_vs_images.png", 660, 440)
+
+
+def test_report_includes_run_notes_and_names_the_measured_commits(tmp_path):
+    """A hand-written note lives in its own file (the report is never edited); its text enters
+    the report under '## Notes' and its content the cache key; the stamp names the commits the
+    measured stages ran at ('unknown' for a manifest written before manifests carried one)."""
+    import pytest
+
+    from curator.pipeline.config import Settings
+    from curator.pipeline.context import InputStage, StageContext
+    from curator.pipeline.manifest import read_manifest
+    from curator.stages.report import ReportParams, report
+    from support.reports import set_commit, stage_key
+
+    work = tmp_path / "work"
+    rows = [{"model": m, "task": "bbox", "category": "average", "ap50": ap, "n_images": 10} for m, ap in (("A", 30.0), ("B", 20.0))]
+    for name in ("ev0", "ev1", "ev2"):
+        _metrics_stage(work, name, rows)
+    set_commit(work / "ev0", "abc1234")
+    set_commit(work / "ev1", "abc1234")  # ev2: written before manifests named their commit
+    notes = tmp_path / "notes.md"
+    notes.write_text("Seed 2 ran on another machine.\n")
+    (work / "report").mkdir()
+    ctx = StageContext(stage_name="report", stage_type="report", stage_dir=work / "report", workdir=work, seed=0,
+                       settings=Settings(), outputs=(), cache_key="abc",
+                       inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in ("ev0", "ev1", "ev2")})
+    params = {"tables": [{"title": "T", "methods": ["A", "B"]}], "run_notes": str(notes)}
+    text = report(ctx, ReportParams(**params))["report"]
+    assert text.endswith("\n## Notes\n\nSeed 2 ran on another machine.\n")
+    assert (work / "report" / "report.md").read_text() == text
+    stamp = text.splitlines()[2]
+    assert "config hash `abc`" in stamp and stamp.split(";")[1].startswith(" measured by stages run at commits `abc1234`, `unknown`,")
+
+    inputs = ["ev0", "ev1", "ev2"]
+    before = stage_key("report", params, inputs, work)
+    notes.write_text("Seed 2 ran on another machine, with AVX-512.\n")
+    assert stage_key("report", params, inputs, work) != before  # a changed note reruns the report
+    without = {k: v for k, v in params.items() if k != "run_notes"}
+    assert stage_key("report", {**without, "run_notes": None}, inputs, work) == stage_key("report", without, inputs, work)
+    with pytest.raises(FileNotFoundError, match="run_notes: no notes file at '.*absent.md'"):
+        report(ctx, ReportParams(**{**params, "run_notes": str(tmp_path / "absent.md")}))
+
+
+def test_run_stamp_names_each_measured_commit_once():
+    from curator.provenance import run_stamp
+
+    assert "measured" not in run_stamp("k", "c0")  # callers that measured nothing (the shipped policies' table)
+    assert run_stamp("k", "c0", measured=["a1", "a1"]).endswith("; measured by stages run at commit `a1`")
+    assert run_stamp("k", "c0", measured=["a1", "", "b2"]).endswith("; measured by stages run at commits `a1`, `unknown`, `b2`")
 
 
 CPUINFO = """processor\t: 0
@@ -151,7 +234,7 @@ def test_detector_bench_fine_tunes_as_the_demo_does():
 def test_report_pairs_each_method_with_the_reference_over_seeds():
     import pandas as pd
 
-    from curator.stages import report as report_mod
+    from curator.evaluation import report as report_mod
 
     def diff(model, task, d, se):
         return {"model": model, "reference": "Random", "task": task, "category": "average", "diff": d, "se": se}
@@ -170,19 +253,19 @@ def test_report_pairs_each_method_with_the_reference_over_seeds():
 
 
 def test_table_one_walks_with_the_shipped_policies_and_reuses_the_selection_benchmark():
-    p = load_pipeline(pipeline_files.PIPELINES / "table1.yaml")
+    p = load_pipeline(PIPELINES / "table1.yaml")
     by_name = {s.name: s for s in p.stages}
-    selection = {s["name"]: s for s in pipeline_files.build_selection()["stages"]}
-    table_one = {s["name"]: s for s in pipeline_files.build_table_one()["stages"]}
+    selection = {s["name"]: s for s in build_selection()["stages"]}
+    table_one = {s["name"]: s for s in table1.build_table_one()["stages"]}
     # the evaluation set is the selection benchmark's, unchanged; its random-goal rows are opt-in
     for name in ("pretrain", "eval_collect", "eval_label"):
         assert table_one[name] == selection[name]
     assert "finetune_random_150_s1" not in table_one
-    with_goals = pipeline_files.build_table_one(dataclasses.replace(pipeline_files.TABLE_ONE, random_goals_row=True))
+    with_goals = table1.build_table_one(dataclasses.replace(table1.TABLE_ONE, random_goals_row=True))
     with_goals_stages = {s["name"]: s for s in with_goals["stages"]}
     for name in ("pool_s1", "finetune_random_150_s1"):
         assert with_goals_stages[name] == selection[name]
-    assert pipeline_files.RANDOM_GOALS_ROW in with_goals_stages["report_table1"]["params"]["tables"][0]["methods"]
+    assert table1.RANDOM_GOALS_ROW in with_goals_stages["report_table1"]["params"]["tables"][0]["methods"]
     assert "finetune_random_150_s1" in with_goals_stages["evaluate_t1_s1"]["params"]["names"]
     for seed in (0, 1, 2):
         walks = {k: by_name[f"t1_{k}_s{seed}"].params for k in ("random", "coverage", "semantic_curiosity", "eits")}
@@ -191,7 +274,7 @@ def test_table_one_walks_with_the_shipped_policies_and_reuses_the_selection_benc
         assert {w.first_scene for w in walks.values()} == {4 * seed} and {w.scene_set for w in walks.values()} == {"train"}
         assert by_name[f"select_t1_random_s{seed}"].params.rules == ("random",)
         assert by_name[f"select_t1_eits_s{seed}"].params.rules == ("u",)
-        assert {by_name[f"select_t1_{k}_s{seed}"].params.budget for k, _, _ in pipeline_files.TABLE_ONE.methods} == {150}
+        assert {by_name[f"select_t1_{k}_s{seed}"].params.budget for k, _, _ in table1.TABLE_ONE.methods} == {150}
         ev = by_name[f"evaluate_t1_s{seed}"].params
         assert ev.reference == f"finetune_t1_random_s{seed}" and ev.names[ev.reference] == "Random"
     report = by_name["report_table1"]
@@ -199,4 +282,4 @@ def test_table_one_walks_with_the_shipped_policies_and_reuses_the_selection_benc
     walks = by_name["compare_t1_walks"].params  # the walks paired with Random, read from the same score tables
     assert walks.reference == "Random" and walks.policies["Random"] == [f"t1_random_s{s}_score" for s in (0, 1, 2)]
     assert set(walks.policies) == {"Random", "Coverage (shipped)", "Semantic Curiosity (shipped)", "EITS (shipped)"}
-    assert report.params.tables[0].methods[:2] == [pipeline_files.EXTRA_CLASSES_ROW, "Pre-trained"]
+    assert report.params.tables[0].methods[:2] == [EXTRA_CLASSES_ROW, "Pre-trained"]

@@ -62,12 +62,14 @@ def test_bench_scale_quick():
     _bench(["bench", "scale", "--json", "--quick"])
 
 
-def test_bench_policy_quick():
-    from curator.exploration.shipped import available
+def test_bench_policy_quick(monkeypatch):
+    from curator.exploration.shipped import SHIPPED_NAMES
 
+    monkeypatch.delenv("CURATOR_POLICY_DIR", raising=False)  # the package's policies, every one of which ships
     result = _bench(["bench", "policy", "--json", "--quick"])
-    assert result["policies"] == len(available())
-    assert all(result[f"{name}_load_s"] > 0 and result[f"{name}_file_mb"] > 0 for name in available())
+    assert result["policies"] == len(SHIPPED_NAMES) > 0
+    for name in SHIPPED_NAMES:
+        assert result[f"{name}_load_s"] > 0 and result[f"{name}_file_mb"] > 0, name
 
 
 def test_bench_sim_quick():

@@ -53,7 +53,7 @@ def test_frames_table_is_valid_and_consistent(collected):
         assert set(np.unique(ids).tolist()) <= {0} | {i.instance_id for i in house.instances}
     actions = [r["action"] for r in rows if r["frame_index"] < 12]
     assert set(actions) <= {"move_forward", "turn_left", "turn_right"} and "move_forward" in actions
-    assert all(r["action"] is None for r in rows if r["frame_index"] == 12)
+    assert [r["action"] for r in rows if r["frame_index"] == 12] == [None] * 4  # each episode's last frame: no action after it
 
 
 def test_instances_table_matches_the_houses(collected):

@@ -12,7 +12,7 @@ from curator.detectors.builtin.detector import BuiltinDetector
 from curator.detectors.builtin.model import DenseDetectorNet
 from curator.detectors.builtin.postprocess import PostprocessConfig
 from curator.pipeline.runner import StageFailed
-from curator.stages.evaluate import format_report
+from curator.evaluation.table import format_report
 from curator.evaluation.ap import AP50Result
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from support.pipelines import read_table
@@ -54,7 +54,8 @@ def test_empty_prediction_set_scores_zero_and_the_report_has_both_blocks(world):
     assert (tmp / "evaluate" / "report.txt").read_text().strip() == report.strip()
     # intervals over the 2 episodes and the paired difference of the second model to the first
     assert summary["intervals"] == {"unit": "episode", "n_units": 2, "resamples": 1000, "reference": "Pre-trained"}
-    assert all(r["ap50_low"] <= r["ap50"] <= r["ap50_high"] for r in metrics if r["ap50_low"] is not None)
+    # resampled, so every row (each category has ground truth here) carries its interval, around the estimate
+    assert all(r["ap50_low"] is not None and r["ap50_low"] <= r["ap50"] <= r["ap50_high"] for r in metrics), metrics
     diffs = read_table(tmp, "evaluate", "ap50_differences").to_pylist()
     assert {(r["model"], r["reference"]) for r in diffs} == {("noisy", "Pre-trained")}
     mean = next(r for r in diffs if r["task"] == "bbox" and r["category"] == "average")

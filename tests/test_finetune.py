@@ -13,7 +13,9 @@ from curator.detectors.builtin.detector import BuiltinDetector
 from curator.detectors.builtin.model import DenseDetectorNet
 from curator.pipeline.runner import StageFailed
 from curator.sim.catalog import CATALOG_VERSION
-from curator.detectors.builtin.finetune import EpochRecord, FinetuneConfig, History, holdout_split
+from curator.detectors.builtin.configuration import TrainConfig
+from curator.detectors.builtin.finetune import EpochRecord, History, finetune_config, holdout_split
+from support.images import assert_figure
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from support.pipelines import read_table
 
@@ -51,8 +53,7 @@ def test_short_finetune_beats_the_starting_checkpoint_on_held_out_neighbours(wor
     assert len(train) == summary["steps"] and list(train.step) == list(range(1, summary["steps"] + 1))
     assert (curve.split == "holdout").sum() == summary["epochs_run"]
     assert train.loss.iloc[-3:].mean() < train.loss.iloc[:3].mean()
-    png = (tmp / "finetune" / "loss_curve.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert_figure(tmp / "finetune" / "loss_curve.png", 600, 350, min_data_pixels=200)  # figsize (6, 3.5) at 100 dpi; more than the legend
 
     ev, _ = run_stage_fn(tmp, "evaluate", "evaluate", {"names": {"pretrain": "Pre-trained", "finetune": "Fine-tuned"}},
                          [pretrain, finetuned, collect, eval_labels])
@@ -110,7 +111,7 @@ def test_holdout_is_each_episodes_tail():
 
 
 def test_early_stopping_rule():
-    cfg = FinetuneConfig(patience=2)
+    cfg = TrainConfig(patience=2)
     h = History([EpochRecord(i, i, 1.0, v) for i, v in enumerate([1.0, 0.8, 0.81, 0.85])])
     assert h.stopped(cfg) and h.best.epoch == 1
     h = History([EpochRecord(i, i, 1.0, v) for i, v in enumerate([1.0, 0.8, 0.81, 0.7])])
@@ -175,7 +176,7 @@ def test_replay_without_catalog_pretraining_is_a_clear_error(world):
 def test_learning_rate_schedule_fixed_or_cosine_over_all_epochs(tmp_path, schedule, last_factor):
     import numpy as np
 
-    from curator.detectors.builtin.train import TrainingSet
+    from curator.detectors.builtin.data import TrainingSet
     from curator.detectors.builtin.finetune import FinetuneRun
 
     rng = np.random.default_rng(0)
@@ -184,8 +185,10 @@ def test_learning_rate_schedule_fixed_or_cosine_over_all_epochs(tmp_path, schedu
         m[0, 4:12, 6:20] = True
     data = TrainingSet.from_masks([rng.integers(0, 255, (24, 32, 3), np.uint8) for _ in range(4)], masks, [[1]] * 4)
     torch.manual_seed(0)
-    config = FinetuneConfig(max_epochs=3, batch_size=2, lr=1e-3, warmup_steps=1, schedule=schedule, precision="fp32")
-    assert config.train_config().schedule == schedule
+    from curator.stages.finetune import FinetuneParams
+
+    config = finetune_config(FinetuneParams(epochs=3, batch_size=2, lr=1e-3, warmup_steps=1, schedule=schedule), 0, "fp32")
+    assert config.schedule == schedule and config.epochs == 3 and config.checkpoint_every == 50
     run = FinetuneRun(DenseDetectorNet(), data, None, config, tmp_path)
     rates = []
     for epoch in range(3):
@@ -198,11 +201,11 @@ def test_learning_rate_schedule_fixed_or_cosine_over_all_epochs(tmp_path, schedu
 def test_small_object_weight_reaches_the_loss_and_labeled_frames_mark_small_objects():
     import numpy as np
 
-    from curator.detectors.builtin.train import SMALL_INSTANCE_AREA, TrainingSet
+    from curator.detectors.builtin.data import SMALL_INSTANCE_AREA, TrainingSet
     from curator.stages.finetune import FinetuneParams
 
-    assert FinetuneParams().run_config(0, "fp32").train_config().loss.small_instance_weight == 3.0
-    assert FinetuneParams(small_instance_weight=1.0).run_config(0, "fp32").train_config().loss.small_instance_weight == 1.0
+    assert finetune_config(FinetuneParams(), 0, "fp32").loss.small_instance_weight == 3.0
+    assert finetune_config(FinetuneParams(small_instance_weight=1.0), 0, "fp32").loss.small_instance_weight == 1.0
     masks = np.zeros((2, 40, 60), bool)
     masks[0, 2:8, 2:8] = True  # 36 px: small
     masks[1, 10:35, 10:50] = True  # 1,000 px: not small

@@ -94,7 +94,9 @@ def test_episode_resampling_draws_whole_groups_and_is_seeded():
     assert w.shape == (50, 9)
     for row in w:  # every frame of an episode carries the same weight
         assert len(set(row[:3])) == 1 and len(set(row[3:5])) == 1 and len(set(row[5:])) == 1
-        assert sorted({row[0], row[3], row[5]}) and row[[0, 3, 5]].sum() == 3
+        # a group's weight is how often it was drawn: a whole count, the three draws shared out among the groups
+        assert set(row[[0, 3, 5]]) <= {0.0, 1.0, 2.0, 3.0} and row[[0, 3, 5]].sum() == 3
+    assert (w[:, [0, 3, 5]] != 1).any(axis=1).sum() > 10  # drawn with replacement: often a group twice, another not at all
     assert np.array_equal(w, resample_weights(groups, 9, 50, seed=4))
     assert not np.array_equal(w, resample_weights(groups, 9, 50, seed=5))
 

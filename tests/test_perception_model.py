@@ -24,7 +24,7 @@ from curator.detectors import (
     make_targets,
 )
 from curator.device import bf16_is_fast, resolve_precision
-from curator.detectors.builtin.train import mosaic
+from curator.detectors.builtin.augment import mosaic
 from curator.detectors.builtin.detector import CARD_FILE, WEIGHTS_FILE
 from curator.evaluation.ap import evaluate_detector, objects_from_instance_ids
 
@@ -87,7 +87,9 @@ def test_extra_class_targets_are_kept_and_draw_no_seams():
 
 def test_small_instances_are_marked_and_weigh_more_in_the_loss():
     from curator.detectors.builtin.model import DenseOutput
-    from curator.detectors.builtin.train import LossConfig, TrainingBatch, dense_loss, small_instance_map
+    from curator.detectors.builtin.configuration import LossConfig
+    from curator.detectors.builtin.data import TrainingBatch, small_instance_map
+    from curator.detectors.builtin.train import dense_loss
 
     ids = np.zeros((30, 40), np.int32)
     ids[2:6, 2:6] = 1  # a 16 px chair: small
@@ -116,7 +118,9 @@ def test_small_instances_are_marked_and_weigh_more_in_the_loss():
 
 def test_extra_classes_fold_into_background_at_inference_and_train_unfolded(tmp_path):
     from curator.detectors.builtin.model import ModelConfig, fold_extra_classes
-    from curator.detectors.builtin.train import TrainConfig, TrainingSet, fit
+    from curator.detectors.builtin.configuration import TrainConfig
+    from curator.detectors.builtin.data import TrainingSet
+    from curator.detectors.builtin.train import fit
 
     logits = torch.randn(2, 10, 4, 5)
     p, q = logits.softmax(1), fold_extra_classes(logits, 7).softmax(1)
@@ -170,11 +174,14 @@ def test_augment_is_seeded_and_keeps_targets_aligned():
         mosaic=0, erase=0, brightness=0, contrast=0, saturation=0, channel_gain=0, noise=0, scale=(1, 1), shift=0
     )
     flipped = augment(batch, no_photo, torch.Generator().manual_seed(0))
+    unflipped = 0
     for i in range(4):  # with only flips left, each image is itself or its mirror, targets alike
         same = torch.allclose(flipped.images[i], batch.images[i], atol=1e-4)
         assert same or torch.allclose(flipped.images[i], batch.images[i].flip(-1), atol=1e-4)
         assert torch.equal(flipped.semantic[i], batch.semantic[i] if same else batch.semantic[i].flip(-1))
         assert torch.equal(flipped.small[i], batch.small[i] if same else batch.small[i].flip(-1))
+        unflipped += same
+    assert 0 < unflipped < 4  # seed 0 mirrors some images and not others: both cases above were checked
     # mosaics: image i's top-right quadrant is image i+1 at half size, labels alike
     m_img, m_sem, *_ = mosaic(batch.images, batch.semantic, batch.boundary, batch.depth, batch.height, 2)
     h2, w2 = batch.images.shape[-2] // 2, batch.images.shape[-1] // 2
@@ -201,7 +208,7 @@ def trained():
 def test_short_training_lowers_the_loss_and_beats_the_untrained_model(trained):
     """Scored with the depth and height it was trained with: without them the same network scored
     5.1 bbox on an AMD EPYC in fp32 and 3.0 in bf16 (with them 33.2 and 33.7; untrained 0)."""
-    from curator.detectors.builtin.train import sample_height
+    from curator.detectors.builtin.data import sample_height
 
     samples, untrained, net, result = trained
     assert result.epoch_losses[-1] < 0.4 * result.epoch_losses[0]
@@ -350,7 +357,10 @@ def test_a_card_without_height_input_loads_the_rgbd_network_without_it(tmp_path)
 
 def test_far_background_of_incomplete_labels_is_ignored_by_both_loss_terms():
     from curator.detectors.builtin.model import DenseOutput
-    from curator.detectors.builtin.train import IGNORE_ID, LossConfig, TrainingBatch, augment, AugmentConfig, dense_loss, ignore_far_background
+    from curator.detectors.builtin.train import IGNORE_ID, dense_loss, ignore_far_background
+    from curator.detectors.builtin.configuration import LossConfig, AugmentConfig
+    from curator.detectors.builtin.data import TrainingBatch
+    from curator.detectors.builtin.augment import augment
 
     semantic = np.zeros((1, 20, 30), np.uint8)
     semantic[0, 5:10, 5:10] = 2

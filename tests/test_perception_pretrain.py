@@ -9,6 +9,7 @@ import pytest
 
 import curator.detectors.builtin.train as train_mod
 from curator.detectors import load_detector
+from support.images import assert_figure
 from support.pipelines import run_pipeline
 
 PARAMS = {"images": 32, "val_images": 8, "epochs": 2, "batch_size": 16}
@@ -26,7 +27,8 @@ def test_pretrain_writes_model_and_card_and_resumes(tmp_path, monkeypatch):
     card = json.loads((folder / "model_card.json").read_text())
     assert card["training_data"]["source"] == "curator.sim.catalog" and card["seed"] == 5
     assert card["classes"] == ["background", "chair", "couch", "potted_plant", "bed", "toilet", "tv"]
-    assert "catalog_val_ap50_bbox" in card["metrics"] and (folder / "loss_curve.png").exists()
+    assert "catalog_val_ap50_bbox" in card["metrics"]
+    assert_figure(folder / "loss_curve.png", 600, 350, min_data_pixels=200)  # figsize (6, 3.5) at 100 dpi; more than the legend
     assert not (folder / "catalog_cache.npz").exists()
     clean_id = load_detector(folder).model_id
     assert results[0].summary["model_id"] == clean_id
@@ -72,7 +74,7 @@ def test_pretrain_with_extra_classes_reads_them_as_background(tmp_path):
 def test_augmentation_levels_and_the_older_boolean_form():
     from pydantic import ValidationError
 
-    from curator.detectors.builtin.train import AugmentConfig, augment_config
+    from curator.detectors.builtin.configuration import AugmentConfig, augment_config
     from curator.stages.pretrain import PretrainParams
 
     assert PretrainParams().augment == "light" and PretrainParams().homes == 0.8

@@ -87,7 +87,7 @@ def test_cycle_is_named(tmp_path):
     text = GOOD.replace("    type: make_rows\n", "    type: transform_rows\n    inputs: [scale]\n").replace(
         "      rows: 10\n", "      scale: 1.0\n")
     msg = _problems(tmp_path, text)
-    assert "cycle" in msg and "make -> scale -> make" in msg or "scale -> make -> scale" in msg
+    assert "cycle" in msg and ("make -> scale -> make" in msg or "scale -> make -> scale" in msg), msg
 
 
 def test_duplicate_names_and_bad_top_level_key(tmp_path):

@@ -12,6 +12,7 @@ from curator.exploration.rewards import REWARD_NAMES, RewardConfig
 from curator.exploration.rollout import LoopConfig, RandomGoals
 from curator.exploration.train import CHECKPOINT_FILE, LearnedGoals, TrainConfig, load_policy, train
 from curator.exploration.ppo import PPOConfig
+from support.images import assert_figure, coloured_pixels
 from support.pipelines import load_dict, read_table, run_pipeline
 
 TINY = {"env_steps": 100, "num_envs": 2, "width": 48, "height": 48, "episode_steps": 50, "num_steps": 2, "num_minibatches": 2,
@@ -83,7 +84,9 @@ def test_coverage_and_random_stages_run_and_collect_loads_them(tmp_path):
     curves = read_table(work, "policy", "policy_curves").to_pylist()
     assert [r["update"] for r in curves] == [1] and curves[0]["env_steps"] == 100
     assert curves[0]["explored_m2"] > 0 and curves[0]["coverage_m2_per_episode"] > 0
-    assert (work / "policy" / "curves.png").stat().st_size > 1000
+    image = assert_figure(work / "policy" / "curves.png", 1440, 288)  # figsize (18, 3.6) at 80 dpi: four panels
+    # the update's point in the return and the explored-area panels, the first two quarters (no legend in either)
+    assert coloured_pixels(image[:, :360]) > 0 and coloured_pixels(image[:, 360:720]) > 0
     learned = load_policy(work / "policy")
     assert learned.kind == "learned" and learned.reward.name == "coverage"
     assert isinstance(learned.goal_policy(), LearnedGoals)
@@ -246,7 +249,7 @@ def test_eits_terms_are_balanced_by_their_running_means():
 
 
 def test_summary_reports_curve_means_over_the_first_and_last_updates_not_one_update():
-    from curator.stages.train_policy import curve_ends
+    from curator.exploration.train import curve_ends
 
     rows = [{"r_u_per_episode": float(v)} for v in [1, 2, 3, 4, 100]]
     ends = curve_ends(rows, ("r_u_per_episode",), window=2)

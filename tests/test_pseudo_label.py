@@ -3,6 +3,8 @@ confident voxels, the depth test, quality against ground truth, refusals."""
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 
@@ -100,7 +102,10 @@ def test_stage_on_a_perfect_detector_labels_objects_precisely(simulated):
     assert summary["objects"] == len(objects) > 0 and summary["labels"] == len(labels) > 0
     assert {r["label_source"] for r in labels} == {"map"}
     assert {r["annotation_index"] for r in labels} <= {o["object_id"] for o in objects}
-    assert all(o["frames"] >= 1 for o in objects if o["frames"])
+    # each object's frame count is the number of frames labeled with it (one label per object and frame)
+    per_object = Counter((r["scene_id"], r["episode_index"], r["annotation_index"]) for r in labels)
+    assert {(o["scene_id"], o["episode_index"], o["object_id"]): o["frames"] for o in objects if o["frames"]} == per_object
+    assert sum(o["frames"] for o in objects) == len(labels)
     quality = summary["quality"]["all"]
     assert quality["precision"] >= 0.8 and quality["recall"] >= 0.3, summary["quality"]
     assert "precision" in summary["report"]

@@ -124,10 +124,11 @@ def test_spread_charges_an_object_seen_from_many_frames_once():
 
 def test_spread_keeps_the_frame_gap():
     rules = resolve_rules(SPREAD, ("u",))
-    out = select_frames(SPREAD, rules, budget=3, spread=True, min_frame_gap=2)
+    out = select_frames(SPREAD, rules, budget=4, spread=True, min_frame_gap=2)
     frames_a = sorted(f for s, f in zip(out.column("scene_id").to_pylist(), out.column("frame_index").to_pylist()) if s == "a")
-    assert all(b - a >= 2 for a, b in zip(frames_a, frames_a[1:]))
-    assert len(out) == 3
+    # without the gap the fourth frame would be 5 (the new place 8), beside the chosen 6; with it, 2 follows in u order
+    assert frames_a == [0, 2, 6] and all(b - a >= 2 for a, b in zip(frames_a, frames_a[1:]))
+    assert len(out) == 4
 
 
 # Ten frames of one episode: chairs confuse the detector most, so u alone gives the budget to them.

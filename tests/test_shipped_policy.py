@@ -142,15 +142,11 @@ def test_train_with_init_weights_and_no_update_saves_those_weights(shipped, tmp_
 
     loaded = load_shipped("coverage")
     cfg_dir = tmp_path / "run"
-    from curator.stages.train_policy import TrainPolicyParams, _train_config
+    from curator.exploration.train import train_config
+    from curator.stages.train_policy import TrainPolicyParams
 
-    class Ctx:  # the two things _train_config reads
-        seed = 3
-
-        class settings:
-            image_width = image_height = 48
-
-    cfg = _train_config(Ctx, TrainPolicyParams(**TINY, reward="coverage"))
+    params = TrainPolicyParams(**TINY, reward="coverage")
+    cfg = train_config(params, 3, params.width or 48, params.height or 48)
     train(cfg, lambda ids, seed: _NoEnv(), None, cfg_dir, max_updates=0, init_weights=loaded.net.state_dict())
     saved = load_policy(cfg_dir).net.state_dict()
     assert all(torch.equal(saved[k], v) for k, v in loaded.net.state_dict().items())
@@ -162,9 +158,11 @@ class _NoEnv:
     scene_ids: list[str] = []
 
 
-@pytest.mark.parametrize("name", [n for n in SHIPPED_NAMES if (SHIPPED_DIR / n / CARD_FILE).is_file()])
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
 def test_each_policy_in_the_package_loads_and_matches_its_card(name, monkeypatch):
     monkeypatch.delenv("CURATOR_POLICY_DIR", raising=False)
+    assert (SHIPPED_DIR / name / CARD_FILE).is_file(), f"shipped policy {name!r} is missing from {SHIPPED_DIR}"
+    assert (SHIPPED_DIR / name / WEIGHTS_FILE).is_file(), f"shipped policy {name!r} has a card but no weights"
     card = json.loads((SHIPPED_DIR / name / CARD_FILE).read_text())
     assert card["env_steps"] >= 300_000 and card["reward"]["name"] == name
     assert card["bytes"] <= MAX_POLICY_BYTES

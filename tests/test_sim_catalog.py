@@ -64,7 +64,7 @@ def test_same_seed_same_images_and_splits_differ():
     for x, y in zip(a, b):
         assert np.array_equal(x.rgb, y.rgb) and np.array_equal(x.instance_ids, y.instance_ids) and x.categories == y.categories
     v = list(catalog_samples(3, seed=7, width=64, height=48, split="val"))
-    assert all(not np.array_equal(x.rgb, y.rgb) for x, y in zip(a, v))
+    assert len(a) == len(b) == len(v) == 3 and all(not np.array_equal(x.rgb, y.rgb) for x, y in zip(a, v))
 
 
 def test_extra_classes_label_the_other_furniture_and_leave_the_images_as_they_were():

@@ -99,7 +99,7 @@ def test_instance_pixels_lie_in_their_3d_boxes_and_ids_match_the_table(renderer)
     assert n_checked >= 10
     cats = house.categories()
     assert all(house.instance(i).category_id == c and 1 <= c <= 6 for i, c in cats.items())
-    assert all(i.category_id == 0 for i in house.instances if i.instance_id not in cats)
+    assert {i.category_id for i in house.instances if i.instance_id not in cats} == {0}  # distractors, all background
 
 
 def test_portal_culling_hides_nothing_visible(renderer):

@@ -3,7 +3,7 @@
 Each module has ``run(quick: bool) -> dict`` returning a flat, JSON-serialisable dict whose keys
 name the measure, its unit and its size (``fps_128x128_batched``). Experiment reports (the paper's
 comparison, the exploration study) are something else: pipelines whose outputs are published to
-the repository's benchmarks/results/.
+the repository's benchmarks/results/<study>/ (curator.studies).
 """
 
 from __future__ import annotations

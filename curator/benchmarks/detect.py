@@ -11,7 +11,7 @@ One run prints every figure the detector is judged by, on one machine:
   stretched to ``INDOMAIN_EPOCHS`` (60) epochs: 47.5 AP50 bbox, 29-36 minutes (fp32, 2-core AMD
   EPYC Zen 4). The schedule's length binds it: the pre-training's own 20 epochs score 30.8
   there, and before the loss weighed small objects 20, 40, 60 and 80 epochs scored 30.6, 37.7,
-  41.5 and 42.0 (benchmarks/results/detector_diagnosis.md section 0.4): what the network can
+  41.5 and 42.0 (benchmarks/results/detector/detector_diagnosis.md section 0.4): what the network can
   learn from house frames levels off after about 60;
 - ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (``DEMO_FINETUNE``: 40
   epochs, batch 16, lr 1e-4 fixed, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
@@ -71,7 +71,7 @@ def _truths(frames: list) -> list:
 
 def _inputs(frames: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N, H, W, 3) RGB, (N, H, W) depth and height above the floor of HouseFrames."""
-    from curator.detectors.builtin.train import sample_height
+    from curator.detectors.builtin.data import sample_height
 
     return np.stack([f.rgb for f in frames]), np.stack([f.depth for f in frames]), np.stack([sample_height(f) for f in frames])
 
@@ -92,7 +92,7 @@ def _ap(detector, frames: list, prefix: str) -> dict:
 def grouping_ceiling(frames: list, boundaries: bool) -> float:
     """AP50 bbox of one-hot ground-truth semantics (and boundaries) through the post-processing."""
     from curator.detectors.builtin.postprocess import instances_from_dense
-    from curator.detectors.builtin.train import make_targets
+    from curator.detectors.builtin.data import make_targets
     from curator.evaluation.ap import EvalImage, evaluate_ap50, objects_from_detections
 
     images = []
@@ -137,7 +137,7 @@ SIZE_BUCKETS = ((0, 64), (64, 256), (256, 1024), (1024, None))
 def semantic_figures(frames: list, probs: np.ndarray, prefix: str) -> dict:
     """IoU per class of the argmax semantics, and the share of each object's pixels given its class."""
     from curator.categories import CATEGORIES
-    from curator.detectors.builtin.train import make_targets
+    from curator.detectors.builtin.data import make_targets
 
     pred = probs.argmax(1)
     sem = np.stack([make_targets(f.instance_ids, f.categories)[0] for f in frames])
@@ -183,7 +183,9 @@ def _train_ms_per_image(net, data, precision: str, steps: int = 6) -> float:
     """Wall ms per training image of pre-training's step (light augmentation + forward + backward + AdamW)."""
     import copy
 
-    from curator.detectors.builtin.train import augment, augment_config, train_step
+    from curator.detectors.builtin.augment import augment
+    from curator.detectors.builtin.configuration import augment_config
+    from curator.detectors.builtin.train import train_step
 
     net = copy.deepcopy(net).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
@@ -204,7 +206,8 @@ def train_in_domain(data, params, precision: str, seed: int = 0):
     """The pretrain stage's network and schedule, trained on house frames instead of the catalog."""
     from curator.detectors import BuiltinDetector
     from curator.detectors.builtin.model import DenseDetectorNet
-    from curator.detectors.builtin.train import LossConfig, TrainConfig, augment_config, fit
+    from curator.detectors.builtin.configuration import LossConfig, TrainConfig, augment_config
+    from curator.detectors.builtin.train import fit
 
     torch.manual_seed(seed)
     net = DenseDetectorNet()
@@ -224,9 +227,9 @@ def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precis
     import json
 
     from curator.detectors import BuiltinDetector
-    from curator.detectors.builtin.train import TrainingSet
+    from curator.detectors.builtin.data import TrainingSet
     from curator.stages.finetune import FinetuneParams
-    from curator.detectors.builtin.finetune import FinetuneRun, concat, replay_count, replay_set
+    from curator.detectors.builtin.finetune import FinetuneRun, concat, finetune_config, replay_count, replay_set
 
     params = FinetuneParams(**DEMO_FINETUNE)
     pick = np.random.default_rng([seed, 150]).choice(len(frames), size=min(count, len(frames)), replace=False)
@@ -239,9 +242,9 @@ def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precis
     net = detector.net
     folder = work / f"finetune-{seed}"
     folder.mkdir(parents=True, exist_ok=True)
-    config = params.run_config(seed, precision)
+    config = finetune_config(params, seed, precision)
     run = FinetuneRun(net, data, None, config, folder)
-    for epoch in range(config.max_epochs):
+    for epoch in range(config.epochs):
         run.epoch(epoch)
     run.finish()
     return BuiltinDetector(net, detector.postprocess, precision=precision)
@@ -261,7 +264,7 @@ def indomain_epochs(default: int) -> int:
 def run(quick: bool = False) -> dict:
     from curator.device import bf16_is_fast, resolve_precision
     from curator.detectors import BuiltinDetector
-    from curator.detectors.builtin.train import TrainingSet
+    from curator.detectors.builtin.data import TrainingSet
     from curator.pipeline import validate_pipeline
     from curator.pipeline.runner import plan, run_pipeline
     from curator.stages.pretrain import PretrainParams

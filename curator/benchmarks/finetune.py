@@ -20,7 +20,8 @@ import torchvision
 from curator.provenance import code_commit, cpu_model
 from curator.device import resolve_device
 from curator.detectors.torchvision.adapter import TorchvisionDetector, freeze_batch_norm
-from curator.detectors.torchvision.finetune import TorchvisionFinetune, TorchvisionFinetuneConfig, TrainingFrame
+from curator.detectors.torchvision.configuration import TorchvisionFinetuneConfig, TorchvisionRecipe
+from curator.detectors.torchvision.finetune import TorchvisionFinetune, TrainingFrame
 
 BUILDERS = {
     "fasterrcnn_mobilenet_v3_large_fpn": torchvision.models.detection.fasterrcnn_mobilenet_v3_large_fpn,
@@ -51,8 +52,8 @@ def frames_per_s(arch: str, frames: list[TrainingFrame], min_size: int, rois: in
     torch.manual_seed(0)
     model = freeze_batch_norm(BUILDERS[arch](weights=None, weights_backbone=None, num_classes=7))
     detector = TorchvisionDetector(model, device=device, min_size=min_size, max_size=int(min_size * 4 / 3) + 1, architecture=arch)
-    config = TorchvisionFinetuneConfig(epochs=2, batch_size=4, rois_per_image=rois, proposals_per_image=proposals,
-                                       warmup_steps=0)
+    config = TorchvisionFinetuneConfig(epochs=2, batch_size=4, warmup_steps=0,
+                                       recipe=TorchvisionRecipe(rois_per_image=rois, proposals_per_image=proposals))
     run = TorchvisionFinetune(detector, frames, config)
     run.train_epoch(0)
     if device.type == "cuda":

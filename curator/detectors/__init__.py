@@ -16,19 +16,10 @@ from curator.detectors.interface import Detector, DetectionError, FrameDetection
 from curator.detectors.loading import load_detector
 from curator.detectors.builtin.model import DenseDetectorNet, DenseOutput, ModelConfig
 from curator.detectors.builtin.postprocess import PostprocessConfig
-from curator.detectors.builtin.train import (
-    AugmentConfig,
-    FitResult,
-    LossConfig,
-    TrainConfig,
-    Trainer,
-    TrainingBatch,
-    TrainingSet,
-    augment,
-    fit,
-    make_targets,
-    train_step,
-)
+from curator.detectors.builtin.configuration import AugmentConfig, LossConfig, TrainConfig
+from curator.detectors.builtin.train import FitResult, Trainer, fit, train_step
+from curator.detectors.builtin.data import TrainingBatch, TrainingSet, make_targets
+from curator.detectors.builtin.augment import augment
 
 __all__ = [
     "AugmentConfig",

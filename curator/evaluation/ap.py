@@ -244,3 +244,38 @@ def format_table(results: Mapping[str, AP50Result], task: str = "bbox") -> str:
         vals = [res.ap50[task][c] for c in (*CATEGORIES, MEAN_KEY)]
         lines.append(" | ".join([f"{model:>12}", *(f"{v:12.2f}" for v in vals)]))
     return "\n".join(lines)
+
+
+def catalog_ap50(detector, images: int, seed: int, width: int, height: int, context: float, homes: float) -> dict[str, float]:
+    """AP50 bbox and segm of ``detector`` on ``images`` held-out catalog images (split 'val'): the
+    pre-trained model card's figure (the shipped detector's is 38.7 bbox)."""
+    from curator.detectors.builtin.data import sample_height
+    from curator.sim.catalog import catalog_samples
+
+    val = list(catalog_samples(images, seed, width=width, height=height, split="val", context=context, homes=homes))
+    truths = [objects_from_instance_ids(s.instance_ids, s.categories) for s in val]
+    heights = np.stack([sample_height(s) for s in val])
+    ap = evaluate_detector(detector, np.stack([s.rgb for s in val]), truths, depths=np.stack([s.depth for s in val]), heights=heights)
+    return {"catalog_val_ap50_bbox": ap.bbox, "catalog_val_ap50_segm": ap.segm, "catalog_val_images": len(val)}
+
+
+def evaluation_set(frames, labels: Sequence[Mapping]) -> tuple[list, list, list, list, list]:
+    """An evaluation set's labels rows + the frames table (a TableReader) -> (keys, RGB, depth,
+    height above the floor, ground-truth objects), one entry per labeled frame in key order."""
+    from curator.detectors.detect import POSE_COLUMNS, frame_height
+    from curator.store.codecs import decode_depth, decode_rgb
+    from curator.store.frames import iter_frames, key_of
+
+    truth: dict = {}
+    for r in labels:
+        truth.setdefault(key_of(r), []).append(r)
+    keys = sorted(truth)
+    columns = ("width", "height", "rgb", "depth", *POSE_COLUMNS)
+    frames = {key_of(f): f for f in iter_frames(frames, set(keys), columns=columns)}
+    missing = set(keys) - set(frames)
+    if missing:
+        raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
+    rgbs = [decode_rgb(frames[k]["rgb"]) for k in keys]
+    depths = [decode_depth(frames[k]["depth"], (frames[k]["height"], frames[k]["width"])) for k in keys]
+    heights = [frame_height(frames[k], d) for k, d in zip(keys, depths)]
+    return keys, rgbs, depths, heights, [objects_from_rows(truth[k]) for k in keys]

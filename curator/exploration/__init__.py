@@ -14,3 +14,7 @@ policies that ship with curator.
 - :mod:`curator.exploration.curves`   the ``policy_curves`` table and its plot
 - :mod:`curator.exploration.shipped`  the trained policies that ship in ``shipped/``: export, check, load
 """
+
+SHIPPED_NAMES: tuple[str, ...] = ("eits", "coverage", "semantic_curiosity")
+"""The exploration policies that ship with curator (``curator/exploration/shipped/<name>/``): the
+one list the walkers, the shipped-policy loader and the study presets read."""

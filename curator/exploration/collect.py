@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from curator.exploration.rewards import SEMANTIC_REWARDS
 from curator.exploration.rollout import ExplorationAgent
 
-SEMANTIC_REWARDS = ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity")
 
 
 class LearnedExplorationPolicy:

@@ -34,6 +34,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from curator.measures import category_probs, second_max
 
+SEMANTIC_REWARDS = ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity")
+"""Rewards computed from the detector's class distributions: training and walking with them needs a detector."""
+
 RewardName = Literal["eits", "eits_no_rd", "eits_no_ru", "coverage", "semantic_curiosity", "random"]
 REWARD_NAMES: tuple[str, ...] = RewardName.__args__  # type: ignore[attr-defined]
 TERMS = ("r_d", "r_u", "coverage_m2", "inconsistency")

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from curator.categories import CATEGORIES
+from curator.exploration import SHIPPED_NAMES
 from curator.exploration.train import PolicyLoadError
 
 SHIPPED_DIR = Path(__file__).parent / "shipped"
@@ -36,8 +37,6 @@ WEIGHTS_FILE = "policy.safetensors"
 CARD_FILE = "card.json"
 CARD_FORMAT = "curator-shipped-policy"
 CARD_VERSION = 1
-SHIPPED_NAMES: tuple[str, ...] = ("eits", "coverage", "semantic_curiosity")
-"""The names ``collect``'s ``policy`` and ``train_policy``'s ``init_policy`` accept (one per trained reward)."""
 MAX_POLICY_BYTES = 20 * 1024 * 1024
 """A shipped policy stays under 20 MB: package data, not a model hub."""
 CURVE_KEYS = ("update", "env_steps", "episode_return", "explored_m2", "r_d_per_episode", "r_u_per_episode",
@@ -256,3 +255,11 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def shipped_weights(name: str, cfg) -> dict:
+    """The weights of shipped policy ``name`` for a training run of TrainConfig ``cfg``; PolicyLoadError
+    unless its map and network settings are the run's."""
+    card = read_card(name)
+    check_fits(card, name, cfg.network.to_dict(), cfg.loop.model_dump())
+    return load_shipped(name).net.state_dict()

@@ -371,3 +371,68 @@ def evaluate(
                 **{k: float(ep.term_totals[k][e]) for k in TERMS},
             })
     return rows
+
+
+def _fields_of(settings: Any, config: type) -> dict:
+    """The settings that are ``config``'s (a pydantic model's) fields, by name."""
+    return settings.model_dump(include=set(config.model_fields))
+
+
+def train_config(settings: Any, seed: int, width: int, height: int) -> TrainConfig:
+    """The TrainConfig of the ``train_policy`` stage's settings (its params: env_steps, houses,
+    envs, goal grid, input channels and the PPOSettings, LoopSettings and RewardWeights fields)."""
+    from curator.exploration.ppo import PPOConfig, PPOSettings
+    from curator.exploration.rollout import LoopSettings
+    from curator.exploration.rewards import RewardWeights
+    from curator.sim.house import scene_ids
+
+    return TrainConfig(
+        total_env_steps=settings.env_steps,
+        scenes=tuple(scene_ids(settings.scene_set, settings.scenes, settings.first_scene)),
+        num_envs=settings.num_envs,
+        seed=seed,
+        width=width,
+        height=height,
+        ppo=PPOConfig(**_fields_of(settings, PPOSettings)),
+        network=NetworkConfig(map_size=4 * settings.goal_grid, goal_grid=settings.goal_grid,
+                              uncertainty_channel=settings.uncertainty_channel, goal_inputs=settings.goal_inputs),  # two 2x pools
+        loop=LoopConfig(**_fields_of(settings, LoopSettings)),
+        reward=RewardConfig(name=settings.reward, **_fields_of(settings, RewardWeights)),
+    )
+
+
+def curve_ends(rows: list[dict], keys: tuple[str, ...], window: int = 10) -> dict[str, float]:
+    """Mean of each curve over the first and the last ``window`` updates (``<key>_first10``,
+    ``<key>_last10``): one update's value is one noisy episode batch and says little on its own."""
+    n = min(window, len(rows))
+    out = {}
+    for key in keys:
+        out[f"{key}_first{window}"] = round(float(np.mean([r[key] for r in rows[:n]])), 2)
+        out[f"{key}_last{window}"] = round(float(np.mean([r[key] for r in rows[-n:]])), 2)
+    return out
+
+
+DETECTOR_DIR = "detector"
+"""Folder beside a trained policy holding the detector it was trained with."""
+
+
+def copy_detector(src: Path, dst: Path) -> None:
+    """Keep the detector the policy was trained with beside it (collect uses the same one)."""
+    import shutil
+
+    from curator.detectors.builtin.detector import CARD_FILE, WEIGHTS_FILE
+
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in (WEIGHTS_FILE, CARD_FILE):
+        if (src / name).exists():
+            shutil.copy2(src / name, dst / name)
+
+
+def trained_with(policy_dir: Path) -> str | None:
+    """The model id of the detector a train_policy folder's policy was trained with (None: none)."""
+    import json
+
+    from curator.detectors.builtin.detector import CARD_FILE
+
+    card = Path(policy_dir) / DETECTOR_DIR / CARD_FILE
+    return json.loads(card.read_text()).get("model_id") if card.exists() else None

@@ -12,6 +12,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from curator.exploration import SHIPPED_NAMES
 from curator.exploration.planner import FMMPlanner, PlannerConfig, travel_times
 from curator.sim.agent import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from curator.sim.topdown import TopDownMap
@@ -130,14 +131,11 @@ def _shipped_policy(name: str) -> Callable[..., Policy]:
     return factory
 
 
-SHIPPED = ("eits", "coverage", "semantic_curiosity")
-"""Names of the shipped exploration policies (curator.exploration.shipped.SHIPPED_NAMES)."""
-
 POLICIES: dict[str, Callable[..., Policy]] = {
     "random": RandomPolicy,
     "random_goal": RandomGoalPolicy,
     "learned": _learned_policy,
-    **{name: _shipped_policy(name) for name in SHIPPED},
+    **{name: _shipped_policy(name) for name in SHIPPED_NAMES},
 }
 
 

@@ -146,6 +146,7 @@ class Manifest:
     artifacts: dict[str, str] = field(default_factory=dict)  # declared output (model, policy) -> file
     external: str = ""  # content fingerprint of the outside files the stage read
     output_digest: str = ""  # one hash over every output file's digest
+    commit: str = ""  # the checkout's commit that ran the stage (curator.provenance.code_commit; -dirty: uncommitted code)
 
     def rows(self, table: str) -> int:
         return int(self.tables.get(table, {}).get("rows", 0))

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from curator import __version__
+from curator.provenance import code_commit
 from curator.pipeline.commit import build_dir, drop_abandoned_rerun, finish_interrupted_swap, rerun_dir, swap_in
 from curator.pipeline.config import Pipeline, Stage
 from curator.pipeline.context import (
@@ -336,7 +337,7 @@ def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> S
             tables=tables, files=files, summary=_relocated(summary, build, final), started_at=started,
             finished_at=_now(), seconds=round(seconds, 3), extra=_relocated(extra, build, final),
             input_digests=input_digests, file_digests=file_digests, artifacts=dict(ctx.declared), external=external,
-            output_digest=combined_digest({**shard_digests, **file_digests}),
+            output_digest=combined_digest({**shard_digests, **file_digests}), commit=code_commit(mark_dirty=True),
         )
         write_manifest(build, manifest)
         (build / PROGRESS).unlink(missing_ok=True)

@@ -66,7 +66,8 @@ class CollectParams(StageParams):
 
 def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
     from curator.sim.house import scene_ids
-    from curator.exploration.walkers import POLICIES, SHIPPED
+    from curator.exploration import SHIPPED_NAMES
+    from curator.exploration.walkers import POLICIES
     from curator.viz.live import live_recorder
 
     if params.policy not in POLICIES:
@@ -81,7 +82,7 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
         # device and precision as set ('auto' resolves on whichever worker runs the episode)
         policy_kwargs = (("policy_dir", str(policy.parent if policy.is_file() else policy)), ("device", ctx.settings.device),
                          ("precision", ctx.settings.precision), ("deterministic", params.goals == "argmax"))
-    elif params.policy in SHIPPED:  # a policy that ships with curator: checked here, before any episode runs
+    elif params.policy in SHIPPED_NAMES:  # a policy that ships with curator: checked here, before any episode runs
         warning = _check_shipped(ctx, params.policy)
         policy_kwargs = (("device", ctx.settings.device), ("precision", ctx.settings.precision),
                          ("deterministic", params.goals == "argmax"))
@@ -115,6 +116,7 @@ def _check_shipped(ctx: StageContext, name: str) -> str | None:
     warn when the bundled detector is not the one it was trained with (it still walks, on other inputs)."""
     from curator.detectors.builtin.bundle import bundle_digest
     from curator.pipeline import StageInputError
+    from curator.exploration.rewards import SEMANTIC_REWARDS
     from curator.exploration.shipped import load_shipped, read_card
     from curator.exploration.train import PolicyLoadError
 
@@ -124,7 +126,7 @@ def _check_shipped(ctx: StageContext, name: str) -> str | None:
     except PolicyLoadError as e:
         raise StageInputError(f"stage {ctx.stage_name!r} params.policy {name!r}: {e}") from e
     trained_with = (card.get("detector") or {}).get("sha256")
-    if card["reward"]["name"] in ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity") and trained_with != bundle_digest():
+    if card["reward"]["name"] in SEMANTIC_REWARDS and trained_with != bundle_digest():
         return (f"shipped policy {name!r} was trained with detector {str(trained_with)[:16]}, the bundled one is "
                 f"{bundle_digest()[:16]}: its walks may differ from its card's figures")
     return None

@@ -14,12 +14,11 @@ from functools import partial
 
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.executor import UnitOutput
 from curator.pipeline.manifest import path_params_fingerprint
+from curator.stages.models import model_path
 from curator.store.tables import RowSlice
-
-MODEL_STAGE_TYPES = ("pretrain", "finetune")
 
 
 class DetectParams(StageParams):
@@ -35,17 +34,6 @@ class DetectParams(StageParams):
     )
 
 
-def _model_path(ctx: StageContext, params: DetectParams):
-    if params.checkpoint is not None:
-        return params.checkpoint
-    source = ctx.input_of_types(*MODEL_STAGE_TYPES)
-    if source is None:
-        raise StageInputError(
-            f"stage {ctx.stage_name!r} needs a model: set params.checkpoint or add a pretrain/finetune stage to its inputs"
-        )
-    return source.artifact("model")
-
-
 def _episode_key(scene_id: str, episode_index: int) -> str:
     return f"{scene_id}/episode-{episode_index:05d}"
 
@@ -57,7 +45,7 @@ def detect(ctx: StageContext, params: DetectParams) -> dict:
     options = {"batch_size": params.batch_size}
     if params.min_size is not None:
         options["min_size"] = params.min_size
-    model = partial(load_model, str(_model_path(ctx, params)), ctx.settings.device, ctx.settings.precision, options,
+    model = partial(load_model, str(model_path(ctx, params.checkpoint)), ctx.settings.device, ctx.settings.precision, options,
                     params.score_threshold)
     frames = ctx.input_table("frames")
     episodes = {_episode_key(*key): rows for key, rows in frames.slices_by(["scene_id", "episode_index"]).items()}
@@ -70,8 +58,8 @@ def detect(ctx: StageContext, params: DetectParams) -> dict:
 
 def load_model(path: str, device: str, precision: str, options: dict, score_threshold: float | None):
     """A worker's detector (its setup): device and precision resolve where it runs."""
-    from curator.device import resolve_device
     from curator.detectors.loading import load_detector
+    from curator.device import resolve_device
 
     detector = load_detector(path, device=resolve_device(device), precision=precision, **options)
     if score_threshold is not None:

@@ -29,19 +29,15 @@ Stage folder (``collect`` loads a policy from it: give collect this stage as an 
 
 from __future__ import annotations
 
-import shutil
 from typing import Literal
 
-import numpy as np
-from pydantic import BaseModel, Field, model_validator
+from pydantic import Field, model_validator
 
-from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.exploration.ppo import PPOSettings
-from curator.exploration.rewards import RewardConfig, RewardName, RewardWeights, check_reward
+from curator.exploration.rewards import SEMANTIC_REWARDS, RewardConfig, RewardName, RewardWeights, check_reward
 from curator.exploration.rollout import LoopSettings
-
-MODEL_STAGE_TYPES = ("pretrain", "finetune")
-SEMANTIC_REWARDS = ("eits", "eits_no_rd", "eits_no_ru", "semantic_curiosity")
+from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.stages.models import MODEL_STAGE_TYPES
 
 
 class TrainPolicyParams(StageParams, RewardWeights, PPOSettings, LoopSettings):
@@ -91,33 +87,6 @@ class TrainPolicyParams(StageParams, RewardWeights, PPOSettings, LoopSettings):
         return self
 
 
-def _fields_of(params: TrainPolicyParams, config: type[BaseModel]) -> dict:
-    """The params that are ``config``'s fields, by name."""
-    return params.model_dump(include=set(config.model_fields))
-
-
-def _train_config(ctx: StageContext, params: TrainPolicyParams):
-    from curator.exploration.network import NetworkConfig
-    from curator.exploration.ppo import PPOConfig
-    from curator.exploration.rollout import LoopConfig
-    from curator.exploration.train import TrainConfig
-    from curator.sim.house import scene_ids
-
-    return TrainConfig(
-        total_env_steps=params.env_steps,
-        scenes=tuple(scene_ids(params.scene_set, params.scenes, params.first_scene)),
-        num_envs=params.num_envs,
-        seed=ctx.seed,
-        width=params.width or ctx.settings.image_width,
-        height=params.height or ctx.settings.image_height,
-        ppo=PPOConfig(**_fields_of(params, PPOSettings)),
-        network=NetworkConfig(map_size=4 * params.goal_grid, goal_grid=params.goal_grid, uncertainty_channel=params.uncertainty_channel,
-                              goal_inputs=params.goal_inputs),  # two 2x pools
-        loop=LoopConfig(**_fields_of(params, LoopSettings)),
-        reward=RewardConfig(name=params.reward, **_fields_of(params, RewardWeights)),
-    )
-
-
 @stage("train_policy", params=TrainPolicyParams, outputs=("policy_curves",), version="3")
 def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     """Train the exploration policy with PPO (eits, ablations, coverage, semantic_curiosity) or write 'random'."""
@@ -125,10 +94,24 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
 
     from curator.exploration.curves import curve_table, plot_curves
     from curator.exploration.network import GlobalPolicyNet
-    from curator.exploration.train import CHECKPOINT_FILE, PLOT_FILE, POLICY_FILE, continue_from, save_policy, train, updates_done
+    from curator.exploration.shipped import shipped_weights
+    from curator.exploration.train import (
+        CHECKPOINT_FILE,
+        PLOT_FILE,
+        POLICY_FILE,
+        PolicyLoadError,
+        continue_from,
+        copy_detector,
+        curve_ends,
+        save_policy,
+        train,
+        train_config,
+        trained_with,
+        updates_done,
+    )
     from curator.sim.env import VectorEnv
 
-    cfg = _train_config(ctx, params)
+    cfg = train_config(params, ctx.seed, params.width or ctx.settings.image_width, params.height or ctx.settings.image_height)
     if params.reward == "random":  # nothing to learn: the file says "random goals"
         save_policy(ctx.stage_dir / POLICY_FILE, GlobalPolicyNet(cfg.network), cfg)
         ctx.declare_output("policy", POLICY_FILE)
@@ -147,11 +130,16 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
 
         model = source.artifact("model")
         detector = load_detector(model, device=ctx.device, precision=ctx.precision)
-        _copy_detector(model.parent if model.is_file() else model, ctx.stage_dir / "detector")
+        copy_detector(model.parent if model.is_file() else model, ctx.stage_dir / "detector")
 
     previous = ctx.input_of_types("train_policy")
     if previous is not None:
-        _check_same_detector(previous, detector, ctx.stage_name)
+        theirs, ours = trained_with(previous.dir), getattr(detector, "model_id", None)
+        if theirs != ours:
+            raise StageInputError(
+                f"stage {ctx.stage_name!r} cannot continue from {previous.name!r}: that policy was trained with detector {theirs}, "
+                f"this stage's is {ours}; give both the same pretrain/finetune input"
+            )
         if not (ctx.stage_dir / CHECKPOINT_FILE).exists():  # not a resume of this stage
             try:
                 continue_from(previous.dir, ctx.stage_dir, cfg)
@@ -160,7 +148,10 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
 
     init_weights = None
     if params.init_policy is not None:
-        init_weights = _shipped_weights(params.init_policy, cfg, ctx.stage_name)
+        try:
+            init_weights = shipped_weights(params.init_policy, cfg)
+        except PolicyLoadError as e:
+            raise StageInputError(f"stage {ctx.stage_name!r} params.init_policy: {e}") from e
 
     def make_env(ids, seed):
         return VectorEnv(ids, cfg.width, cfg.height, seed, max_steps=cfg.loop.episode_steps)
@@ -199,53 +190,3 @@ def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
         **({"continued_from": previous.name} if previous is not None else {}),
         **({"init_policy": params.init_policy} if params.init_policy else {}),
     }
-
-
-def curve_ends(rows: list[dict], keys: tuple[str, ...], window: int = 10) -> dict[str, float]:
-    """Mean of each curve over the first and the last ``window`` updates (``<key>_first10``,
-    ``<key>_last10``): one update's value is one noisy episode batch and says little on its own."""
-    n = min(window, len(rows))
-    out = {}
-    for key in keys:
-        out[f"{key}_first{window}"] = round(float(np.mean([r[key] for r in rows[:n]])), 2)
-        out[f"{key}_last{window}"] = round(float(np.mean([r[key] for r in rows[-n:]])), 2)
-    return out
-
-
-def _shipped_weights(name: str, cfg, stage_name: str) -> dict:
-    """The weights of shipped policy ``name``, refused unless its map and network settings are the run's."""
-    from curator.exploration.shipped import check_fits, load_shipped, read_card
-    from curator.exploration.train import PolicyLoadError
-
-    try:
-        card = read_card(name)
-        check_fits(card, name, cfg.network.to_dict(), cfg.loop.model_dump())
-        return load_shipped(name).net.state_dict()
-    except PolicyLoadError as e:
-        raise StageInputError(f"stage {stage_name!r} params.init_policy: {e}") from e
-
-
-def _check_same_detector(previous, detector, stage_name: str) -> None:
-    """A continued run must see the detector its first part was trained with."""
-    import json
-
-    from curator.detectors.builtin.detector import CARD_FILE
-
-    card = previous.dir / "detector" / CARD_FILE
-    theirs = json.loads(card.read_text()).get("model_id") if card.exists() else None
-    ours = None if detector is None else getattr(detector, "model_id", None)
-    if theirs != ours:
-        raise StageInputError(
-            f"stage {stage_name!r} cannot continue from {previous.name!r}: that policy was trained with detector {theirs}, "
-            f"this stage's is {ours}; give both the same pretrain/finetune input"
-        )
-
-
-def _copy_detector(src, dst) -> None:
-    """Keep the detector the policy was trained with beside it (collect uses the same one)."""
-    from curator.detectors.builtin.detector import CARD_FILE, WEIGHTS_FILE
-
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in (WEIGHTS_FILE, CARD_FILE):
-        if (src / name).exists():
-            shutil.copy2(src / name, dst / name)

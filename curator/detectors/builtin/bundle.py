@@ -89,12 +89,19 @@ def copy_bundle_to(folder: Path) -> Path:
     return folder / WEIGHTS_FILE
 
 
+def reuse_summary() -> dict:
+    """A pretrain stage's summary when it copied the bundle instead of training."""
+    card = bundle_card()  # the card's model_id is the weights' own hash (BuiltinDetector.model_id)
+    return {"model_id": card["model_id"], "reused": "the bundled pre-trained detector",
+            "bundle_commit": card["bundle"]["commit"], **{k: round(v, 4) for k, v in card.get("metrics", {}).items()}}
+
+
 def write_bundle(stage_dir: Path, params: dict, cache_key: str, written_by: str, version: str, dest: Path = BUNDLE_DIR) -> Path:
     """Make the bundle from a finished pretrain stage folder (weights and card), given its manifest's
     ``params`` and ``cache_key``, the pretrain version that ``written_by`` and this code's ``version``
     (``curator bundle`` reads them from the stage's manifest.json)."""
-    from curator.provenance import code_commit, cpu_model
     from curator.detectors.builtin.detector import CARD_FILE, WEIGHTS_FILE, BuiltinDetector
+    from curator.provenance import code_commit, cpu_model
 
     stage_dir = Path(stage_dir)
     card = json.loads((stage_dir / CARD_FILE).read_text())

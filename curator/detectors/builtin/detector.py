@@ -22,11 +22,18 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from curator.categories import CATEGORIES, NUM_CLASSES_WITH_BG
-from curator.device import autocast, resolve_precision
-from curator.detectors.interface import FrameDetections, check_depth, check_frames
-from curator.detectors.builtin.model import ARCHITECTURE, DenseDetectorNet, DenseOutput, ModelConfig, depth_to_tensor, images_to_tensor
+from curator.categories import CATEGORIES
+from curator.detectors.builtin.model import (
+    ARCHITECTURE,
+    DenseDetectorNet,
+    DenseOutput,
+    ModelConfig,
+    depth_to_tensor,
+    images_to_tensor,
+)
 from curator.detectors.builtin.postprocess import PostprocessConfig, postprocess_batch
+from curator.detectors.interface import FrameDetections, check_depth, check_frames
+from curator.device import autocast, resolve_precision
 from curator.store.tables import atomic_path, atomic_write_bytes
 
 WEIGHTS_FILE = "model.safetensors"

@@ -70,12 +70,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from curator.store.frames import FrameKey, iter_frames, key_of
-from curator.detectors.detect import POSE_COLUMNS, frame_height
+from curator.detectors.builtin.configuration import AugmentConfig, LossConfig, TrainConfig, augment_config
+from curator.detectors.builtin.data import TRAINING_ARRAYS, TrainingSet
 from curator.detectors.builtin.model import DenseDetectorNet
-from curator.detectors.rle import rle_to_mask
-from curator.detectors.builtin.train import TRAINING_ARRAYS, AugmentConfig, LossConfig, TrainConfig, Trainer, TrainingSet, augment_config, evaluate_loss
+from curator.detectors.builtin.train import Trainer, evaluate_loss, ignore_far_background
+from curator.detectors.detect import POSE_COLUMNS, frame_height
+from curator.detectors.labeled import labeled_frames
 from curator.store.codecs import decode_depth, decode_rgb
+from curator.store.frames import FrameKey, key_of
 from curator.store.tables import TableReader, atomic_path, atomic_write_bytes
 
 CHECKPOINT = "checkpoint.pt"
@@ -84,43 +86,6 @@ HISTORY = "history.json"
 
 
 # -- data --------------------------------------------------------------------------------------
-
-
-@dataclass
-class LabeledFrame:
-    """One labeled frame: its frames-table row (``columns`` asked for), object masks and categories."""
-
-    key: FrameKey
-    row: Mapping[str, Any]
-    masks: np.ndarray
-    """(K, H, W) bool, in annotation order; (0, H, W) for a frame labeled empty."""
-    categories: list[int]
-    """K curator category ids."""
-
-
-def labeled_frames(frames: TableReader, labels: Iterable[Mapping[str, Any]],
-                   columns: Sequence[str] = ("width", "height", "rgb")) -> list[LabeledFrame]:
-    """Labels rows + the frames table -> the labeled frames in key order (masks decoded from RLE).
-
-    Raises ValueError when there are no labels or a labeled frame is not in ``frames``.
-    """
-    by_key: dict[FrameKey, list[Mapping[str, Any]]] = {}
-    for r in labels:
-        by_key.setdefault(key_of(r), []).append(r)
-    if not by_key:
-        raise ValueError("the labels input is empty: nothing to fine-tune on")
-    columns = list(dict.fromkeys(["width", "height", *columns]))
-    rows = {key_of(f): f for f in iter_frames(frames, set(by_key), columns=columns)}
-    missing = set(by_key) - set(rows)
-    if missing:
-        raise ValueError(f"{len(missing)} labeled frame(s) are not in the frames input, e.g. {sorted(missing)[0]}")
-    out = []
-    for k in sorted(by_key):
-        h, w = rows[k]["height"], rows[k]["width"]
-        objs = sorted((r for r in by_key[k] if int(r["category_id"]) != 0), key=lambda r: r["annotation_index"])
-        masks = np.stack([rle_to_mask(r["mask_rle"], h, w) for r in objs]) if objs else np.zeros((0, h, w), bool)
-        out.append(LabeledFrame(k, rows[k], masks, [int(r["category_id"]) for r in objs]))
-    return out
 
 
 @dataclass
@@ -215,41 +180,133 @@ def replay_set(pretraining: Mapping[str, Any], count: int, width: int, height: i
     )
 
 
+# -- what one fine-tune trains on ---------------------------------------------------------------
+
+INCOMPLETE_SOURCES = ("map", "propagated")
+"""label_source values whose frames mark only some of the objects in view."""
+
+
+def frame_sources(labels: Sequence[Mapping[str, Any]], keys: Sequence[FrameKey]) -> list[str]:
+    """The label_source of each labeled frame (in ``keys`` order; one input labels a frame)."""
+    source = {key_of(r): r["label_source"] for r in labels}
+    return [source[k] for k in keys]
+
+
+def ignore_unlabeled(labeled: LabeledSet, sources: Sequence[str], margin: int) -> None:
+    """Far background of the frames from INCOMPLETE_SOURCES -> IGNORE_ID (in place)."""
+    idx = np.array([i for i, s in enumerate(sources) if s in INCOMPLETE_SOURCES], np.int64)
+    if len(idx):
+        labeled.data.semantic[idx] = ignore_far_background(labeled.data.semantic[idx], margin)
+
+
+def weighted_indices(idx, sources: list[str], weights: dict[str, float], seed: int, stage_name: str):
+    """Training-set indices with each source's frames ``weights[source]`` times: whole repeats,
+    then a seeded draw of the fraction (0.5: half of them)."""
+    present = {sources[i] for i in idx}
+    absent = sorted(set(weights) - set(sources))
+    if absent:
+        raise ValueError(f"stage {stage_name!r}, params.source_weights: no labeled frame has label_source {absent}; "
+                         f"the labels inputs hold {sorted(set(sources))}")
+    rng = np.random.default_rng([seed, 0x5EED])
+    out = []
+    for source in sorted(present):
+        mine = np.array([i for i in idx if sources[i] == source], np.int64)
+        w = float(weights.get(source, 1.0))
+        whole, frac = int(w), w - int(w)
+        out += [mine] * whole
+        if frac > 0:
+            out.append(np.sort(rng.choice(mine, size=round(frac * len(mine)), replace=False)))
+    result = np.concatenate(out) if out else np.zeros(0, np.int64)
+    if not len(result):
+        raise ValueError(f"stage {stage_name!r}, params.source_weights: {weights} leaves no frame to train on")
+    return result
+
+
+def replayed_images(stage_name: str, share: float, pretraining: dict | None, train: TrainingSet,
+                    boundary_radius: int) -> TrainingSet | None:
+    """The pre-training images to mix into ``train`` (None when ``share`` is 0)."""
+    if share <= 0:
+        return None
+    if pretraining is None:
+        raise ValueError(
+            f"stage {stage_name!r}: params.replay={share} needs the starting model's pre-training images, "
+            "but its model card names none from curator's catalog (a model not pre-trained by curator's pretrain stage); "
+            "set replay: 0"
+        )
+    count = replay_count(len(train), share, int(pretraining.get("images", 0)))
+    if count == 0:
+        return None
+    height, width = train.images.shape[1:3]
+    return replay_set(pretraining, count, width, height, boundary_radius)
+
+
+@dataclass
+class FinetuneData:
+    """What one fine-tune of the built-in model trains on, and how it was put together."""
+
+    labeled: LabeledSet
+    train: TrainingSet
+    """The labeled training frames (weighted by source), then the replayed pre-training images."""
+    holdout: TrainingSet | None
+    train_frames: int
+    replay_images: int
+    pretraining: dict | None
+    """The starting model's pre-training images (its card's), or None."""
+
+
+def finetune_data(frames: TableReader, labels: Sequence[Mapping[str, Any]], settings: Any, card: Mapping[str, Any],
+                  seed: int, stage_name: str) -> FinetuneData:
+    """Labels + frames + the stage's settings (boundary_radius, unlabeled_pixels, ignore_margin_px,
+    holdout_fraction, source_weights, replay) -> the training and held-out sets."""
+    labeled = labeled_set(frames, labels, settings.boundary_radius)
+    if settings.unlabeled_pixels == "ignore":
+        ignore_unlabeled(labeled, frame_sources(labels, labeled.keys), settings.ignore_margin_px)
+    train_idx, hold_idx = holdout_split(labeled.keys, settings.holdout_fraction)
+    if settings.source_weights is not None:
+        train_idx = weighted_indices(train_idx, frame_sources(labels, labeled.keys), settings.source_weights, seed, stage_name)
+    train = subset(labeled.data, train_idx)
+    holdout = subset(labeled.data, hold_idx) if len(hold_idx) else None
+    pretraining = pretraining_data(card)
+    replayed = replayed_images(stage_name, settings.replay, pretraining, train, settings.boundary_radius)
+    train_frames, replay_images = len(train), 0 if replayed is None else len(replayed)
+    if replayed is not None:
+        train = concat(train, replayed)
+    return FinetuneData(labeled, train, holdout, train_frames, replay_images, pretraining)
+
+
+def finetune_metrics(data: FinetuneData, run: FinetuneRun, best: EpochRecord | None, epochs: int) -> dict[str, Any]:
+    """The summary and model-card metrics of a finished fine-tune."""
+    from curator.sim.catalog import CATALOG_VERSION
+
+    epochs_run = len(run.history.epochs)
+    return {
+        "train_frames": data.train_frames,
+        "replay_images": data.replay_images,
+        "replay_same_images": data.replay_images > 0 and data.pretraining.get("catalog_version", 1) == CATALOG_VERSION,
+        "holdout_frames": 0 if data.holdout is None else len(data.holdout),
+        "objects": data.labeled.objects,
+        "epochs_run": epochs_run,
+        "steps": run.step,
+        "kept_epoch": (best.epoch + 1) if best else epochs_run,
+        "final_train_loss": run.history.epochs[-1].train_loss if run.history.epochs else None,
+        "best_holdout_loss": best.holdout_loss if best else None,
+        "stopped_early": epochs_run < epochs,
+    }
+
+
 # -- the run -----------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class FinetuneConfig:
-    """How to fine-tune (the finetune stage maps its params onto this)."""
-
-    max_epochs: int = 60
-    batch_size: int = 16
-    lr: float = 1e-4
-    """AdamW learning rate after ``warmup_steps``: fixed, or the peak of a cosine decay (``schedule``)."""
-    schedule: str = "constant"
-    """'constant' (a fixed rate) or 'cosine' (decay over all ``max_epochs`` to 5 % of ``lr``)."""
-    weight_decay: float = 1e-4
-    warmup_steps: int = 10
-    patience: int = 8
-    """Stop after this many epochs without a better held-out loss (no held-out set: never)."""
-    min_delta: float = 1e-3
-    """A held-out loss must beat the best by this much (relative) to count as better."""
-    augment: bool = True
-    seed: int = 0
-    precision: str = "auto"
-    """Arithmetic of the training forward pass (curator.device: 'auto', 'fp32', 'bf16')."""
-    small_instance_weight: float = 3.0
-    """Loss weight of small objects' pixels (curator.detectors.builtin.train.LossConfig), as in pre-training."""
-    ema_decay: float = 0.0
-    """Per-step decay of the weights' exponential moving average kept instead of the last weights (0: none)."""
-
-    def train_config(self) -> TrainConfig:
-        return TrainConfig(
-            epochs=self.max_epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
-            warmup_steps=self.warmup_steps, schedule=self.schedule, seed=self.seed, checkpoint_every=50, precision=self.precision,
-            augment=finetune_augmentation(self.augment), loss=LossConfig(small_instance_weight=self.small_instance_weight),
-            ema_decay=self.ema_decay,
-        )
+def finetune_config(settings: Any, seed: int, precision: str) -> TrainConfig:
+    """The TrainConfig of a fine-tune from the ``finetune`` stage's settings (its params object: epochs,
+    batch_size, lr, weight_decay, schedule, warmup_steps, patience, augment, small_instance_weight,
+    ema_decay); ``bench detect``'s fine-tuning trains through it too."""
+    return TrainConfig(
+        epochs=settings.epochs, batch_size=settings.batch_size, lr=settings.lr, weight_decay=settings.weight_decay,
+        warmup_steps=settings.warmup_steps, schedule=settings.schedule, seed=seed, checkpoint_every=50, precision=precision,
+        augment=finetune_augmentation(settings.augment), loss=LossConfig(small_instance_weight=settings.small_instance_weight),
+        ema_decay=settings.ema_decay, patience=settings.patience,
+    )
 
 
 def finetune_augmentation(enabled: bool = True) -> AugmentConfig:
@@ -276,7 +333,7 @@ class History:
         scored = [e for e in self.epochs if e.holdout_loss is not None]
         return min(scored, key=lambda e: e.holdout_loss) if scored else None
 
-    def stopped(self, config: FinetuneConfig) -> bool:
+    def stopped(self, config: TrainConfig) -> bool:
         """True when the last ``patience`` epochs brought no improvement over the best before them."""
         scored = [e for e in self.epochs if e.holdout_loss is not None]
         if len(scored) <= config.patience:
@@ -298,18 +355,22 @@ class FinetuneRun:
     """Fine-tune ``net`` in place, one epoch per call to :meth:`epoch`, state in ``folder``."""
 
     def __init__(self, net: DenseDetectorNet, train: TrainingSet, holdout: TrainingSet | None,
-                 config: FinetuneConfig, folder: Path, device: torch.device | str = "cpu", epochs_done: int = 0):
+                 config: TrainConfig, folder: Path, device: torch.device | str = "cpu", epochs_done: int = 0):
         self.net, self.holdout, self.config, self.folder = net, holdout, config, Path(folder)
         self.device = torch.device(device)
-        self.trainer = Trainer(net, train, config.train_config(), device=self.device, checkpoint_path=self.folder / CHECKPOINT)
+        self.trainer = Trainer(net, train, config, device=self.device, checkpoint_path=self.folder / CHECKPOINT)
         self.history = History.load(self.folder / HISTORY, epochs_done)
 
     @property
     def total_steps(self) -> int:
         return self.trainer.total_steps
 
+    @property
+    def step(self) -> int:
+        return self.trainer.step
+
     def done(self) -> bool:
-        return len(self.history.epochs) >= self.config.max_epochs or self.history.stopped(self.config)
+        return len(self.history.epochs) >= self.config.epochs or self.history.stopped(self.config)
 
     def epoch(self, epoch: int, on_step: Callable | None = None) -> list[dict[str, Any]]:
         """Train epoch ``epoch``, score the held-out set, keep the best weights; loss_curve rows."""
@@ -338,30 +399,3 @@ class FinetuneRun:
             self.trainer.use_average()
         self.net.eval()
         return best
-
-
-def plot_loss_curve(rows: Iterable[Mapping[str, Any]], path: Path, title: str, best_epoch: int | None = None) -> None:
-    """PNG of the training loss per step and the held-out loss per epoch (matplotlib, Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = list(rows)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    train = [(r["step"], r["loss"]) for r in rows if r["split"] == "train"]
-    hold = [(r["step"], r["loss"]) for r in rows if r["split"] == "holdout"]
-    if train:
-        ax.plot(*zip(*train), lw=0.8, label="train (per step)")
-    if hold:
-        ax.plot(*zip(*hold), "o-", ms=3, label="held out (per epoch)")
-        if best_epoch is not None:
-            best = [r for r in rows if r["split"] == "holdout" and r["epoch"] == best_epoch]
-            if best:
-                ax.axvline(best[0]["step"], color="grey", ls="--", lw=0.8, label=f"kept: epoch {best_epoch + 1}")
-    ax.set(xlabel="step", ylabel="loss", title=title, yscale="log")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)

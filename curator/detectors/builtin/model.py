@@ -46,7 +46,7 @@ What the design rests on (AP50 bbox on 640 frames at random poses in 8 `test` ho
 - **Small objects** are most of what it misses: of the objects it fails to find, most are
   painted background, and 41 % of all objects are under 100 px (under 25 px, 18 %, none is ever
   found); fragments and wrong classes are 2-5 % each. The loss therefore weighs the pixels of
-  objects under 400 px three times (curator.detectors.builtin.train.LossConfig.small_instance_weight,
+  objects under 400 px three times (curator.detectors.builtin.configuration.LossConfig.small_instance_weight,
   Panoptic-DeepLab's remedy): pre-trained 19.1 -> 23.7 AP50, 150 random labels +3.9 -> +5.4,
   in-domain after 10 epochs 15.7 -> 19.9 (after 20: 30.6 -> 30.8; after 60: 41.5 -> 47.5). A 320x240 input instead did
   not help at an equal schedule (13.5 against 13.9, at 4.2 times the training time).

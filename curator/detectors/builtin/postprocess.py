@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from curator.detectors.interface import FrameDetections
 from curator.detectors.builtin.model import DenseOutput
+from curator.detectors.interface import FrameDetections
 
 _EIGHT_CONNECTED = np.ones((3, 3), bool)
 

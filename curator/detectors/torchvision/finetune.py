@@ -23,45 +23,23 @@ it last saved with the same data order and flips.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from curator.detectors.torchvision.adapter import TorchvisionDetector, freeze_batch_norm, torchvision_targets
+from curator.detectors.torchvision.configuration import TorchvisionFinetuneConfig
 from curator.store.codecs import decode_rgb
 from curator.store.tables import atomic_path
-from curator.detectors.builtin.finetune import LabeledFrame
+from curator.detectors.labeled import LabeledFrame
 
 RESNET_STAGES = ("layer4", "layer3", "layer2", "layer1", "conv1")
 """torchvision's order of ResNet stages to unfreeze (trainable_backbone_layers takes a prefix)."""
-
-
-@dataclass(frozen=True)
-class TorchvisionFinetuneConfig:
-    """How to fine-tune a torchvision detector (the finetune stage maps its params onto this)."""
-
-    epochs: int = 20
-    batch_size: int = 4
-    optimizer: str = "sgd"
-    """'sgd' (momentum ``momentum``) or 'adamw'."""
-    lr: float = 0.005
-    momentum: float = 0.9
-    weight_decay: float = 5e-4
-    warmup_steps: int = 10
-    schedule: str = "constant"
-    """'constant' or 'cosine' (decay over all epochs to 5 % of lr)."""
-    hflip: bool = True
-    trainable_backbone_layers: int = 3
-    rois_per_image: int = 512
-    """Proposals sampled per image for the box head's loss (torchvision: 512)."""
-    proposals_per_image: int = 2000
-    """Proposals kept by the RPN per image in training (torchvision: 2000)."""
-    seed: int = 0
-    checkpoint_every: int = 50
 
 
 def freeze_backbone_layers(model: nn.Module, trainable: int) -> None:
@@ -89,11 +67,11 @@ def prepare_for_finetuning(detector: TorchvisionDetector, config: TorchvisionFin
     """Freeze batch norm and the first backbone stages; set the training proposal counts."""
     model = detector.model
     freeze_batch_norm(model)
-    freeze_backbone_layers(model, config.trainable_backbone_layers)
-    model.roi_heads.fg_bg_sampler.batch_size_per_image = int(config.rois_per_image)
-    model.rpn._post_nms_top_n = {**model.rpn._post_nms_top_n, "training": int(config.proposals_per_image)}
+    freeze_backbone_layers(model, config.recipe.trainable_backbone_layers)
+    model.roi_heads.fg_bg_sampler.batch_size_per_image = int(config.recipe.rois_per_image)
+    model.rpn._post_nms_top_n = {**model.rpn._post_nms_top_n, "training": int(config.recipe.proposals_per_image)}
     model.rpn._pre_nms_top_n = {**model.rpn._pre_nms_top_n,
-                                "training": max(int(config.proposals_per_image), model.rpn._pre_nms_top_n["training"])}
+                                "training": max(int(config.recipe.proposals_per_image), model.rpn._pre_nms_top_n["training"])}
 
 
 def _lr_factor(step: int, total: int, config: TorchvisionFinetuneConfig) -> float:
@@ -135,12 +113,12 @@ class TorchvisionFinetune:
         self.detector, self.frames, self.config = detector, list(frames), config
         prepare_for_finetuning(detector, config)
         params = [p for p in detector.model.parameters() if p.requires_grad]
-        if config.optimizer == "sgd":
-            self.optimizer = torch.optim.SGD(params, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay)
-        elif config.optimizer == "adamw":
-            self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+        if config.recipe.optimizer == "sgd":
+            self.optimizer = torch.optim.SGD(params, lr=config.recipe.lr, momentum=config.recipe.momentum, weight_decay=config.recipe.weight_decay)
+        elif config.recipe.optimizer == "adamw":
+            self.optimizer = torch.optim.AdamW(params, lr=config.recipe.lr, weight_decay=config.recipe.weight_decay)
         else:
-            raise ValueError(f"optimizer must be 'sgd' or 'adamw', got {config.optimizer!r}")
+            raise ValueError(f"optimizer must be 'sgd' or 'adamw', got {config.recipe.optimizer!r}")
         self.batch_size = min(config.batch_size, len(self.frames))
         self.steps_per_epoch = len(self.frames) // self.batch_size
         self.total_steps = self.steps_per_epoch * config.epochs
@@ -185,6 +163,17 @@ class TorchvisionFinetune:
         n = self.steps_per_epoch
         return float(np.mean(self.step_losses[epoch * n : (epoch + 1) * n]))
 
+    def epoch(self, epoch: int, on_step: Callable[[int, int, dict[str, float]], None] | None = None) -> list[dict]:
+        """Train epoch ``epoch``; its loss_curve rows (one per step)."""
+        self.train_epoch(epoch, on_step)
+        spe = self.steps_per_epoch
+        return [{"split": "train", "epoch": epoch, "step": epoch * spe + i + 1, "loss": float(v)}
+                for i, v in enumerate(self.step_losses[epoch * spe : (epoch + 1) * spe])]
+
+    def done(self) -> bool:
+        """Every epoch runs (no early stopping in torchvision's recipe)."""
+        return False
+
     def save_checkpoint(self) -> None:
         if self.checkpoint_path is None:
             return
@@ -200,3 +189,38 @@ class TorchvisionFinetune:
         self.scheduler.load_state_dict(state["scheduler"])
         self.step, self.step_losses = int(state["step"]), [float(v) for v in state["step_losses"]]
 
+
+BUILTIN_ONLY = (("holdout_fraction", lambda s: s.holdout_fraction > 0, "set it to 0"),
+                ("source_weights", lambda s: s.source_weights is not None, "remove it"),
+                ("unlabeled_pixels", lambda s: s.unlabeled_pixels != "background", "remove it"))
+"""Fine-tune settings of the built-in model that torchvision's recipe has no use for."""
+
+
+def check_settings(settings: Any, stage_name: str) -> None:
+    """Refuse, naming the fix, a built-in-model setting given to a torchvision fine-tune."""
+    for name, is_set, fix in BUILTIN_ONLY:
+        if is_set(settings):
+            raise ValueError(f"stage {stage_name!r}: {name} applies to the built-in model only; {fix}")
+
+
+def finetune_config(settings: Any, seed: int) -> TorchvisionFinetuneConfig:
+    """The TorchvisionFinetuneConfig of the ``finetune`` stage's settings (epochs, batch_size,
+    warmup_steps, schedule, augment and the ``torchvision`` recipe)."""
+    return TorchvisionFinetuneConfig(epochs=settings.epochs, batch_size=settings.batch_size, warmup_steps=settings.warmup_steps,
+                                     schedule=settings.schedule, hflip=settings.augment, seed=seed, recipe=settings.torchvision)
+
+
+def finetune_metrics(curve: Sequence[Mapping[str, Any]], frames: Sequence[TrainingFrame], run: TorchvisionFinetune,
+                     epochs: int, trained_steps: int, seconds: float) -> dict[str, Any]:
+    """The summary and model-card metrics of a finished torchvision fine-tune."""
+    first = [r["loss"] for r in curve if r["epoch"] == 0]
+    last = [r["loss"] for r in curve if r["epoch"] == epochs - 1]
+    return {
+        "train_frames": len(frames),
+        "objects": sum(len(f.categories) for f in frames),
+        "epochs_run": epochs,
+        "steps": run.step,
+        "first_epoch_loss": sum(first) / len(first) if first else None,
+        "final_train_loss": sum(last) / len(last) if last else None,
+        "frames_per_s": round(trained_steps * run.batch_size / seconds, 3) if trained_steps and seconds > 0 else None,
+    }

@@ -1,0 +1,56 @@
+"""What the stages that run or train a detector share: the model a stage starts from (the
+``checkpoint`` param, else its one input stage that writes a detector: detect, finetune, evaluate
+and train_policy), the labels a fine-tune trains on, and its resumable loop of epochs."""
+
+from __future__ import annotations
+
+from curator.pipeline import StageContext, StageInputError
+
+MODEL_STAGE_TYPES = ("pretrain", "finetune")
+"""Stage types whose output ``model`` is a detector."""
+
+
+def model_path(ctx: StageContext, checkpoint: str | None, what: str = "a model"):
+    """``checkpoint`` when set, else the ``model`` file of the input stage of a MODEL_STAGE_TYPES type."""
+    if checkpoint is not None:
+        return checkpoint
+    source = ctx.input_of_types(*MODEL_STAGE_TYPES)
+    if source is None:
+        raise StageInputError(
+            f"stage {ctx.stage_name!r} needs {what}: set params.checkpoint or add a pretrain/finetune stage to its inputs"
+        )
+    return source.artifact("model")
+
+
+def training_labels(ctx: StageContext, min_confidence: float | None) -> list[dict]:
+    """Every labels input's rows (rounds train together), less the map labels of unsure objects."""
+    from curator.labeling.rounds import drop_unconfident, merge_rounds
+
+    by_input = {name: s.table("labels").read().to_pylist() for name, s in ctx.inputs.items() if "labels" in s.manifest.tables}
+    maps = [s for s in ctx.inputs.values() if "map_objects" in s.manifest.tables]
+    map_objects = [r for s in maps for r in s.table("map_objects").read().to_pylist()] if maps else None
+    try:
+        return drop_unconfident(merge_rounds(by_input, ctx.stage_name), map_objects, min_confidence, ctx.stage_name)
+    except ValueError as e:
+        raise StageInputError(str(e)) from None
+
+
+def train_epochs(ctx: StageContext, run, epochs: int) -> None:
+    """One unit per epoch: train the pending ones (a killed run resumes), write each one's loss rows."""
+    units = [f"epoch-{e:03d}" for e in range(epochs)]
+    with ctx.progress_task("fine-tuning", total=run.total_steps) as update:
+        update(run.step)
+        for unit in ctx.pending_units(units, label="epochs"):
+            if run.done():
+                break
+            rows = run.epoch(units.index(unit), on_step=lambda step, total, losses: update(1, loss=losses["loss"]))
+            with ctx.unit(unit) as out:
+                out.write("loss_curve", rows)
+
+
+def loss_curve_rows(ctx: StageContext) -> list[dict]:
+    """The loss_curve rows the stage wrote, every unit's."""
+    from curator.store.schemas import LOSS_CURVE
+    from curator.store.tables import TableReader
+
+    return TableReader(ctx.stage_dir, LOSS_CURVE).read().to_pylist()
