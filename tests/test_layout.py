@@ -23,7 +23,7 @@ FLOORS: list[tuple[str, ...]] = [
     ("pipeline",),
     ("viz",),
     ("stages",),
-    ("benchmarks", "studies", "pipeline_files", "schema_files"),
+    ("benchmarks", "studies", "schema_files"),
     ("cli",),
 ]
 """Bottom to top. ``curator`` is the package's own ``__init__`` (the version)."""

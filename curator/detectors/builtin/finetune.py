@@ -38,7 +38,7 @@ Why a fixed 1e-4 (AdamW) for the built-in model: about where pre-training's cosi
 (5 % of its 3e-3 peak), so a hundred frames adapt the features without wrecking them, and the
 gain does not hang on which frames were drawn. On 150 random `train`-house frames with replay,
 AP50 bbox on 640 `test`-house frames (2-core AMD EPYC Zen 4, fp32; section 0.5 of
-benchmarks/results/detector_diagnosis.md), from a pre-trained model at 18.75: 40 epochs +4.05,
+benchmarks/results/detector/detector_diagnosis.md), from a pre-trained model at 18.75: 40 epochs +4.05,
 +3.91, +3.77 over three seeds (80 epochs +4.6; 2e-4: +4.6, +4.2, +1.3). A cosine schedule from
 1e-3 without replay (``schedule: cosine``) gains more on average but swings with the draw: 80
 epochs +9.1, +4.4, +0.5 (seed 2 lost the TVs it knew: 9.4 -> 3.1 AP50). With 2,000 labeled
@@ -54,7 +54,7 @@ R-CNN at a fixed 1e-3 with SGD, a different optimiser on a different model.
 Why no weight average by default (``ema_decay`` 0): on one set of 150 random frames, three
 fine-tune seeds spread by SD 1.13 AP50 bbox with the last weights and 0.83 with an average of
 decay 0.99 (about the last 100 of 720 steps), on 400 frames of 10 `test` houses; the same-seed
-difference was +0.23 ± 0.76 (n = 3; benchmarks/results/finetune_stability.md). Three seeds cannot
+difference was +0.23 ± 0.76 (n = 3; benchmarks/results/archive/2026-12-22_finetune_stability.md). Three seeds cannot
 tell 1.13 from 0.83, so the average stays a choice (``ema_decay``) until more seeds say it helps.
 """
 

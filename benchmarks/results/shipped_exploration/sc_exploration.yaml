@@ -1,5 +1,6 @@
 # pipelines/shipped_exploration.yaml built with policies=('semantic_curiosity',), without the random-goal
-# walker: Random and Semantic Curiosity only, published as benchmarks/results/shipped_sc_exploration.*.
+# walker: Random and Semantic Curiosity only, published as benchmarks/results/shipped_exploration/sc_exploration.*
+# (it ran publishing to benchmarks/results with files_prefix shipped_sc_; only those two params have changed since).
 # Its walk stages equal the full file's, so a full run reuses them.
 workdir: runs/shipped_exploration
 seed: 0
@@ -190,8 +191,8 @@ stages:
       score_semantic_curiosity_s1: collect_semantic_curiosity_s1
       score_random_s2: collect_random_s2
       score_semantic_curiosity_s2: collect_semantic_curiosity_s2
-    publish_dir: benchmarks/results
-    files_prefix: shipped_sc_
+    publish_dir: benchmarks/results/shipped_exploration
+    files_prefix: sc_
   inputs:
   - score_random_s0
   - score_random_s1
