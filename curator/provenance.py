@@ -7,6 +7,7 @@ from __future__ import annotations
 import datetime
 import platform
 import subprocess
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -59,6 +60,15 @@ def _cpuinfo_first_block(text: str) -> dict[str, str]:
     return info
 
 
-def run_stamp(cache_key: str, commit: str) -> str:
-    """What every published report opens with, so a figure can be traced: date, commit, config hash, CPU."""
-    return f"{datetime.date.today().isoformat()}, commit `{commit}`, config hash `{cache_key}`, CPU {cpu_model()}"
+def run_stamp(cache_key: str, commit: str, *, measured: Iterable[str] | None = None) -> str:
+    """What every published report opens with, so a figure can be traced: date, commit, config hash, CPU.
+
+    ``measured``: the commits of the runs the report measured (its input stages' manifests; '' for
+    a manifest written before manifests carried one, shown as ``unknown``), named once each after
+    the CPU; None leaves them out.
+    """
+    line = f"{datetime.date.today().isoformat()}, commit `{commit}`, config hash `{cache_key}`, CPU {cpu_model()}"
+    if measured is None:
+        return line
+    commits = list(dict.fromkeys(c or "unknown" for c in measured)) or ["unknown"]
+    return line + f"; measured by stages run at commit{'s' if len(commits) > 1 else ''} " + ", ".join(f"`{c}`" for c in commits)

@@ -63,7 +63,10 @@ def test_shares_of_all_and_of_uncertain_detections(tmp_path):
     assert table.loc["u>0.3", "count"] == 4
     assert table.loc["u>0.3", ["target", "target_mislabel", "other_object", "structure"]].tolist() == pytest.approx([0.5, 0, 0, 0.5])
     assert summary["share_on_targets"] == pytest.approx(1 / 3, abs=1e-3)
-    assert "| u>0.3 | 4 | 50 % | 0 % | 0 % | 50 % |" in (stage.dir / "audit.md").read_text()
+    text = (stage.dir / "audit.md").read_text()
+    assert "| u>0.3 | 4 | 50 % | 0 % | 0 % | 50 % |" in text
+    # the stamp: the inputs' manifests were written without a commit (as before manifests carried one)
+    assert text.splitlines()[2].startswith("> ") and text.splitlines()[2].endswith("; measured by stages run at commit `unknown`")
 
 
 def test_frames_without_ground_truth_are_a_clear_error(tmp_path):

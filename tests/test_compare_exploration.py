@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import re
 
+import pandas as pd
 import pytest
 
-from curator import pipeline_files
+from curator.studies import exploration
+from curator.studies.common import PIPELINES
 from curator.pipeline import StageInputError, load_pipeline
 from curator.pipeline.config import Settings
 from curator.pipeline.context import InputStage, StageContext
 from curator.pipeline.manifest import read_manifest
+from curator.exploration.compare import episode_measures, paired_differences
 from curator.stages import compare_exploration as cmp
 from curator.store.schemas import SCORES
+from support.images import assert_figure
 from support.pipelines import write_table_stage
 
 
@@ -49,8 +53,12 @@ def test_counts_uncertain_frames_per_episode_and_compares_with_the_reference(tmp
     assert "| Random | 2 | 1.0 ± 0.0 | 2.0 ± 0.0 |" in text  # 4 frames x 0.5 m² per episode
     assert "| EITS | 2 | 3.5 ± 0.7 | 2.0 ± 0.0 |" in text
     assert "EITS vs Random, u>0.25: +2.5 (spreads ±0.7 / ±0.0) — larger than the spread" in text
-    for f in ("exploration.md", "exploration.csv", "uncertain_frames.png"):
-        assert (tmp_path / "pub" / f).stat().st_size > 0
+    pub = tmp_path / "pub"
+    assert (pub / "exploration.md").read_text() == text
+    csv = pd.read_csv(pub / "exploration.csv")  # one row per policy and seed: uncertain frames per episode
+    assert csv[["policy", "seed_stage", "u>0.25"]].values.tolist() == [["Random", "r0", 1.0], ["Random", "r1", 1.0],
+                                                                       ["EITS", "e0", 3.0], ["EITS", "e1", 4.0]]
+    assert_figure(pub / "uncertain_frames.png", 660, 440, min_data_pixels=300)  # figsize (6, 4) at 110 dpi; points, not just a legend
 
 
 def test_one_seed_rows_are_not_judged_against_a_spread(tmp_path):
@@ -72,8 +80,8 @@ def test_a_policy_naming_a_missing_stage_is_a_clear_error(tmp_path):
 
 
 def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_houses():
-    path = pipeline_files.PIPELINES / "exploration.yaml"
-    assert path.read_text() == pipeline_files.render_exploration(), "stale: run python -m curator.pipeline_files"
+    path = PIPELINES / "exploration.yaml"
+    assert path.read_text() == exploration.render_exploration(), "stale: run python -m curator.studies"
     p = load_pipeline(path)
     by_name = {s.name: s for s in p.stages}
     assert by_name["compare"].type.name == "compare_exploration" and by_name["audit"].type.name == "audit_uncertainty"
@@ -82,10 +90,10 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
             assert s.params.scene_set == "train"
         if s.type.name == "collect":
             assert s.params.scene_set == "test" and s.params.policy == "learned"
-    assert by_name["policy_eits_s0"].params.delta == pipeline_files.EXPLORATION.delta
-    budgets = pipeline_files.EXPLORATION.budgets
+    assert by_name["policy_eits_s0"].params.delta == exploration.EXPLORATION.delta
+    budgets = exploration.EXPLORATION.budgets
     names = ["policy_eits_s{}"] + [f"policy_eits_s{{}}_{b // 1000}k" for b in budgets[1:]]
-    for seed in pipeline_files.EXPLORATION.seeds:
+    for seed in exploration.EXPLORATION.seeds:
         # each budget continues the previous one's run of the same seed, with only env_steps changed
         for k in range(1, len(budgets)):
             short, long = by_name[names[k - 1].format(seed)], by_name[names[k].format(seed)]
@@ -95,7 +103,7 @@ def test_generated_exploration_pipeline_trains_on_train_and_scores_on_test_house
     policies = by_name["compare"].params.policies
     assert len(policies) == 1 + len(budgets)  # Random (trains nothing) + EITS at each budget
     tag = f"_{budgets[-1] // 1000}k"
-    assert policies[f"EITS ({budgets[-1] // 1000}k steps)"] == [f"score_eits_s{s}{tag}" for s in pipeline_files.EXPLORATION.seeds]
+    assert policies[f"EITS ({budgets[-1] // 1000}k steps)"] == [f"score_eits_s{s}{tag}" for s in exploration.EXPLORATION.seeds]
     assert by_name["audit"].inputs == ["collect_random_s0", "detect_random_s0"]
 
 
@@ -117,14 +125,38 @@ def test_paired_comparison_differences_each_episode_with_the_same_seeds_referenc
     assert "EITS vs Random, explored_m2: +0.00 ± 0.00 per episode" in text
 
 
+def test_run_notes_enter_the_report_and_its_cache_key_and_the_stamp_names_the_measured_commit(tmp_path):
+    from support.reports import set_commit, stage_key
+
+    work = tmp_path / "work"
+    _score_stage(work, "r0", [[0.1, 0.3, 0.2, 0.0]])
+    _score_stage(work, "e0", [[0.3, 0.3, 0.3, 0.0]])
+    set_commit(work / "r0", "abc1234")
+    set_commit(work / "e0", "abc1234")
+    notes = tmp_path / "notes.md"
+    notes.write_text("EITS s0 was trained before the reward fix.")
+    params = {"policies": {"Random": ["r0"], "EITS": ["e0"]}, "thresholds": [0.25], "reference": "Random",
+              "files_prefix": "x_", "run_notes": str(notes)}
+    text = cmp.compare_exploration(_ctx(work, ["r0", "e0"]), cmp.CompareExplorationParams(**params))["report"]
+    assert text.endswith("\n![frames per episode against delta](x_uncertain_frames.png)\n"
+                         "\n## Notes\n\nEITS s0 was trained before the reward fix.\n")
+    assert (work / "compare" / "x_exploration.md").read_text() == text
+    assert text.splitlines()[2].endswith("; measured by stages run at commit `abc1234`")
+    before = stage_key("compare_exploration", params, ["r0", "e0"], work)
+    notes.write_text("EITS s0 was trained after the reward fix.")
+    assert stage_key("compare_exploration", params, ["r0", "e0"], work) != before
+    with pytest.raises(FileNotFoundError, match="run_notes: no notes file at"):
+        cmp.compare_exploration(_fresh_ctx(work, ["r0", "e0"]), cmp.CompareExplorationParams(**{**params, "run_notes": "absent.md"}))
+
+
 def test_paired_comparison_counts_a_consistent_gain_and_skips_unmatched_episodes():
-    ref = [cmp.episode_measures(_frames_table({("a", 0): [0.0, 0.0], ("a", 1): [0.3, 0.0], ("b", 0): [0.0, 0.0]}), [0.25])]
-    mine = [cmp.episode_measures(_frames_table({("a", 0): [0.3, 0.3], ("a", 1): [0.3, 0.3], ("c", 0): [0.3, 0.3]}), [0.25])]
-    r = cmp.paired_differences(mine, ref, "u>0.25")
+    ref = [episode_measures(_frames_table({("a", 0): [0.0, 0.0], ("a", 1): [0.3, 0.0], ("b", 0): [0.0, 0.0]}), [0.25])]
+    mine = [episode_measures(_frames_table({("a", 0): [0.3, 0.3], ("a", 1): [0.3, 0.3], ("c", 0): [0.3, 0.3]}), [0.25])]
+    r = paired_differences(mine, ref, "u>0.25")
     assert r["episodes"] == 2 and r["mean"] == pytest.approx(1.5) and r["sem"] == pytest.approx(0.5)
     assert r["ci95"] == pytest.approx((1.5 - 12.7062 * 0.5, 1.5 + 12.7062 * 0.5), abs=1e-3)  # t(0.975, 1 df)
-    nothing_shared = [cmp.episode_measures(_frames_table({("z", 0): [0.3]}), [0.25])]
-    assert cmp.paired_differences(nothing_shared, ref, "u>0.25") is None
+    nothing_shared = [episode_measures(_frames_table({("z", 0): [0.3]}), [0.25])]
+    assert paired_differences(nothing_shared, ref, "u>0.25") is None
 
 
 def _frames_table(us: dict[tuple[str, int], list[float]]):
@@ -182,12 +214,12 @@ def _fresh_ctx(work, names):
 
 
 def test_shipped_policies_are_trained_and_walked_by_generated_pipelines():
-    policies = load_pipeline(pipeline_files.PIPELINES / "policies.yaml")
+    policies = load_pipeline(PIPELINES / "policies.yaml")
     trained = {s.name: s.params for s in policies.stages if s.type.name == "train_policy"}
     assert set(trained) == {f"policy_{n}" for n in ("eits", "coverage", "semantic_curiosity")}
     assert all(p.env_steps >= 300_000 and p.scene_set == "train" for p in trained.values())
-    assert trained["policy_eits"].delta == pipeline_files.EXPLORATION.delta
-    walks = load_pipeline(pipeline_files.PIPELINES / "shipped_exploration.yaml")
+    assert trained["policy_eits"].delta == exploration.EXPLORATION.delta
+    walks = load_pipeline(PIPELINES / "shipped_exploration.yaml")
     by_name = {s.name: s for s in walks.stages}
     for seed in (0, 1, 2):
         cols = {k: by_name[f"collect_{k}_s{seed}"] for k in ("random", "random_goal", "eits", "coverage", "semantic_curiosity")}

@@ -17,6 +17,7 @@ from curator.pipeline.manifest import read_manifest
 from curator.stages import label_efficiency as le
 from curator.store.schemas import METRICS, SELECTIONS
 from curator.evaluation.curves import labels_needed, paired_differences, standard_error
+from support.images import assert_figure
 from support.labeling import write_stage
 from support.pipelines import run_pipeline, write_table_stage
 
@@ -61,9 +62,8 @@ def _selections(n: int) -> list[dict]:
     return [{"scene_id": "s", "episode_index": 0, "frame_index": i, "rule": "r", "score": 1.0, "rank": i} for i in range(n)]
 
 
-def test_report_on_a_toy_table(tmp_path):
-    """Random gains slowly, u faster, spread fastest: the tables, the labels needed, the targets."""
-    work = tmp_path / "work"
+def _toy_curves(work: Path) -> tuple[list[str], dict[str, list[str]]]:
+    """Three seeds' evaluate and select stages: random gains slowly, u faster, spread fastest."""
     curves = {"random": {10: 11.0, 20: 12.0, 40: 14.0}, "u": {10: 12.0, 20: 13.0, 40: 16.0},
               "spread": {10: 14.0, 20: 16.0, 40: 18.0}}
     evaluations, frames = [], {}
@@ -80,20 +80,31 @@ def test_report_on_a_toy_table(tmp_path):
         frames.setdefault("u > 0.1, all", []).append(sel)
         write_table_stage(work, f"evaluate_s{seed}", "evaluate", METRICS, _metrics(models))
         evaluations.append(f"evaluate_s{seed}")
+    return evaluations, frames
+
+
+def _curves_ctx(work: Path, names: list[str]) -> StageContext:
+    (work / "curves").mkdir()
+    return StageContext(stage_name="curves", stage_type="label_efficiency", stage_dir=work / "curves", workdir=work, seed=0,
+                        settings=Settings(), outputs=(), cache_key="abc",
+                        inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in names})
+
+
+def test_report_on_a_toy_table(tmp_path):
+    """Random gains slowly, u faster, spread fastest: the tables, the labels needed, the targets."""
+    work = tmp_path / "work"
+    evaluations, frames = _toy_curves(work)
     params = le.LabelEfficiencyParams(
         evaluations=evaluations, budgets=[10, 20, 40], no_budget=["u > 0.1, all"], frames=frames,
         rules={"random": "Random frames", "u": "u > 0.1", "spread": "Spread"}, publish_dir=str(tmp_path / "pub"))
     names = [*evaluations, *[s for sels in frames.values() for s in sels]]
-    (work / "curves").mkdir()
-    ctx = StageContext(stage_name="curves", stage_type="label_efficiency", stage_dir=work / "curves", workdir=work, seed=0,
-                       settings=Settings(), outputs=(), cache_key="abc",
-                       inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in names})
-    summary = le.label_efficiency(ctx, params)
+    summary = le.label_efficiency(_curves_ctx(work, names), params)
     text = (tmp_path / "pub" / "label_efficiency.md").read_text()
     csv = pd.read_csv(tmp_path / "pub" / "label_efficiency.csv")
     assert len(csv) == 3 * (1 + 1 + 9) and set(csv.kind) == {"pretrained", "no_budget", "budget"}
     assert set(csv[csv.model == "spread@20"].frames) == {20}
-    assert (tmp_path / "pub" / "label_efficiency.png").stat().st_size > 1000
+    # figsize (7, 4.5) at 110 dpi; the rules' curves with error bars, far more colour than their legend alone
+    assert_figure(tmp_path / "pub" / "label_efficiency.png", 770, 495, min_data_pixels=2000)
     # random's mean at 40 is 14.07: u crosses it between 20 (13.27) and 40, spread is above it at 10 already
     assert summary["labels_needed"]["random"] == pytest.approx(40.0, abs=0.5)
     assert 20 < summary["labels_needed"]["u"] < 40 and summary["labels_needed"]["spread"] == 10.0
@@ -105,6 +116,36 @@ def test_report_on_a_toy_table(tmp_path):
     assert "never worse by more than 2 SE — yes; better by more than 2 SE at one budget or more — yes" in text
     assert "| u > 0.1, all | 70 | 15.07 ± 0.23 |" in text
     assert "The evaluation set lacks toilet: its average is over chair, couch, potted_plant, bed, tv only." in text
+
+
+def test_run_notes_enter_the_report_and_its_cache_key_and_the_stamp_names_the_measured_commits(tmp_path):
+    from support.reports import set_commit, stage_key
+
+    work = tmp_path / "work"
+    evaluations, frames = _toy_curves(work)
+    names = [*evaluations, *[s for sels in frames.values() for s in sels]]
+    for name in names:
+        set_commit(work / name, "abc1234")
+    set_commit(work / evaluations[2], "def5678-dirty")
+    notes = tmp_path / "notes.md"
+    notes.write_text("Seed 1's pool was walked twice.\n")
+    params = {"evaluations": evaluations, "budgets": [10, 20, 40], "frames": frames, "files_prefix": "curves",
+              "rules": {"random": "Random frames", "u": "u > 0.1", "spread": "Spread"}, "run_notes": str(notes)}
+    le.label_efficiency(_curves_ctx(work, names), le.LabelEfficiencyParams(**params))
+    text = (work / "curves" / "curves.md").read_text()
+    assert text.endswith("![AP50 against labeled frames](curves.png)\n\n## Notes\n\nSeed 1's pool was walked twice.\n")
+    assert "; measured by stages run at commits `abc1234`, `def5678-dirty`, 3 seed(s);" in text.splitlines()[2]
+    before = stage_key("label_efficiency", params, names, work)
+    notes.write_text("Seed 1's pool was walked once.\n")
+    assert stage_key("label_efficiency", params, names, work) != before
+    missing = {**params, "run_notes": str(tmp_path / "absent.md")}
+    with pytest.raises(FileNotFoundError, match="run_notes: no notes file at"):
+        le.label_efficiency(_fresh(work, names), le.LabelEfficiencyParams(**missing))
+
+
+def _fresh(work: Path, names: list[str]) -> StageContext:
+    shutil.rmtree(work / "curves")
+    return _curves_ctx(work, names)
 
 
 def test_tiny_preset_end_to_end(tmp_path):
@@ -163,42 +204,44 @@ def test_several_evaluations_per_seed_merge_into_one_seed(tmp_path):
 
 
 def test_selection_preset_draws_houses_per_seed_and_evaluates_each_budget_against_random():
-    from curator import pipeline_files as pf
+    from curator.studies.selection import SELECTION, build_selection
 
-    spec = pf.build_selection(pf.SELECTION)
+    spec = build_selection(SELECTION)
     stages = {s["name"]: s for s in spec["stages"]}
-    firsts = {stages[f"pool_s{s}"]["params"]["first_scene"] for s in pf.SELECTION.seeds}
-    assert len(firsts) == len(pf.SELECTION.seeds) >= 5  # every seed walks its own houses
+    firsts = {stages[f"pool_s{s}"]["params"]["first_scene"] for s in SELECTION.seeds}
+    assert len(firsts) == len(SELECTION.seeds) >= 5  # every seed walks its own houses
     assert stages["eval_label"]["params"]["min_instances_per_class"] >= 30
     ev = stages["evaluate_b150_s3"]
     assert ev["params"]["reference"] == "random@150" and ev["seed"] == 3
     assert set(ev["params"]["names"].values()) == {"Pre-trained", "random@150", "u@150", "spread@150"}
     assert stages["finetune_u_150_s3"]["params"]["epochs"] == 40 and stages["finetune_u_50_s3"]["params"]["epochs"] == 120
     report = stages["selection_report"]["params"]
-    assert report["evaluation_seeds"].count(3) == len(pf.SELECTION.budgets) and report["files_prefix"] == "selection"
+    assert report["evaluation_seeds"].count(3) == len(SELECTION.budgets) and report["files_prefix"] == "selection"
 
 
 def test_self_training_and_stability_presets_share_the_selection_benchmarks_stages():
-    from curator import pipeline_files as pf
+    from curator.studies.finetune_stability import build_finetune_stability
+    from curator.studies.selection import SELECTION, build_selection
+    from curator.studies.self_training import MAP_IGNORE_ROW, build_self_training
 
-    selection = {s["name"]: s for s in pf.build_selection(pf.SELECTION)["stages"]}
-    for spec in (pf.build_self_training(), pf.build_finetune_stability()):
-        assert spec["workdir"] == pf.SELECTION.workdir
+    selection = {s["name"]: s for s in build_selection(SELECTION)["stages"]}
+    for spec in (build_self_training(), build_finetune_stability()):
+        assert spec["workdir"] == SELECTION.workdir
         for s in spec["stages"]:
             if s["name"] in selection:  # the same definition, so the same cache key: run once, shared
                 assert s == selection[s["name"]], s["name"]
-    self_training = {s["name"]: s for s in pf.build_self_training()["stages"]}
+    self_training = {s["name"]: s for s in build_self_training()["stages"]}
     assert self_training["finetune_propagated_150_s2"]["inputs"] == ["pretrain", "pool_s2", "label_random_150_s2",
                                                                      "propagate_random_150_s2"]
     assert self_training["finetune_map_s2"]["inputs"] == ["pretrain", "pool_s2", "pseudo_pool_s2"]
     assert set(self_training["evaluate_self_s2"]["params"]["names"].values()) == {
-        "Pre-trained", "Map labels only", "random@150", "propagated@150", "random@300", pf.MAP_IGNORE_ROW, "propagated_ignore@150"}
+        "Pre-trained", "Map labels only", "random@150", "propagated@150", "random@300", MAP_IGNORE_ROW, "propagated_ignore@150"}
     # the ignore arms differ from their twins in the loss only
     for twin in ("finetune_map_s2", "finetune_propagated_150_s2"):
         ignore = self_training[twin.replace("map_", "map_ignore_").replace("propagated_", "propagated_ignore_")]
         assert ignore["inputs"] == self_training[twin]["inputs"]
         assert ignore["params"] == {**self_training[twin]["params"], "unlabeled_pixels": "ignore"}
-    stability = {s["name"]: s for s in pf.build_finetune_stability()["stages"]}
+    stability = {s["name"]: s for s in build_finetune_stability()["stages"]}
     seeds = {s["seed"] for n, s in stability.items() if n.startswith("finetune_")}
     assert seeds == {0, 100, 101} and sum(s["params"].get("ema_decay", 0) > 0 for n, s in stability.items()
                                           if n.startswith("finetune_")) == 3

@@ -7,19 +7,14 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from curator.store.tables import atomic_path
+from curator.store.reports import new_figure, save_figure
 
 
 def plot_loss_curve(rows: Iterable[Mapping[str, Any]], path: Path, title: str, best_epoch: int | None = None) -> None:
     """PNG of the training loss per step and the held-out loss per epoch (matplotlib, Agg); ``rows``
     are loss_curve rows (split, epoch, step, loss)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = list(rows)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = new_figure((6, 3.5))
     train = [(r["step"], r["loss"]) for r in rows if r["split"] == "train"]
     hold = [(r["step"], r["loss"]) for r in rows if r["split"] == "holdout"]
     if train:
@@ -32,7 +27,4 @@ def plot_loss_curve(rows: Iterable[Mapping[str, Any]], path: Path, title: str, b
                 ax.axvline(best[0]["step"], color="grey", ls="--", lw=0.8, label=f"kept: epoch {best_epoch + 1}")
     ax.set(xlabel="step", ylabel="loss", title=title, yscale="log")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from curator.exploration.rewards import TERMS
+from curator.store.reports import new_figure, save_figure
 from curator.store.schemas import POLICY_CURVE_FLOAT_COLUMNS, POLICY_CURVES
 
 
@@ -21,13 +22,8 @@ def curve_table(rows: list[dict[str, float]]) -> pa.Table:
 
 def plot_curves(rows: list[dict[str, float]], path: Path, title: str = "") -> Path:
     """Four panels against environment steps: return, explored area, reward terms, PPO losses."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     steps = [r["env_steps"] for r in rows]
-    fig, axes = plt.subplots(1, 4, figsize=(18, 3.6))
+    fig, axes = new_figure((18, 3.6), 1, 4)
     axes[0].plot(steps, [r["episode_return"] for r in rows], marker=".")
     axes[0].set_title("episode return (trained reward)")
     axes[1].plot(steps, [r["explored_m2"] for r in rows], marker=".", color="tab:green")
@@ -46,8 +42,6 @@ def plot_curves(rows: list[dict[str, float]], path: Path, title: str = "") -> Pa
         ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    save_figure(fig, path, dpi=80)
     return path

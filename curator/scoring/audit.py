@@ -65,3 +65,8 @@ def markdown(table: pd.DataFrame, frames: int) -> str:
         cells = " | ".join("-" if np.isnan(getattr(r, p)) else f"{100 * getattr(r, p):.0f} %" for p in PLACES)
         lines.append(f"| {r.detections} | {r.count} | {cells} |")
     return f"{frames} frames; share of detections by what lies under most of their mask.\n\n" + "\n".join(lines) + "\n"
+
+
+def report_markdown(table: pd.DataFrame, frames: int, stamp: str) -> str:
+    """audit.md: heading, stamp line and the table of shares (``markdown``)."""
+    return f"# Where uncertain detections lie\n\n> {stamp}\n\n" + markdown(table, frames)

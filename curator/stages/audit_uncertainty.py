@@ -7,8 +7,9 @@ on a target of another class, on other furniture, on structure). The report give
 detections and for those with u > each threshold, the share in each place: if most uncertain
 detections lie on structure, an uncertainty reward cannot tell a policy where objects are.
 
-Writes ``audit.md`` and ``audit.csv`` (the table) and ``detections.csv`` (u, score, label and
-place of every detection); the summary's ``report`` is the Markdown table.
+Writes ``audit.md`` (stamped with date, the commit rendering it, config hash, CPU and the commits
+of the stages it measured) and ``audit.csv`` (the table) and ``detections.csv`` (u, score, label
+and place of every detection); the summary's ``report`` is the Markdown table.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import pandas as pd
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
-from curator.stages.report import publish
+from curator.store.reports import publish, stamp
 
 
 class AuditUncertaintyParams(StageParams):
@@ -55,7 +56,7 @@ def _second_max(probs: pd.Series) -> np.ndarray:
 def audit_uncertainty(ctx: StageContext, params: AuditUncertaintyParams) -> dict:
     """Share of (uncertain) detections on targets, other furniture and structure."""
     from curator.detectors.rle import rle_to_mask
-    from curator.scoring.audit import attribute, audit_table, markdown
+    from curator.scoring.audit import attribute, audit_table, report_markdown
 
     frames = ctx.input_table("frames").read(["scene_id", "episode_index", "frame_index", "width", "height", "instance_ids"]).to_pandas()
     instances = ctx.input_table("instances").read(["scene_id", "instance_id", "category_id"]).to_pandas()
@@ -80,7 +81,8 @@ def audit_uncertainty(ctx: StageContext, params: AuditUncertaintyParams) -> dict
                      "place": attribute(mask, frame_ids, categories.get(r.scene_id, {}), int(r.label))})
     per_detection = pd.DataFrame(rows, columns=["scene_id", "episode_index", "frame_index", "u", "score", "label", "place"])
     table = audit_table(per_detection, params.thresholds)
-    text = "# Where uncertain detections lie\n\n" + markdown(table, len(frames))
+    _, line = stamp(ctx.cache_key, (inp.manifest.commit for inp in ctx.inputs.values()))
+    text = report_markdown(table, len(frames), line)
     (ctx.stage_dir / "audit.md").write_text(text)
     table.to_csv(ctx.stage_dir / "audit.csv", index=False)
     per_detection.to_csv(ctx.stage_dir / "detections.csv", index=False)
