@@ -173,7 +173,9 @@ def stages(
 
 @app.command()
 def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exists=True, file_okay=False)],
-           pipeline_file: Annotated[Optional[Path], typer.Option("--pipeline", "-p", help="Compare against this pipeline file (shows stale stages).")] = None) -> None:
+           pipeline_file: Annotated[Optional[Path], typer.Option("--pipeline", "-p", help="Compare against this pipeline file (shows stale stages).")] = None,
+           as_json: Annotated[bool, typer.Option("--json", help="One JSON object per stage instead of the table (with each "
+                                                  "stage's seconds and the commit that ran it).")] = False) -> None:
     """What is done, stale or missing in a workdir, and which files no longer match their manifest."""
     from curator.pipeline.commit import rerun_dir
     from curator.store.digests import digest_cache
@@ -184,6 +186,7 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
     for col in ("stage", "type", "state", "rows", "size", "finished"):
         t.add_column(col)
     changed: list[str] = []
+    records: list[dict] = []
     with digest_cache(workdir):
         if pipeline_file is not None:
             pipeline = _load(pipeline_file, [], workdir)
@@ -202,6 +205,12 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
                 state += f" (an unfinished rerun waits in {rerun_dir(d).name}; a run with its params resumes it)"
             t.add_row(name, stage_type, state, _fmt_rows({k: m.rows(k) for k in m.tables}) if m else "-",
                       _size(m.total_bytes()) if m else "-", m.finished_at if m else "")
+            records.append({"stage": name, "type": stage_type, "state": state, "rows": {k: m.rows(k) for k in m.tables} if m else {},
+                            "seconds": m.seconds if m else None, "finished": m.finished_at if m else None,
+                            "commit": (m.commit or None) if m else None})
+    if as_json:
+        print(json.dumps({"workdir": str(workdir), "stages": records, "changed_on_disk": changed}, indent=1))
+        return
     out.print(t)
     for line in changed:
         out.print(f"  changed on disk: {line}", highlight=False, markup=False, soft_wrap=True)
