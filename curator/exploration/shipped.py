@@ -201,10 +201,17 @@ def _num_updates(cfg: dict[str, Any]) -> int:
     return max(1, math.ceil(cfg["total_env_steps"] / per_update))
 
 
+def shipped_weights(name: str, cfg) -> dict:
+    """The weights of shipped policy ``name`` for a training run of TrainConfig ``cfg``; PolicyLoadError
+    unless its map and network settings are the run's."""
+    card = read_card(name)
+    check_fits(card, name, cfg.network.to_dict(), cfg.loop.model_dump())
+    return load_shipped(name).net.state_dict()
+
+
 def cards_markdown(names: list[str], root: Path | None = None) -> str:
     """A stamped table of the shipped policies' cards: how each was trained and how its curves ended."""
-    from curator.provenance import code_commit
-    from curator.provenance import run_stamp
+    from curator.provenance import code_commit, run_stamp
 
     lines = ["# The shipped exploration policies", "",
              f"> {run_stamp('-', code_commit(mark_dirty=True))} (the commit that wrote this table; each card names its own)", "",
@@ -255,11 +262,3 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
-
-
-def shipped_weights(name: str, cfg) -> dict:
-    """The weights of shipped policy ``name`` for a training run of TrainConfig ``cfg``; PolicyLoadError
-    unless its map and network settings are the run's."""
-    card = read_card(name)
-    check_fits(card, name, cfg.network.to_dict(), cfg.loop.model_dump())
-    return load_shipped(name).net.state_dict()
