@@ -51,7 +51,9 @@ def test_empty_prediction_set_scores_zero_and_the_report_has_both_blocks(world):
     assert header.split()[2:] == [*CATEGORIES, "average", "95", "%", "interval"]
     assert sum(line.startswith("Bbox") for line in lines) == 1 and sum(line.startswith("Segm") for line in lines) == 1
     assert "fine-tuned on 7 labeled frames" in report
-    assert (tmp / "evaluate" / "report.txt").read_text().strip() == report.strip()
+    stamp_line, written = (tmp / "evaluate" / "report.txt").read_text().split("\n\n", 1)
+    assert written.strip() == report.strip()  # the file opens with its stamp, then the summary's table
+    assert "config hash" in stamp_line and "CPU" in stamp_line and "measured by stages run at" in stamp_line
     # intervals over the 2 episodes and the paired difference of the second model to the first
     assert summary["intervals"] == {"unit": "episode", "n_units": 2, "resamples": 1000, "reference": "Pre-trained"}
     # resampled, so every row (each category has ground truth here) carries its interval, around the estimate

@@ -9,7 +9,8 @@ named in ``checkpoints`` (their content enters the cache key). Frames labeled em
 images with no object (false positives there cost precision). Metrics come from
 curator.evaluation.ap (pycocotools COCOeval at IoU 0.5).
 
-Writes the ``metrics`` table and ``report.txt``; the summary's ``report`` (printed by
+Writes the ``metrics`` table and ``report.txt`` (opening with its stamp: date, commit, config
+hash, CPU, the commits of the runs it scored); the summary's ``report`` (printed by
 ``curator run``) is the text table: rows = models, columns = the six categories and the average,
 one block for bbox and one for segm, each AP50 with its 95 % bootstrap interval, then the paired
 difference of every model to the ``reference`` (default: the first model) with its standard
@@ -27,6 +28,7 @@ from pydantic import Field
 from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
 from curator.stages.models import MODEL_STAGE_TYPES
+from curator.store.reports import stamp
 
 
 class EvaluateParams(StageParams):
@@ -108,7 +110,8 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     report = format_report(results, len(keys), any_res.n_truth, {name: notes[name] for name in results}, boot)
     if params.min_area:
         report += f"\nobjects under {params.min_area:g} px ignored (COCO area range)"
-    (ctx.stage_dir / "report.txt").write_text(report + "\n")
+    _, stamp_line = stamp(ctx.cache_key, [i.manifest.commit for i in ctx.inputs.values()])
+    (ctx.stage_dir / "report.txt").write_text(stamp_line + "\n\n" + report + "\n")
     return {
         "report": report,
         "frames": len(keys),
