@@ -6,12 +6,46 @@ import os
 
 import pytest
 
-# Rendering and torch both want the two cores; keep torch from oversubscribing them in tests.
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+# Rendering and torch both want the two cores; keep torch from oversubscribing them in tests (one
+# thread per pytest-xdist worker: two workers share the two cores).
+os.environ.setdefault("OMP_NUM_THREADS", "1" if os.environ.get("PYTEST_XDIST_WORKER") else "2")
 
 from support.example_stages import register  # noqa: E402 - loads torch, so after OMP_NUM_THREADS
 
 register()  # the engine tests' example stage types (make_rows, transform_rows) and their table
+
+
+SLOW_GROUPS = (
+    "ray",
+    "tests/test_label_efficiency.py",
+    "tests/test_fault_injection.py",
+    "tests/test_finetune_torchvision.py",
+    "tests/test_lerobot_rounds_pipeline.py",
+    "tests/test_benchmarks_quick.py",
+    "tests/test_policy_stage.py",
+    "tests/test_viz_serve.py",
+)
+"""The longest groups (about 20 s to 100 s each on two cores), handed out first under xdist so
+that no worker is left with a long one at the end; measured with ``--durations``, any order works."""
+
+
+def _group(item) -> str:
+    mark = item.get_closest_marker("xdist_group")
+    return mark.args[0] if mark.args else mark.kwargs.get("name", "default")
+
+
+def pytest_collection_modifyitems(config, items):
+    """For pytest-xdist's ``--dist loadgroup`` (.ci/run): a file's tests run on one worker, so its
+    module-scoped fixtures are built once; a test that names its own group (``ray``: every test
+    that starts a Ray instance or looks for Ray's processes) runs with that group instead. On an
+    xdist worker the slowest groups come first (with ``--no-loadscope-reorder`` the controller
+    hands them out in this order); a plain run keeps the files' order."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        rank = {g: i for i, g in enumerate(SLOW_GROUPS)}
+        items.sort(key=lambda item: rank.get(_group(item), len(rank)))  # stable: each group keeps its order
 
 
 @pytest.fixture

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 
 import pytest
 from typer.testing import CliRunner
@@ -56,10 +57,15 @@ def test_bench_map_quick():
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.xdist_group("ray")  # on the Ray tests' worker: one private instance at a time (tests/conftest.py)
 def test_bench_scale_quick():
     if importlib.util.find_spec("ray") is None:
         pytest.skip("bench scale compares against Ray: the [ray] extra is not installed")
-    _bench(["bench", "scale", "--json", "--quick"])
+    figures = _bench(["bench", "scale", "--json", "--quick"])
+    for key in ("cpu", "precision", "local_frames_per_s", "ray_frames_per_s", "speedup", "ray_unit_overhead_ms", "tables_equal"):
+        assert key in figures
+    assert figures["frames"] == 62 and figures["speedup"] > 0 and figures["ray_unit_overhead_ms"] > 0
+    assert not sys.modules["ray"].is_initialized()  # the benchmark shuts its private instance down when it ends
 
 
 def test_bench_policy_quick(monkeypatch):

@@ -67,7 +67,10 @@ def test_short_finetune_lowers_the_loss_and_the_saved_model_detects(world):
 
     det, _ = run_stage_fn(tmp, "detect", "detect", {"batch_size": 4, "score_threshold": 0.01}, [collect, tuned])
     assert det["model_id"] == summary["model_id"] and det["detections"] > 0
-    ev, _ = run_stage_fn(tmp, "evaluate", "evaluate", {"checkpoints": {"random": str(checkpoint)}}, [tuned, collect, round1])
+    # the bare checkpoint has no card: min_size keeps it at the test's 96 pixels (torchvision's default, 800,
+    # made this evaluation most of the test's time)
+    ev, _ = run_stage_fn(tmp, "evaluate", "evaluate", {"checkpoints": {"random": str(checkpoint)}, "min_size": TV["min_size"]},
+                         [tuned, collect, round1])
     assert set(ev["ap50"]) == {"ft", "random"}
 
 

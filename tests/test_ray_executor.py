@@ -24,8 +24,9 @@ from curator.pipeline.manifest import PROGRESS
 from curator.sources.synthetic import SyntheticLogSpec, write_rosbag
 from support.pipelines import load_dict, read_table, run_pipeline
 
-# ray is imported only through curator's connect(), which must set Ray's single-machine switch first
-pytestmark = [pytest.mark.timeout(240),
+# ray is imported only through curator's connect(), which must set Ray's single-machine switch first;
+# under pytest-xdist every test that starts Ray runs on one worker (tests/conftest.py)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.xdist_group("ray"),
               pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="the [ray] extra is not installed")]
 
 RAY = {"num_cpus": 2}  # a private instance: address null, 2 CPUs, one per worker
@@ -157,9 +158,20 @@ def _worker_running_a_unit() -> int | None:
     return None
 
 
+COLLECT_TABLES = TABLES[:2]
+
+
+def collect_spec(workdir: Path, executor: str, steps: int = 8) -> dict:
+    """The sim pipeline up to collect: the stage the kills below hit (its first units are the
+    first a worker runs); detect and score on Ray are checked above."""
+    spec = sim_spec(workdir, executor, steps)
+    spec["stages"] = spec["stages"][:2]
+    return spec
+
+
 def test_a_killed_worker_is_retried_and_the_tables_still_match(ray_instance, local_sim_run, tmp_path):
     work = ray_workdir(tmp_path, local_sim_run)
-    pipeline = load_dict(sim_spec(work, "ray"), tmp_path)
+    pipeline = load_dict(collect_spec(work, "ray"), tmp_path)
     from curator.pipeline.runner import plan, run_pipeline as run
 
     killed: list[int] = []
@@ -178,15 +190,15 @@ def test_a_killed_worker_is_retried_and_the_tables_still_match(ray_instance, loc
     results = run(pipeline, plan(pipeline))
     killer.join(timeout=1)
     assert killed, "no worker was seen running a unit"
-    assert [r.status for r in results] == ["cached", "ran", "ran", "ran"], [r.error for r in results]
-    assert_same_tables(local_sim_run, work)
+    assert [r.status for r in results] == ["cached", "ran"], [r.error for r in results]
+    assert_same_tables(local_sim_run, work, COLLECT_TABLES)
 
 
 def test_a_killed_driver_resumes(local_sim_run, tmp_path):
     """`curator run` with executor ray, SIGKILLed after its first finished episode, then run again."""
     work = ray_workdir(tmp_path, local_sim_run)
     path = tmp_path / "pipeline.yaml"
-    path.write_text(yaml.safe_dump(sim_spec(work, "ray", steps=20)))
+    path.write_text(yaml.safe_dump(collect_spec(work, "ray", steps=20)))
     command = [sys.executable, "-m", "curator.cli", "run", str(path)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     driver = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -205,7 +217,7 @@ def test_a_killed_driver_resumes(local_sim_run, tmp_path):
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
     assert "resum" in rerun.stdout + rerun.stderr
     reference = tmp_path / "reference"
-    reference_spec = sim_spec(reference, "local", steps=20)
+    reference_spec = collect_spec(reference, "local", steps=20)
     shutil.copytree(local_sim_run / "pretrain", reference / "pretrain")
     import torch
 
@@ -215,7 +227,7 @@ def test_a_killed_driver_resumes(local_sim_run, tmp_path):
         run_pipeline(reference_spec, tmp_path)
     finally:
         torch.set_num_threads(before)
-    assert_same_tables(reference, work)
+    assert_same_tables(reference, work, COLLECT_TABLES)
 
 
 def _loopback(hex_address: str) -> bool:
@@ -303,25 +315,16 @@ def test_pool_size():
     assert pool_size({"CPU": 0.5}, RaySettings(), pending=4) == 1
 
 
-def test_bench_scale_prints_one_json_object(ray_instance):
-    """Last in this module: the benchmark shuts Ray down when it ends."""
-    from typer.testing import CliRunner
-
-    from curator.cli import app
-
-    result = CliRunner().invoke(app, ["bench", "scale", "--quick", "--json"])
-    assert result.exit_code == 0, result.output
-    figures = json.loads(result.stdout.strip().splitlines()[-1])
-    for key in ("cpu", "precision", "local_frames_per_s", "ray_frames_per_s", "speedup", "ray_unit_overhead_ms", "tables_equal"):
-        assert key in figures
-    assert figures["frames"] == 62 and figures["speedup"] > 0 and figures["ray_unit_overhead_ms"] > 0
-
-
 def test_no_cluster_at_address_auto_is_a_clear_error(tmp_path, wide_cli_output):
-    """After the benchmark's shutdown: nothing runs `ray start`, so address auto finds no cluster."""
+    """Nothing runs `ray start`, so address auto finds no cluster (once this process has left the
+    module's private instance: one run talks to one cluster)."""
     from typer.testing import CliRunner
 
     from curator.cli import app
+
+    ray = sys.modules.get("ray")  # imported by the tests above, never here: see pytestmark
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
 
     path = tmp_path / "p.yaml"
     spec = recording_spec(tmp_path / "work", _recordings(tmp_path / "recs"), "ray")

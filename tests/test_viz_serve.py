@@ -26,8 +26,22 @@ def _free_port() -> int:
 
 def _listening(pid: int) -> set[tuple[str, int]]:
     proc = psutil.Process(pid)
-    procs = [proc, *proc.children(recursive=True)]
-    return {(c.laddr.ip, c.laddr.port) for p in procs for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
+    found = set()
+    for p in [proc, *proc.children(recursive=True)]:
+        try:
+            found |= {(c.laddr.ip, c.laddr.port) for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
+        except psutil.NoSuchProcess:  # a short-lived child that ended after it was listed (not the process asked about)
+            if p.pid == pid:
+                raise
+    return found
+
+
+def _stop(result) -> None:
+    """Close the recording's gRPC sink, then end the server. Stopping the server first leaves the
+    stream connected to nothing, and Rerun's SDK logs "Failed to flush sink: gRPC connection
+    severed" ERROR lines when it is flushed or dropped later (at the latest when pytest exits)."""
+    result.recording.disconnect()
+    result.viewer.stop()
 
 
 def test_is_loopback():
@@ -49,7 +63,7 @@ def test_serve_listens_on_loopback_only_and_prints_the_real_url(tmp_path):
         with socket.create_connection(("127.0.0.1", web_port), timeout=2):
             pass
     finally:
-        result.viewer.stop()
+        _stop(result)
     assert result.viewer.process.poll() is not None
 
 
@@ -72,7 +86,7 @@ def test_stop_ends_the_viewers_whole_process_tree(tmp_path):
     run = write_synthetic_run(tmp_path / "work", episodes=1, frames=2)
     result = inspect_run(run, mode="serve", grpc_port=_free_port(), web_port=_free_port())
     tree = {p.pid for p in result.viewer.processes()}
-    result.viewer.stop()
+    _stop(result)
     assert len(tree) >= 1 and not _alive(tree)
 
 

@@ -222,8 +222,10 @@ DEMO_FINETUNE = {"epochs": 40, "batch_size": 16, "lr": 1e-4, "schedule": "consta
 """The demo's finetune params (pipelines/demo.yaml; a test keeps the two equal)."""
 
 
-def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precision: str, work: Path):
-    """The demo's fine-tuning (DEMO_FINETUNE) on ``count`` frames drawn at random (oracle labels)."""
+def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precision: str, work: Path,
+                    epochs: int | None = None):
+    """The demo's fine-tuning (DEMO_FINETUNE) on ``count`` frames drawn at random (oracle labels);
+    ``epochs`` shortens it (quick mode)."""
     import json
 
     from curator.detectors import BuiltinDetector
@@ -231,7 +233,7 @@ def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precis
     from curator.stages.finetune import FinetuneParams
     from curator.detectors.builtin.finetune import FinetuneRun, concat, finetune_config, replay_count, replay_set
 
-    params = FinetuneParams(**DEMO_FINETUNE)
+    params = FinetuneParams(**{**DEMO_FINETUNE, **({"epochs": epochs} if epochs else {})})
     pick = np.random.default_rng([seed, 150]).choice(len(frames), size=min(count, len(frames)), replace=False)
     data = TrainingSet.from_samples([frames[i] for i in sorted(pick)])
     card = json.loads((model_dir / "model_card.json").read_text())
@@ -272,7 +274,7 @@ def run(quick: bool = False) -> dict:
     requested = os.environ.get("CURATOR_BENCH_PRECISION", "auto")
     precision = resolve_precision(requested, "cpu")
     # bundled: false, so the pre-training is timed rather than copied from the shipped model
-    pretrain_params = {"images": 200, "epochs": 1, "val_images": 50, "bundled": False} if quick else {"bundled": False}
+    pretrain_params = {"images": 64, "epochs": 1, "val_images": 16, "bundled": False} if quick else {"bundled": False}
     params = PretrainParams(**pretrain_params)
     indomain_params = params.model_copy(update={"epochs": indomain_epochs(params.epochs if quick else INDOMAIN_EPOCHS)})
     out: dict = {"cpu": cpu_model(), "amx_bf16_fast": bf16_is_fast("cpu"), "precision": precision,
@@ -317,24 +319,27 @@ def run(quick: bool = False) -> dict:
         # what 150 random labels buy
         gains = []
         for seed in range(3):
-            tuned = finetune_random(model_dir, train, 20 if quick else 150, seed, precision, tmp)
+            tuned = finetune_random(model_dir, train, 20 if quick else 150, seed, precision, tmp, epochs=2 if quick else None)
             ap = _ap(tuned, test, "tuned")["tuned_ap50_bbox"]
             gains.append(round(ap - out["houses_test_ap50_bbox"], 2))
-        out.update(finetune_labeled_frames=20 if quick else 150, finetune_gain_bbox_per_seed=gains,
+        out.update(finetune_labeled_frames=20 if quick else 150, finetune_epochs=2 if quick else DEMO_FINETUNE["epochs"],
+                   finetune_gain_bbox_per_seed=gains,
                    finetune_gain_bbox_mean=round(float(np.mean(gains)), 2))
 
         # speed
         steal = CpuSteal()
         inputs = _inputs(test[:64])
         fp32 = BuiltinDetector(pretrained.net, pretrained.postprocess, precision="fp32")
-        out["fps_160x120_batch1_fp32"] = round(_fps(fp32, *inputs, 1), 1)
-        out["fps_160x120_batched_fp32"] = round(_fps(fp32, *inputs, 32), 1)
+        seconds = 1.0 if quick else 3.0
+        out["fps_160x120_batch1_fp32"] = round(_fps(fp32, *inputs, 1, seconds), 1)
+        out["fps_160x120_batched_fp32"] = round(_fps(fp32, *inputs, 32, seconds), 1)
         data = TrainingSet.from_samples(test[:32])
-        out["train_ms_per_image_160x120_fp32"] = round(_train_ms_per_image(pretrained.net, data, "fp32"), 2)
+        steps = 2 if quick else 6
+        out["train_ms_per_image_160x120_fp32"] = round(_train_ms_per_image(pretrained.net, data, "fp32", steps), 2)
         if precision != "fp32":
             auto = BuiltinDetector(pretrained.net, pretrained.postprocess, precision=precision)
-            out[f"fps_160x120_batched_{precision}"] = round(_fps(auto, *inputs, 32), 1)
-            out[f"train_ms_per_image_160x120_{precision}"] = round(_train_ms_per_image(pretrained.net, data, precision), 2)
+            out[f"fps_160x120_batched_{precision}"] = round(_fps(auto, *inputs, 32, seconds), 1)
+            out[f"train_ms_per_image_160x120_{precision}"] = round(_train_ms_per_image(pretrained.net, data, precision, steps), 2)
         out["speed_cpu_steal_percent"] = steal.percent()
     out["peak_rss_mb"] = round(peak_rss_mb(), 1)
     return out
