@@ -6,9 +6,17 @@ import os
 
 import pytest
 
-# Rendering and torch both want the two cores; keep torch from oversubscribing them in tests (one
-# thread per pytest-xdist worker: two workers share the two cores).
-os.environ.setdefault("OMP_NUM_THREADS", "1" if os.environ.get("PYTEST_XDIST_WORKER") else "2")
+# Rendering and torch both want the two cores; keep torch from oversubscribing them in tests: two
+# threads in a plain run, one per pytest-xdist worker (two workers share the two cores). A worker
+# inherits the controller's environment, so the controller's default must not stick to it; an
+# OMP_NUM_THREADS given by the user is kept either way.
+_DEFAULTED = "CURATOR_TESTS_DEFAULT_OMP_NUM_THREADS"
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    if "OMP_NUM_THREADS" not in os.environ or os.environ.get(_DEFAULTED):
+        os.environ["OMP_NUM_THREADS"] = "1"
+elif "OMP_NUM_THREADS" not in os.environ:
+    os.environ["OMP_NUM_THREADS"] = "2"
+    os.environ[_DEFAULTED] = "1"
 
 from support.example_stages import register  # noqa: E402 - loads torch, so after OMP_NUM_THREADS
 

@@ -36,14 +36,6 @@ def _listening(pid: int) -> set[tuple[str, int]]:
     return found
 
 
-def _stop(result) -> None:
-    """Close the recording's gRPC sink, then end the server. Stopping the server first leaves the
-    stream connected to nothing, and Rerun's SDK logs "Failed to flush sink: gRPC connection
-    severed" ERROR lines when it is flushed or dropped later (at the latest when pytest exits)."""
-    result.recording.disconnect()
-    result.viewer.stop()
-
-
 def test_is_loopback():
     assert is_loopback("127.0.0.1") and is_loopback("127.8.0.1") and is_loopback("::1") and is_loopback("localhost")
     assert not is_loopback("0.0.0.0") and not is_loopback("::") and not is_loopback("10.0.0.5")
@@ -63,7 +55,7 @@ def test_serve_listens_on_loopback_only_and_prints_the_real_url(tmp_path):
         with socket.create_connection(("127.0.0.1", web_port), timeout=2):
             pass
     finally:
-        _stop(result)
+        result.close()
     assert result.viewer.process.poll() is not None
 
 
@@ -86,7 +78,7 @@ def test_stop_ends_the_viewers_whole_process_tree(tmp_path):
     run = write_synthetic_run(tmp_path / "work", episodes=1, frames=2)
     result = inspect_run(run, mode="serve", grpc_port=_free_port(), web_port=_free_port())
     tree = {p.pid for p in result.viewer.processes()}
-    _stop(result)
+    result.close()
     assert len(tree) >= 1 and not _alive(tree)
 
 

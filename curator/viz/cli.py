@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, is_loopback, signals_interrupt, wait_then_stop
+from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, is_loopback, signals_interrupt, wait_until_stopped
 
 app = typer.Typer(add_completion=False)
 console = Console(stderr=True)
@@ -39,7 +39,7 @@ def inspect_command(
                                          "when the score stage's saved map lacks it (--no-replay: faster, that view empty).")] = True,
 ) -> None:
     """Look at a run in Rerun: 3D semantic map, trajectory, frames, detections, scores, chosen frames."""
-    from curator.viz.recording import inspect_run, sidecar_path
+    from curator.viz.recording import inspect_run
     from curator.viz.run_data import InspectError
 
     if sum([save is not None, spawn, serve]) > 1:
@@ -53,18 +53,33 @@ def inspect_command(
         if not (ctx.obj or {}).get("quiet"):
             console.print(f"inspect: episode {done}/{total} logged", highlight=False, soft_wrap=True)
 
-    try:
-        with signals_interrupt():  # SIGTERM / SIGHUP while the viewer starts or episodes log: stop it too
+    # One handler scope from the viewer's start to its stop: a signal between the logging and the
+    # wait would otherwise meet the handler curator started with (SIGINT is ignored in a background
+    # job), and the server would keep running.
+    with signals_interrupt():
+        try:
             result = inspect_run(workdir, episode or None, mode=mode, save_path=save, on_episode=progress, replay=replay,
                                  host=host, grpc_port=port, web_port=web_port)
-    except InspectError as e:
-        _fail(str(e))
-    except KeyboardInterrupt as e:
-        console.print(f"inspect: stopped ({e or 'SIGINT'}) before every episode was logged", highlight=False)
-        raise typer.Exit(130) from None
+        except InspectError as e:
+            _fail(str(e))
+        except KeyboardInterrupt as e:
+            console.print(f"inspect: stopped ({str(e) or 'SIGINT'}) before every episode was logged", highlight=False)
+            raise typer.Exit(130) from None
+        try:
+            _report_and_wait(result, mode)
+        except KeyboardInterrupt:  # landed while the lines printed, before the wait took over
+            raise typer.Exit(130) from None
+        finally:  # also when a signal lands while the lines print
+            result.close()
+
+
+def _report_and_wait(result, mode: str) -> None:
+    """Print where the recording went; for a viewer or server, wait until it or curator is stopped."""
     meta = result.meta
     shown = ", ".join(f"{e['episode']} ({e['frames']} frames)" for e in meta["episodes"])
     if mode == "save":
+        from curator.viz.recording import sidecar_path
+
         rrd = Path(meta["rrd"])
         out.print(f"wrote {rrd} (episodes {shown}; rerun-sdk {meta['rerun_sdk_version']}, see {sidecar_path(rrd).name})",
                   highlight=False, soft_wrap=True)
@@ -72,9 +87,9 @@ def inspect_command(
     elif mode == "spawn":
         out.print(f"sent episodes {shown} to a Rerun viewer listening on {meta['server_uri']}; close it or press Ctrl-C to stop",
                   highlight=False, soft_wrap=True)
-        wait_then_stop(result.viewer)
+        wait_until_stopped(result.viewer)
     else:
         uri = meta["server_uri"]
         out.print(f"serving episodes {shown} at {uri}; web viewer on {meta['web_viewer_url']} "
                   f"(or `rerun --connect {uri}`); Ctrl-C stops", highlight=False, soft_wrap=True)
-        wait_then_stop(result.viewer)
+        wait_until_stopped(result.viewer)

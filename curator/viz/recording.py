@@ -44,7 +44,17 @@ class Inspection:
     """What the sidecar holds: rerun_sdk_version, workdir, episodes (with counts), stages, ..."""
     recording: rr.RecordingStream
     viewer: ViewerProcess | None = None
-    """The viewer or server process of ``spawn`` / ``serve`` (its ``stop()`` ends it)."""
+    """The viewer or server process of ``spawn`` / ``serve`` (``close()`` ends it)."""
+
+    def close(self) -> None:
+        """Disconnect the recording, then end the viewer's process tree (safe to call twice).
+
+        In that order: a stream still connected to a stopped server makes rerun-sdk retry and log
+        "Failed to flush sink: gRPC connection severed" when it is flushed or dropped, up to exit.
+        """
+        self.recording.disconnect()
+        if self.viewer is not None:
+            self.viewer.stop()
 
 
 def sdk_manifest_extra() -> dict[str, str]:
@@ -121,8 +131,7 @@ def inspect_run(
             rec.connect_grpc(viewer.grpc_url, default_blueprint=blueprint)
         return _log_run(rec, stages, chosen, keys, recording_id, workdir, target, viewer, replay, on_episode)
     except BaseException:  # a failure or Ctrl-C while logging: the viewer must not outlive curator
-        if viewer is not None:
-            viewer.stop()
+        Inspection({}, rec, viewer).close()
         raise
 
 

@@ -176,20 +176,16 @@ def signals_interrupt():
             signal.signal(sig, handler)
 
 
-def wait_then_stop(viewer: ViewerProcess, poll_s: float = 0.5) -> str:
+def wait_until_stopped(viewer: ViewerProcess, poll_s: float = 0.5) -> str:
     """Block until the viewer exits (its window closed) or curator is asked to stop (Ctrl-C,
-    SIGTERM, SIGHUP), then end the viewer's whole process tree; returns what ended the wait.
-
-    curator stays in the foreground while its viewer runs, so ending curator ends the viewer:
-    nothing it started keeps listening after it is gone.
+    SIGTERM, SIGHUP); returns what ended the wait. The caller then ends the viewer's tree
+    (``Inspection.close``): curator stays in the foreground while its viewer runs, so ending
+    curator ends the viewer, and nothing it started keeps listening after it is gone.
     """
-    reason = "viewer exited"
     with signals_interrupt():
         try:
             while viewer.process.poll() is None:
                 time.sleep(poll_s)
         except KeyboardInterrupt as stop:
-            reason = str(stop) or "SIGINT"
-        finally:
-            viewer.stop()
-    return reason
+            return str(stop) or "SIGINT"
+    return "viewer exited"
