@@ -1,24 +1,20 @@
 """``finetune``: fine-tune a detector on labeled frames, starting from a checkpoint.
 
-Inputs: the starting model (an input stage of type ``pretrain`` or ``finetune``, or the
-``checkpoint`` param), one or more ``labels`` tables (label or import stages: every round's labels
-train together) and the ``frames`` table those labels refer to (collect or a robot-log source).
+Inputs: the starting model (a ``pretrain`` / ``finetune`` input stage, or ``checkpoint``), one or
+more ``labels`` tables (every round's labels train together) and the ``frames`` they refer to.
 
 The stage picks the family of the starting model. The built-in model trains with
-curator.detectors.builtin.finetune: a fixed or cosine learning rate, seeded data order and
-augmentation, all ``epochs`` by default, the labeled frames mixed with as many of the model's own
-pre-training images (``replay``), optionally the tail of each episode's labeled frames held out
-for early stopping. A torchvision Faster / Mask R-CNN trains with torchvision's recipe
+curator.detectors.builtin.finetune: fixed or cosine lr, seeded order and augmentation, all
+``epochs`` (unset: by the number of labeled frames), the labeled frames mixed with as many of the
+model's pre-training images (``replay``), optionally an episode tail held out for early stopping.
+A torchvision Faster / Mask R-CNN trains with torchvision's recipe
 (curator.detectors.torchvision.finetune; params under ``torchvision:``) and writes ``model.pt``.
 
-Stage folder (the weights are its declared output ``model``, which detect / evaluate / another
-finetune load)::
+Stage folder (declared output ``model``: the weights detect, evaluate and finetune load)::
 
     finetune/
-        model.safetensors, model_card.json     the fine-tuned weights (best held-out epoch);
-                                               a torchvision model: model.pt, model_card.json
-        loss_curve/part-*.parquet              table loss_curve (train per step, holdout per epoch)
-        loss_curve.png                         the same as a plot
+        model.safetensors, model_card.json     the weights (best held-out epoch; torchvision: model.pt)
+        loss_curve/part-*.parquet, .png        table loss_curve (train per step, holdout per epoch), its plot
         checkpoint.pt, best.pt, history.json   training state: a killed run resumes from these
 
 One unit of work per epoch; a killed run resumes at the step of its last checkpoint.
@@ -34,14 +30,18 @@ from curator.detectors.builtin.configuration import TargetSettings
 from curator.detectors.torchvision.configuration import TorchvisionRecipe
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
-from curator.stages.models import loss_curve_rows, model_path, train_epochs, training_labels
+from curator.stages.models import loss_curve_rows, model_path, train_epochs, training_labels, with_epochs
 
 
 class FinetuneParams(StageParams, TargetSettings):
     checkpoint: str | None = Field(
         None, description="Starting model (stage folder or .safetensors); default: the pretrain/finetune input stage."
     )
-    epochs: int = Field(60, ge=1, description="Most passes over the labeled training frames (early stopping may end sooner).")
+    epochs: int | None = Field(
+        None, ge=1, description="Most passes over the labeled training frames (early stopping may end sooner). Unset: by the "
+        "number of labeled frames n, 6,000 x sqrt(max(n, 150) / 150) presentations (50 frames: 120 epochs, 150: 40, 600: 20, "
+        "2,400: 10, within 5 and 120; curator.detectors.builtin.finetune.default_epochs, measured in "
+        "benchmarks/results/regime/).")
     batch_size: int = Field(16, ge=1, description="Frames per optimisation step.")
     lr: float = Field(1e-4, gt=0, description="AdamW learning rate after the warm-up: fixed, or the cosine schedule's peak "
                                                "(the built-in model: a fixed 1e-4; see curator.detectors.builtin.finetune).")
@@ -121,6 +121,7 @@ def _finetune_builtin(ctx: StageContext, params: FinetuneParams, start, labels: 
         data = finetune_data(ctx.input_table("frames"), labels, params, start.card, ctx.seed, ctx.stage_name)
     except ValueError as e:
         raise StageInputError(str(e)) from None
+    params = with_epochs(params, data.train_frames)
     torch.manual_seed(ctx.seed)
     units = [f"epoch-{e:03d}" for e in range(params.epochs)]
     run = FinetuneRun(start.net, data.train, data.holdout, finetune_config(params, ctx.seed, ctx.precision), ctx.stage_dir,
@@ -174,6 +175,7 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
         raise StageInputError(str(e)) from None
     parent_id = start.model_id
     frames = training_frames(labeled_frames(ctx.input_table("frames"), labels, columns=("rgb",)))
+    params = with_epochs(params, len(frames))
     torch.manual_seed(ctx.seed)
     run = TorchvisionFinetune(start, frames, finetune_config(params, ctx.seed), ctx.stage_dir / "checkpoint.pt")
     started, resumed_from = time.perf_counter(), run.step

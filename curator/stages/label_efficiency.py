@@ -14,6 +14,7 @@ rule, mean ± standard error over seeds, log-scaled budget axis).
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import pandas as pd
 from pydantic import Field
@@ -36,6 +37,14 @@ class LabelEfficiencyParams(StageParams):
     no_budget: list[str] = Field(default_factory=list, description="Display names of the no-budget rows (e.g. 'u > 0.1, all').")
     frames: dict[str, list[str]] = Field(default_factory=dict, description="Model name -> its select stage per seed (labeled frames).")
     publish_dir: str | None = Field(None, description="Also copy the three files here (e.g. benchmarks/results).")
+    finetunes: dict[str, list[str]] = Field(
+        default_factory=dict, description="Model name -> its finetune stage per seed (inputs too): the report lists each one's "
+        "wall time, epochs and steps.", json_schema_extra={"cache": "when_set"})
+    targets: Literal["selection", "regime"] = Field(
+        "selection", description="Which targets the report checks: 'selection' (curves separate at the middle budget, 2x label "
+        "efficiency, curator's rule against the paper's) or 'regime' (pipelines/regime.yaml: random's gain at the largest "
+        "budget, 600 against 150, u best first and the EITS walks against random at the largest, the fine-tune's convergence, "
+        "auto against the best fixed rule).", json_schema_extra={"cache": "when_set"})
     evaluation_seeds: list[int] | None = Field(
         None, description="The seed of each entry of evaluations (several evaluate stages of one seed, e.g. one per budget, "
         "share a seed); default: their positions.", json_schema_extra={"cache": "when_set"})

@@ -54,3 +54,11 @@ def loss_curve_rows(ctx: StageContext) -> list[dict]:
     from curator.store.tables import TableReader
 
     return TableReader(ctx.stage_dir, LOSS_CURVE).read().to_pylist()
+
+
+def with_epochs(params, labeled_frames: int):
+    """Fine-tune ``params`` with ``epochs`` set: as given, or by the number of labeled training
+    frames (curator.detectors.builtin.finetune.default_epochs)."""
+    from curator.detectors.builtin.finetune import default_epochs
+
+    return params if params.epochs is not None else params.model_copy(update={"epochs": default_epochs(labeled_frames)})

@@ -3,7 +3,7 @@
 One module per study, each with the question it answers in its docstring and a ``render_*``
 function that writes its generated file(s) in pipelines/: benchmark (the paper's comparison,
 benchmark.yaml and benchmark_paper.yaml), exploration, policies, shipped_exploration, table1,
-selection, finetune_stability, self_training and label_efficiency (label_efficiency.yaml and
+selection, finetune_stability, self_training, regime (the paper's label regime) and label_efficiency (label_efficiency.yaml and
 label_efficiency_tiny.yaml); common holds what several share. ``python -m curator.studies``
 (re)writes every generated file, ``--check`` fails when one is stale (a test does too). The
 studies that publish reports write them to benchmarks/results/<study>/ (benchmarks/results/README.md).
@@ -19,6 +19,7 @@ from curator.studies import (
     finetune_stability,
     label_efficiency,
     policies,
+    regime,
     selection,
     self_training,
     shipped_exploration,
@@ -39,4 +40,5 @@ def files() -> dict[Path, str]:
             PIPELINES / "label_efficiency_tiny.yaml": label_efficiency.render_label_efficiency(label_efficiency.LABEL_EFFICIENCY_TINY),
             PIPELINES / "selection.yaml": selection.render_selection(selection.SELECTION),
             PIPELINES / "finetune_stability.yaml": finetune_stability.render_finetune_stability(),
-            PIPELINES / "self_training.yaml": self_training.render_self_training()}
+            PIPELINES / "self_training.yaml": self_training.render_self_training(),
+            PIPELINES / "regime.yaml": regime.render_regime()}

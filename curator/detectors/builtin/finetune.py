@@ -80,6 +80,35 @@ from curator.store.codecs import decode_depth, decode_rgb
 from curator.store.frames import FrameKey, key_of
 from curator.store.tables import TableReader, atomic_path, atomic_write_bytes
 
+# -- training length ---------------------------------------------------------------------------
+
+PRESENTATIONS_AT_150 = 6000
+"""Labeled-frame presentations of a fine-tune on 150 frames: 150 x 40 epochs, the demo's length
+(its fine-tune: +3.33 +- 1.74 AP50 bbox over pre-trained, n = 40 evaluation episodes,
+benchmarks/results/demo/report.txt)."""
+BASE_FRAMES = 150
+MIN_EPOCHS = 5
+MAX_EPOCHS = 120
+"""50 frames' epochs: below 50 the presentations shrink with the frames (a handful of frames
+is not shown 6,000 times)."""
+
+
+def default_epochs(labeled_frames: int) -> int:
+    """Epochs of a fine-tune on ``labeled_frames`` when ``epochs`` is left unset.
+
+    The presentations grow with the square root of the frames above 150: 6,000 x sqrt(n / 150),
+    so 600 frames train 20 epochs (12,000 presentations) and 2,400 frames 10 (24,000); within 5
+    and 120 epochs. Equal epochs would give 2,400 frames 16 times the steps of 150; equal steps
+    would show each of 2,400 frames 2.5 times. Whether each budget converges at its length is
+    measured by the regime study (pipelines/regime.yaml: AP50 at two-thirds of the steps against
+    the last, benchmarks/results/regime/regime.md).
+    """
+    if labeled_frames < 1:
+        raise ValueError(f"default_epochs: {labeled_frames} labeled frames; a fine-tune needs at least one")
+    presentations = PRESENTATIONS_AT_150 * max(1.0, math.sqrt(labeled_frames / BASE_FRAMES))
+    return max(MIN_EPOCHS, min(MAX_EPOCHS, round(presentations / labeled_frames)))
+
+
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
 HISTORY = "history.json"
