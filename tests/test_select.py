@@ -260,3 +260,45 @@ def test_an_unknown_rule_name_is_refused_when_the_pipeline_is_read():
 
     with pytest.raises(ValidationError, match="rules"):
         SelectParams(rules=["kcenter"])
+
+
+def _spread_rows() -> list[dict]:
+    base = SPREAD.assign(entropy_max=0.0, disagreement=0.0)
+    rows = _score_rows(base)
+    for row, places, places_u in zip(rows, SPREAD.places, SPREAD.places_u):
+        row.update(places=places, places_u=places_u, places_label=[1] * len(places))
+    return rows
+
+
+@pytest.mark.parametrize("cover_below, stands_for", [(5, "spread"), (4, "u")])
+def test_auto_covers_below_its_budget_and_takes_uncertain_frames_from_it_on(tmp_path, cover_below, stands_for):
+    from support.labeling import run_stage_fn, write_stage
+    from support.pipelines import read_table
+
+    scores = write_stage(tmp_path, "score", "score", {"scores": _spread_rows()})
+    auto, _ = run_stage_fn(tmp_path, "select_auto", "select", {"rules": ["auto"], "budget": 4, "auto_cover_below": cover_below},
+                           [scores])
+    fixed = {"rules": ["u"], "budget": 4, **({"spread": True} if stands_for == "spread" else {})}
+    run_stage_fn(tmp_path, "select_fixed", "select", fixed, [scores])
+    chosen = read_table(tmp_path, "select_auto", "selections")
+    assert keys(chosen) == keys(read_table(tmp_path, "select_fixed", "selections"))
+    assert [f for f in chosen.column("frame_index").to_pylist()] == ([0, 0, 6, 5] if stands_for == "spread" else [0, 1, 2, 3])
+    assert auto["rule"].startswith(f"auto at budget 4 (cover below {cover_below}): u_max>0.1")
+    assert auto["rule"].endswith("spread over places") == (stands_for == "spread")
+
+
+def test_auto_needs_a_budget_and_stands_alone_and_names_a_missing_column():
+    from pydantic import ValidationError
+
+    from curator.selection.rules import AUTO_COVER_BELOW, auto_choice, missing_columns
+    from curator.stages.select import SelectParams
+
+    for bad in ({"rules": ["auto"]}, {"rules": ["auto", "random"], "budget": 5}, {"rules": ["auto"], "budget": 5, "spread": True}):
+        with pytest.raises(ValidationError, match="rule auto picks u or u spread over places by the label budget"):
+            SelectParams(**bad)
+    assert auto_choice(AUTO_COVER_BELOW - 1) == "spread" and auto_choice(AUTO_COVER_BELOW) == "u"
+    assert SelectParams(rules=["auto"], budget=AUTO_COVER_BELOW - 1).resolved() == (("u",), True)
+    assert SelectParams(rules=["auto"], budget=AUTO_COVER_BELOW).resolved() == (("u",), False)
+    assert missing_columns(SCORES, "u", spread=True) == ["places", "places_u"]
+    assert missing_columns(SCORES.drop(columns="u_max"), "u", spread=False) == ["u_max"]
+    assert missing_columns(SPREAD, "u", spread=True) == []

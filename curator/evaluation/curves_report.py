@@ -160,9 +160,11 @@ def header(title: str, stamp: str, seeds: int, present: list[str], missing: list
 
 
 def markdown(stats: pd.DataFrame, points: pd.DataFrame, spec: CurveSpec, header: str,
-             bootstrap: pd.DataFrame | None = None, png: str = "label_efficiency.png") -> str:
+             bootstrap: pd.DataFrame | None = None, png: str = "label_efficiency.png",
+             target_lines: list[str] | None = None, extra: Sequence[str] = ()) -> str:
     """The whole report under ``header``: the curves and paired differences by budget, the labels
-    needed, the no-budget rows, the spread over seeds, each seed's bootstrap, the targets, the plot's link."""
+    needed, the no-budget rows, the spread over seeds, each seed's bootstrap, the targets
+    (``target_lines``; default: the selection study's), ``extra`` sections, the plot's link."""
     budgets = sorted(stats.budget.unique())
     head = "| rule | " + " | ".join(str(b) for b in budgets) + " |\n|---|" + "---|" * len(budgets) + "\n"
 
@@ -200,7 +202,9 @@ def markdown(stats: pd.DataFrame, points: pd.DataFrame, spec: CurveSpec, header:
                  "fine-tuning seed)\n\n" + head + "\n".join(sd_rows) + "\n")
     if bootstrap is not None and len(bootstrap):
         parts.append(bootstrap_table(bootstrap))
-    parts.append("### Targets, as measured\n\n" + "\n".join(targets(stats, points, spec, needed)) + "\n")
+    lines = target_lines if target_lines is not None else targets(stats, points, spec, needed)
+    parts.append("### Targets, as measured\n\n" + "\n".join(lines) + "\n")
+    parts.extend(extra)
     parts.append(f"![AP50 against labeled frames]({png})\n")
     return "\n".join(parts)
 

@@ -27,6 +27,11 @@ of a frame chosen this way is its gain when chosen.
 Rounds: frames in ``exclude`` (labeled in an earlier round) never pass, and ``min_frame_gap``
 also keeps the new frames that far from them.
 
+Budget-aware (``auto``): below ``cover_below`` labels, u > delta spread over places (covering
+picks); from it on, u > delta best first (uncertain picks). The low-budget active-learning
+literature (TypiClust, ProbCover) finds covering picks win at small budgets and uncertain ones at
+large; ``AUTO_COVER_BELOW`` is where curator's regime study measured the two curves cross.
+
 Class balance (``max_class_share``, Lightly's balance strategy as a cap): a frame's class is the
 predicted category most of its uncertain objects (u > delta, ``places_label``) share, the most
 uncertain one's on a tie; at most ``max_class_share`` of the budget goes to frames of one class,
@@ -50,9 +55,28 @@ import pyarrow as pa
 from curator.mapping.places import NO_PLACE
 from curator.store.schemas import SELECTIONS
 
-RuleName = Literal["u", "entropy", "disagreement", "random"]
+RuleName = Literal["u", "entropy", "disagreement", "random", "auto"]
 RULE_COLUMNS: dict[str, str] = {"u": "u_max", "entropy": "entropy_max", "disagreement": "disagreement", "random": "random_key"}
 KEY_COLUMNS = ["scene_id", "episode_index", "frame_index"]
+
+
+AUTO_COVER_BELOW = 600
+"""Budgets below this take ``spread``, the rest ``u`` best first (benchmarks/results/regime/regime.md)."""
+SPREAD_COLUMNS = ("places", "places_u")
+
+
+def auto_choice(budget: int | None, cover_below: int = AUTO_COVER_BELOW) -> Literal["spread", "u"]:
+    """The rule ``auto`` stands for at ``budget``: covering picks below ``cover_below``, uncertain ones from it on."""
+    if budget is None:
+        raise ValueError("rule auto picks by the label budget: set budget")
+    return "spread" if budget < cover_below else "u"
+
+
+def missing_columns(scores: pd.DataFrame, rule: str, spread: bool) -> list[str]:
+    """The scores columns ``rule`` (with ``spread``) needs that ``scores`` lacks."""
+    needed = [RULE_COLUMNS[rule]] if rule in RULE_COLUMNS else []
+    needed += list(SPREAD_COLUMNS) if spread else []
+    return [c for c in needed if c not in scores.columns]
 
 
 class EmptySelectionError(ValueError):
@@ -92,6 +116,8 @@ def resolve_rules(
             rules.append(Rule("disagreement", "disagreement", q, f"(q{disagreement_quantile:g})"))
         elif name == "random":
             rules.append(Rule("random", "random_key", -1.0, "(uniform)"))
+        elif name == "auto":
+            raise ValueError("rule auto stands for u or u spread over places by the budget: resolve it with auto_choice first")
         else:
             raise ValueError(f"unknown rule {name!r}; known: {', '.join(RULE_COLUMNS)}")
     return rules

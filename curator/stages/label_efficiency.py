@@ -19,8 +19,17 @@ from typing import Literal
 import pandas as pd
 from pydantic import Field
 
-from curator.evaluation.curves_report import (CurveSpec, categories_present, curve_stats, header, markdown, metrics_per_seed,
-                                              needed_table, plot, points_table)
+from curator.evaluation.curves_report import (
+    CurveSpec,
+    categories_present,
+    curve_stats,
+    header,
+    markdown,
+    metrics_per_seed,
+    needed_table,
+    plot,
+    points_table,
+)
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
 from curator.store.reports import notes_section, publish, read_notes, save_figure, stamp
@@ -51,6 +60,9 @@ class LabelEfficiencyParams(StageParams):
     files_prefix: str = Field("label_efficiency", pattern=r"^[A-Za-z0-9_-]+$",
                               description="Name of the three files: <prefix>.md, .csv and .png.",
                               json_schema_extra={"cache": "when_set"})
+    auto_cover_below: int | None = Field(
+        None, ge=1, description="targets 'regime': the crossover of the auto row (default: the select stage's, "
+        "curator.selection.rules.AUTO_COVER_BELOW).", json_schema_extra={"cache": "when_set"})
     run_notes: str | None = Field(None, description="A Markdown file of hand-written notes on this run: its text goes under "
                                   "'## Notes' at the end of <prefix>.md (edit this file, never the report); its content "
                                   "enters the cache key.", json_schema_extra={"cache": "when_set"})
@@ -72,6 +84,32 @@ def bootstrap_differences(ctx: StageContext, params: LabelEfficiencyParams) -> p
     return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
 
 
+def finetune_rows(ctx: StageContext, finetunes: dict[str, list[str]]) -> pd.DataFrame:
+    """Per model and seed (position): labeled frames, epochs, steps and wall time of its finetune stage."""
+    rows = []
+    for model, names in finetunes.items():
+        for seed, name in enumerate(names):
+            if name in ctx.inputs:
+                m = ctx.inputs[name].manifest
+                rows.append({"model": model, "seed": seed, "seconds": m.seconds, "epochs": m.summary.get("epochs_run", 0),
+                             "steps": m.summary.get("steps", 0), "frames": m.summary.get("labeled_frames", 0)})
+    return pd.DataFrame(rows)
+
+
+def regime_sections(ctx: StageContext, params: LabelEfficiencyParams, spec: CurveSpec, points: pd.DataFrame,
+                    bootstrap: pd.DataFrame) -> tuple[CurveSpec, pd.DataFrame, list[str], list[str]]:
+    """targets 'regime': the auto row added, the regime's targets, the fine-tunes' times (curator.evaluation.regime)."""
+    from dataclasses import replace
+
+    from curator.evaluation.regime import AUTO, finetune_times, regime_targets, with_auto
+    from curator.selection.rules import AUTO_COVER_BELOW
+
+    cover = params.auto_cover_below or AUTO_COVER_BELOW
+    spec = replace(spec, rules={**spec.rules, AUTO: f"auto: spread below {cover:,}, u best first from it (same frames)"})
+    points = with_auto(points, cover)
+    return spec, points, regime_targets(points, bootstrap, params.budgets, cover), [finetune_times(finetune_rows(ctx, params.finetunes))]
+
+
 @stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="3", needs=("metrics",),
        fingerprint=path_params_fingerprint("run_notes"))
 def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
@@ -86,6 +124,9 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     spec = CurveSpec(rules=params.rules, reference=params.reference, no_budget=params.no_budget,
                      paper_rule=params.paper_rule, own_rule=params.own_rule)
     points = points_table(metrics, spec, frames)
+    target_lines, extra = None, []
+    if params.targets == "regime":
+        spec, points, target_lines, extra = regime_sections(ctx, params, spec, points, bootstrap)
     stats = curve_stats(points, params.reference)
     if stats.empty or params.reference not in set(stats.rule):
         raise StageInputError(f"stage {ctx.stage_name!r}: no '<rule>@<budget>' models of the reference rule "
@@ -94,7 +135,7 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     commit, line = stamp(ctx.cache_key, (inp.manifest.commit for inp in ctx.inputs.values()))
     prefix = params.files_prefix
     text = markdown(stats, points, spec, header(params.title, line, len(metrics), *categories_present(metrics[0])),
-                    bootstrap, png=f"{prefix}.png") + notes_section(notes)
+                    bootstrap, png=f"{prefix}.png", target_lines=target_lines, extra=extra) + notes_section(notes)
 
     (ctx.stage_dir / f"{prefix}.md").write_text(text)
     points.to_csv(ctx.stage_dir / f"{prefix}.csv", index=False)

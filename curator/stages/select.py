@@ -20,11 +20,22 @@ from pydantic import Field, model_validator
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.context import InputStage
 from curator.pipeline.manifest import read_manifest
-from curator.selection.rules import RuleName, choose_frames, class_cap, resolve_rules, with_random_key
+from curator.selection.rules import (
+    AUTO_COVER_BELOW,
+    RuleName,
+    auto_choice,
+    choose_frames,
+    class_cap,
+    missing_columns,
+    resolve_rules,
+    with_random_key,
+)
 
 
 class SelectParams(StageParams):
-    rules: tuple[RuleName, ...] = Field(("u",), min_length=1, description="Rules to apply: u, entropy, disagreement, random (every frame, seeded random order).")
+    rules: tuple[RuleName, ...] = Field(("u",), min_length=1, description="Rules to apply: u, entropy, disagreement, random (every "
+                                        "frame, seeded random order), or auto alone: by the budget, u > u_threshold spread over places "
+                                        "below auto_cover_below labels and u best first from it on.")
     combine: Literal["any", "all"] = Field("any", description="A frame passes when any / all of the rules pass.")
     u_threshold: float = Field(0.1, ge=0, le=1, description="delta of rule u: u_max > delta (paper: 0.1).")
     entropy_threshold: float = Field(0.4, ge=0, description="Rule entropy: entropy_max > this, nats (paper: 0.4).")
@@ -47,11 +58,25 @@ class SelectParams(StageParams):
         json_schema_extra={"cache": "when_set"},
     )
 
+    auto_cover_below: int = Field(
+        AUTO_COVER_BELOW, ge=1, description=f"Rule auto: budgets below this take covering picks (spread), the rest uncertain "
+        f"ones (u best first); {AUTO_COVER_BELOW} is where the regime study's curves cross (benchmarks/results/regime/regime.md).",
+        json_schema_extra={"cache": "when_set"})
+
     @model_validator(mode="after")
     def _share_needs_a_budget(self):
         if self.max_class_share is not None and self.budget is None:
             raise ValueError("max_class_share caps a share of the budget: set budget too")
+        if "auto" in self.rules and (len(self.rules) > 1 or self.spread or self.budget is None):
+            raise ValueError("rule auto picks u or u spread over places by the label budget: use it alone (no other rule, no "
+                             "spread) and set budget")
         return self
+
+    def resolved(self) -> tuple[tuple[str, ...], bool]:
+        """(rules, spread) with auto replaced by what it stands for at the budget."""
+        if self.rules == ("auto",):
+            return ("u",), auto_choice(self.budget, self.auto_cover_below) == "spread"
+        return self.rules, self.spread
 
 
 def frames_sources(stage: InputStage) -> set[str]:
@@ -92,7 +117,14 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     """Choose frames to label: u > delta / entropy / disagreement rules, optional budget and frame gap."""
     scores = ctx.input_table("scores").read().to_pandas()
     scores = with_random_key(scores, ctx.unit_seed("random_key"))
-    rules = resolve_rules(scores, params.rules, params.u_threshold, params.entropy_threshold, params.disagreement_quantile)
+    names, spread = params.resolved()
+    missing = sorted({c for name in names for c in missing_columns(scores, name, spread)})
+    if missing:
+        raise StageInputError(f"stage {ctx.stage_name!r}: rule(s) {', '.join(params.rules)}"
+                              + (" (here u spread over places)" if params.rules == ("auto",) and spread else "")
+                              + f" need the scores column(s) {', '.join(missing)}, which its scores input lacks: re-run "
+                              "that score stage with this curator (it writes them)")
+    rules = resolve_rules(scores, names, params.u_threshold, params.entropy_threshold, params.disagreement_quantile)
     rounds = earlier_rounds(ctx)
     exclude = set().union(*rounds.values()) if rounds else set()
     candidates = len(scores) - len(exclude)
@@ -103,12 +135,14 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
                          "collect more episodes")
     chosen = choose_frames(
         scores, rules, combine=params.combine, rank_by=params.rank_by, budget=params.budget,
-        min_frame_gap=params.min_frame_gap, allow_empty=params.allow_empty, spread=params.spread, exclude=exclude,
+        min_frame_gap=params.min_frame_gap, allow_empty=params.allow_empty, spread=spread, exclude=exclude,
         max_class_share=params.max_class_share,
     )
     table = chosen.table
     ctx.write("selections", table)
-    rule = f" {params.combine} ".join(r.description for r in rules) + (" spread over places" if params.spread else "")
+    rule = f" {params.combine} ".join(r.description for r in rules) + (" spread over places" if spread else "")
+    if params.rules == ("auto",):
+        rule = f"auto at budget {params.budget} (cover below {params.auto_cover_below}): {rule}"
     summary = {"scored": len(scores), "selected": table.num_rows, "rule": rule,
                "report": f"{ctx.stage_name}: {table.num_rows:,} of {len(scores):,} frames chosen by {rule}"
                          + (f", budget {params.budget}" if params.budget is not None else "")

@@ -1,0 +1,132 @@
+"""The regime study: its pipeline's cells, and its report (auto row, targets, fine-tune times) on a toy table."""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+import pytest
+
+from curator.evaluation.regime import difference_target, seeds_needed, with_auto
+from curator.pipeline.config import Settings
+from curator.pipeline.context import InputStage, StageContext
+from curator.pipeline.manifest import read_manifest
+from curator.stages import label_efficiency as le
+from curator.store.schemas import SELECTIONS
+from support.labeling import write_stage
+from support.pipelines import write_table_stage
+
+
+def test_the_regime_pipeline_leaves_epochs_to_the_finetune_stage_and_runs_cell_by_cell():
+    from curator.pipeline.config import validate_pipeline
+    from curator.studies.regime import REGIME, build_regime, check_epochs
+
+    spec = build_regime(REGIME)
+    stages = {s["name"]: s for s in spec["stages"]}
+    finetunes = [s for s in spec["stages"] if s["type"] == "finetune"]
+    assert all("epochs" not in s["params"] for s in finetunes if "two_thirds" not in s["name"])
+    assert stages["finetune_two_thirds_2400_s1"]["params"]["epochs"] == check_epochs(2400) == 7
+    assert stages["finetune_no_replay_150_s2"]["params"]["replay"] == 0.0
+    # the checks train on the random cell's labels; the EITS arm walks the same houses with the shipped policy
+    assert stages["finetune_two_thirds_150_s0"]["inputs"] == ["pretrain", "pool_s0", "label_random_150_s0"]
+    eits_walk, pool = stages["eits_pool_s2"]["params"], stages["pool_s2"]["params"]
+    assert eits_walk["policy"] == "eits" and {**eits_walk, "policy": "random_goal"} == pool
+    assert pool["scenes"] * pool["episodes_per_scene"] * pool["steps"] >= 4 * max(REGIME.budgets)
+    assert len({stages[f"pool_s{s}"]["params"]["first_scene"] for s in REGIME.seeds}) == len(REGIME.seeds)
+    ev = stages["evaluate_b2400_s0"]
+    assert ev["params"]["reference"] == "random@2400" and set(ev["params"]["names"].values()) == {
+        "Pre-trained", "random@2400", "u@2400", "spread@2400"}
+
+    # one cell runs alone: evaluate_b2400_s0 needs nothing of another budget or seed
+    pipeline = validate_pipeline(spec)
+    needed, todo = set(), ["evaluate_b2400_s0"]
+    by_name = {s.name: s for s in pipeline.stages}
+    while todo:
+        name = todo.pop()
+        if name not in needed:
+            needed.add(name)
+            todo.extend(by_name[name].inputs)
+    assert not {n for n in needed if n.endswith(("_s1", "_s2")) or "_150_" in n or "_600_" in n or "eits" in n}
+    report = stages["regime_report"]["params"]
+    assert report["targets"] == "regime" and set(report["finetunes"]) >= {"random@2400", "eits_u@2400", "u > 0.1, all"}
+    assert set(stages["regime_report"]["inputs"]) >= {s["name"] for s in finetunes}
+
+
+def test_seeds_needed_and_a_target_line():
+    assert seeds_needed(1.0, 3, 0.5) == 12 and seeds_needed(0.4, 3, 0.5) == 3 and seeds_needed(float("nan"), 1, 0.5) is None
+    line = difference_target("u − random", pd.Series([2.0, 1.0, 3.0]).to_numpy(), 1.5, 0.5)
+    # mean 2, SE 1/sqrt(3) = 0.58 > 0.5: missed on its SE, and 4 seeds would do
+    assert line == ("- u − random ≥ +1.5, SE ≤ 0.5: 2.00 ± 0.58 (n = 3 seeds; per seed +2.00, +1.00, +3.00) — not met; "
+                    "an SE of 0.5 would need about 4 seeds at this spread")
+    assert difference_target("x", pd.Series([], dtype=float).to_numpy(), 8.0, None).endswith("not measured yet")
+
+
+def _metrics(models: dict[str, float]) -> list[dict]:
+    return [{"model": m, "task": t, "category": "average", "ap50": ap, "n_images": 10} for m, ap in models.items()
+            for t in ("bbox", "segm")]
+
+
+def _diff(model: str, reference: str, diff: float, se: float) -> dict:
+    return {"model": model, "reference": reference, "task": "bbox", "category": "average", "diff": diff, "se": se,
+            "low": diff - 2 * se, "high": diff + 2 * se, "unit": "episode", "n_units": 40, "resamples": 1000}
+
+
+def test_the_regime_report_adds_auto_checks_its_targets_and_lists_every_finetune(tmp_path):
+    """Two seeds, budgets 150 and 2400: spread best at 150, u best at 2400; auto crosses at 600."""
+    work = tmp_path / "work"
+    evaluations, seeds, frames, finetunes = [], [], {}, {}
+    for seed, noise in enumerate((0.0, 1.0)):
+        cells = {150: {"random": 20.0, "u": 20.5, "spread": 21.5}, 2400: {"random": 29.0, "u": 31.0, "spread": 30.0}}
+        for budget, aps in cells.items():
+            models = {"Pre-trained": 18.0 + noise, **{f"{r}@{budget}": ap + noise + 0.2 * seed * (r != "random")
+                                                       for r, ap in aps.items()}}
+            diffs = [_diff(f"{r}@{budget}", f"random@{budget}", models[f"{r}@{budget}"] - models[f"random@{budget}"], 0.8)
+                     for r in aps]
+            name = f"evaluate_b{budget}_s{seed}"
+            write_stage(work, name, "evaluate", {"metrics": _metrics(models), "ap50_differences": diffs})
+            evaluations.append(name)
+            seeds.append(seed)
+            for rule in aps:
+                sel, ft = f"select_{rule}_{budget}_s{seed}", f"finetune_{rule}_{budget}_s{seed}"
+                write_table_stage(work, sel, "select", SELECTIONS, [
+                    {"scene_id": "s", "episode_index": 0, "frame_index": i, "rule": "r", "score": 1.0, "rank": i} for i in range(budget)])
+                frames.setdefault(f"{rule}@{budget}", []).append(sel)
+                write_stage(work, ft, "finetune", summary={"epochs_run": 40 if budget == 150 else 10, "steps": 750 if budget == 150 else 3000,
+                                                          "labeled_frames": budget})
+                finetunes.setdefault(f"{rule}@{budget}", []).append(ft)
+        name = f"evaluate_checks_b150_s{seed}"
+        write_stage(work, name, "evaluate", {
+            "metrics": _metrics({"random@150": 20.0 + noise, "two_thirds@150": 19.7 + noise}),
+            "ap50_differences": [_diff("two_thirds@150", "random@150", -0.3, 0.9 if seed == 0 else 0.2)]})
+        evaluations.append(name)
+        seeds.append(seed)
+    params = le.LabelEfficiencyParams(
+        evaluations=evaluations, evaluation_seeds=seeds, budgets=[150, 2400], frames=frames, finetunes=finetunes,
+        rules={"random": "Random frames", "u": "u best first", "spread": "Spread", "two_thirds": "2/3 of the steps"},
+        targets="regime", auto_cover_below=600, files_prefix="regime")
+    names = [*evaluations, *[s for sels in frames.values() for s in sels], *[s for fts in finetunes.values() for s in fts]]
+    (work / "rep").mkdir()
+    ctx = StageContext(stage_name="rep", stage_type="label_efficiency", stage_dir=work / "rep", workdir=work, seed=0,
+                       settings=Settings(), outputs=(), cache_key="abc",
+                       inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in names})
+    le.label_efficiency(ctx, params)
+    text = (work / "rep" / "regime.md").read_text()
+    # auto is spread at 150 (21.5, 22.7) and u at 2400 (31.0, 32.2); random 20/21 and 29/30
+    assert "| auto: spread below 600, u best first from it (same frames) | 22.10 ± 0.60 | 31.60 ± 0.60 |" in text
+    assert "random@2,400 − pre-trained ≥ +8.0: 11.00 ± 0.00 (n = 2 seeds; per seed +11.00, +11.00) — met" in text
+    assert "u > 0.1 best first − random at 2,400 ≥ +1.5, SE ≤ 0.5: 2.10 ± 0.10 (n = 2 seeds; per seed +2.00, +2.20) — met" in text
+    assert "EITS walks + u best first − random-goal walks + random frames at 2,400 ≥ +2.0, SE ≤ 0.7: not measured yet" in text
+    assert "random@600 − random@150" not in text  # no 600 budget in this toy
+    assert ("Converged at 150 labels (AP50 at 2/3 of the steps − at the last, within 1 bootstrap SE): seed 0: -0.30 ± 0.90, "
+            "seed 1: -0.30 ± 0.20 — not met") in text
+    assert "auto = spread, best spread" in text and "auto = u, best u" in text and "best fixed rule at every budget measured" in text
+    assert "| random@2400 | 1 | 2,400 | 10 | 3,000 | 0 |" in text and text.count("| spread@150 | ") >= 2
+
+
+def test_with_auto_copies_the_rule_it_stands_for_at_each_budget():
+    points = pd.DataFrame({"model": ["u@50", "spread@50", "u@900", "spread@900", "Pre-trained"],
+                           "kind": ["budget"] * 4 + ["pretrained"], "rule": ["u", "spread", "u", "spread", "Pre-trained"],
+                           "budget": [50, 50, 900, 900, math.nan], "seed": [0] * 5, "ap50_bbox": [1.0, 2.0, 3.0, 4.0, 0.5],
+                           "ap50_segm": [0.0] * 5, "frames": [50, 50, 900, 900, 0]})
+    auto = with_auto(points, cover_below=600).query("rule == 'auto'").set_index("model").ap50_bbox.to_dict()
+    assert auto == {"auto@50": 2.0, "auto@900": 3.0}
