@@ -64,7 +64,7 @@ stages:
 - name: select_random_50_s0
   type: select
   params:
-    rules: &id003
+    rules: &id002
     - random
     budget: 50
     min_frame_gap: 2
@@ -82,7 +82,7 @@ stages:
   seed: 0
 - name: finetune_random_50_s0
   type: finetune
-  params: &id002
+  params:
     batch_size: 16
     lr: 0.0001
   inputs:
@@ -93,7 +93,7 @@ stages:
 - name: select_u_50_s0
   type: select
   params:
-    rules: &id004
+    rules: &id003
     - u
     u_threshold: 0.1
     budget: 50
@@ -110,7 +110,9 @@ stages:
   seed: 0
 - name: finetune_u_50_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -119,7 +121,7 @@ stages:
 - name: select_spread_50_s0
   type: select
   params:
-    rules: &id005
+    rules: &id004
     - u
     u_threshold: 0.1
     spread: true
@@ -137,7 +139,9 @@ stages:
   seed: 0
 - name: finetune_spread_50_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -164,7 +168,7 @@ stages:
 - name: select_random_150_s0
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 150
     min_frame_gap: 2
   inputs:
@@ -179,7 +183,9 @@ stages:
   seed: 0
 - name: finetune_random_150_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -188,7 +194,7 @@ stages:
 - name: select_u_150_s0
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 150
     min_frame_gap: 2
@@ -204,7 +210,9 @@ stages:
   seed: 0
 - name: finetune_u_150_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -213,7 +221,7 @@ stages:
 - name: select_spread_150_s0
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 150
@@ -230,7 +238,9 @@ stages:
   seed: 0
 - name: finetune_spread_150_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -257,7 +267,7 @@ stages:
 - name: select_random_600_s0
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 600
     min_frame_gap: 2
   inputs:
@@ -272,7 +282,9 @@ stages:
   seed: 0
 - name: finetune_random_600_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -281,7 +293,7 @@ stages:
 - name: select_u_600_s0
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 600
     min_frame_gap: 2
@@ -297,7 +309,9 @@ stages:
   seed: 0
 - name: finetune_u_600_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -306,7 +320,7 @@ stages:
 - name: select_spread_600_s0
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 600
@@ -323,7 +337,9 @@ stages:
   seed: 0
 - name: finetune_spread_600_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -350,7 +366,7 @@ stages:
 - name: select_random_2400_s0
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 2400
     min_frame_gap: 2
   inputs:
@@ -365,7 +381,9 @@ stages:
   seed: 0
 - name: finetune_random_2400_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -374,7 +392,7 @@ stages:
 - name: select_u_2400_s0
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 2400
     min_frame_gap: 2
@@ -390,7 +408,9 @@ stages:
   seed: 0
 - name: finetune_u_2400_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -399,7 +419,7 @@ stages:
 - name: select_spread_2400_s0
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 2400
@@ -416,7 +436,9 @@ stages:
   seed: 0
 - name: finetune_spread_2400_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -459,7 +481,9 @@ stages:
   seed: 0
 - name: finetune_all_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s0
@@ -498,6 +522,26 @@ stages:
   - pool_s0
   - label_random_150_s0
   seed: 0
+- name: finetune_random_150_r1_s0
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s0
+  - label_random_150_s0
+  seed: 1000
+- name: finetune_random_150_r2_s0
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s0
+  - label_random_150_s0
+  seed: 2000
 - name: evaluate_checks_b150_s0
   type: evaluate
   params:
@@ -505,12 +549,16 @@ stages:
       finetune_random_150_s0: random@150
       finetune_two_thirds_150_s0: two_thirds@150
       finetune_no_replay_150_s0: no_replay@150
+      finetune_random_150_r1_s0: repeat1@150
+      finetune_random_150_r2_s0: repeat2@150
     resamples: 1000
     reference: random@150
   inputs:
   - finetune_random_150_s0
   - finetune_two_thirds_150_s0
   - finetune_no_replay_150_s0
+  - finetune_random_150_r1_s0
+  - finetune_random_150_r2_s0
   - eval_collect
   - eval_label
   seed: 0
@@ -536,6 +584,26 @@ stages:
   - pool_s0
   - label_random_2400_s0
   seed: 0
+- name: finetune_random_2400_r1_s0
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s0
+  - label_random_2400_s0
+  seed: 1000
+- name: finetune_random_2400_r2_s0
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s0
+  - label_random_2400_s0
+  seed: 2000
 - name: evaluate_checks_b2400_s0
   type: evaluate
   params:
@@ -543,12 +611,16 @@ stages:
       finetune_random_2400_s0: random@2400
       finetune_two_thirds_2400_s0: two_thirds@2400
       finetune_no_replay_2400_s0: no_replay@2400
+      finetune_random_2400_r1_s0: repeat1@2400
+      finetune_random_2400_r2_s0: repeat2@2400
     resamples: 1000
     reference: random@2400
   inputs:
   - finetune_random_2400_s0
   - finetune_two_thirds_2400_s0
   - finetune_no_replay_2400_s0
+  - finetune_random_2400_r1_s0
+  - finetune_random_2400_r2_s0
   - eval_collect
   - eval_label
   seed: 0
@@ -577,7 +649,7 @@ stages:
 - name: select_eits_u_2400_s0
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 2400
     min_frame_gap: 2
@@ -593,7 +665,9 @@ stages:
   seed: 0
 - name: finetune_eits_u_2400_s0
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - eits_pool_s0
@@ -640,7 +714,7 @@ stages:
 - name: select_random_50_s1
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 50
     min_frame_gap: 2
   inputs:
@@ -655,7 +729,9 @@ stages:
   seed: 1
 - name: finetune_random_50_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -664,7 +740,7 @@ stages:
 - name: select_u_50_s1
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 50
     min_frame_gap: 2
@@ -680,7 +756,9 @@ stages:
   seed: 1
 - name: finetune_u_50_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -689,7 +767,7 @@ stages:
 - name: select_spread_50_s1
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 50
@@ -706,7 +784,9 @@ stages:
   seed: 1
 - name: finetune_spread_50_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -733,7 +813,7 @@ stages:
 - name: select_random_150_s1
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 150
     min_frame_gap: 2
   inputs:
@@ -748,7 +828,9 @@ stages:
   seed: 1
 - name: finetune_random_150_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -757,7 +839,7 @@ stages:
 - name: select_u_150_s1
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 150
     min_frame_gap: 2
@@ -773,7 +855,9 @@ stages:
   seed: 1
 - name: finetune_u_150_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -782,7 +866,7 @@ stages:
 - name: select_spread_150_s1
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 150
@@ -799,7 +883,9 @@ stages:
   seed: 1
 - name: finetune_spread_150_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -826,7 +912,7 @@ stages:
 - name: select_random_600_s1
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 600
     min_frame_gap: 2
   inputs:
@@ -841,7 +927,9 @@ stages:
   seed: 1
 - name: finetune_random_600_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -850,7 +938,7 @@ stages:
 - name: select_u_600_s1
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 600
     min_frame_gap: 2
@@ -866,7 +954,9 @@ stages:
   seed: 1
 - name: finetune_u_600_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -875,7 +965,7 @@ stages:
 - name: select_spread_600_s1
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 600
@@ -892,7 +982,9 @@ stages:
   seed: 1
 - name: finetune_spread_600_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -919,7 +1011,7 @@ stages:
 - name: select_random_2400_s1
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 2400
     min_frame_gap: 2
   inputs:
@@ -934,7 +1026,9 @@ stages:
   seed: 1
 - name: finetune_random_2400_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -943,7 +1037,7 @@ stages:
 - name: select_u_2400_s1
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 2400
     min_frame_gap: 2
@@ -959,7 +1053,9 @@ stages:
   seed: 1
 - name: finetune_u_2400_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -968,7 +1064,7 @@ stages:
 - name: select_spread_2400_s1
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 2400
@@ -985,7 +1081,9 @@ stages:
   seed: 1
 - name: finetune_spread_2400_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -1028,7 +1126,9 @@ stages:
   seed: 1
 - name: finetune_all_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s1
@@ -1067,6 +1167,26 @@ stages:
   - pool_s1
   - label_random_150_s1
   seed: 1
+- name: finetune_random_150_r1_s1
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s1
+  - label_random_150_s1
+  seed: 1001
+- name: finetune_random_150_r2_s1
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s1
+  - label_random_150_s1
+  seed: 2001
 - name: evaluate_checks_b150_s1
   type: evaluate
   params:
@@ -1074,12 +1194,16 @@ stages:
       finetune_random_150_s1: random@150
       finetune_two_thirds_150_s1: two_thirds@150
       finetune_no_replay_150_s1: no_replay@150
+      finetune_random_150_r1_s1: repeat1@150
+      finetune_random_150_r2_s1: repeat2@150
     resamples: 1000
     reference: random@150
   inputs:
   - finetune_random_150_s1
   - finetune_two_thirds_150_s1
   - finetune_no_replay_150_s1
+  - finetune_random_150_r1_s1
+  - finetune_random_150_r2_s1
   - eval_collect
   - eval_label
   seed: 1
@@ -1105,6 +1229,26 @@ stages:
   - pool_s1
   - label_random_2400_s1
   seed: 1
+- name: finetune_random_2400_r1_s1
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s1
+  - label_random_2400_s1
+  seed: 1001
+- name: finetune_random_2400_r2_s1
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s1
+  - label_random_2400_s1
+  seed: 2001
 - name: evaluate_checks_b2400_s1
   type: evaluate
   params:
@@ -1112,12 +1256,16 @@ stages:
       finetune_random_2400_s1: random@2400
       finetune_two_thirds_2400_s1: two_thirds@2400
       finetune_no_replay_2400_s1: no_replay@2400
+      finetune_random_2400_r1_s1: repeat1@2400
+      finetune_random_2400_r2_s1: repeat2@2400
     resamples: 1000
     reference: random@2400
   inputs:
   - finetune_random_2400_s1
   - finetune_two_thirds_2400_s1
   - finetune_no_replay_2400_s1
+  - finetune_random_2400_r1_s1
+  - finetune_random_2400_r2_s1
   - eval_collect
   - eval_label
   seed: 1
@@ -1146,7 +1294,7 @@ stages:
 - name: select_eits_u_2400_s1
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 2400
     min_frame_gap: 2
@@ -1162,7 +1310,9 @@ stages:
   seed: 1
 - name: finetune_eits_u_2400_s1
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - eits_pool_s1
@@ -1209,7 +1359,7 @@ stages:
 - name: select_random_50_s2
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 50
     min_frame_gap: 2
   inputs:
@@ -1224,7 +1374,9 @@ stages:
   seed: 2
 - name: finetune_random_50_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1233,7 +1385,7 @@ stages:
 - name: select_u_50_s2
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 50
     min_frame_gap: 2
@@ -1249,7 +1401,9 @@ stages:
   seed: 2
 - name: finetune_u_50_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1258,7 +1412,7 @@ stages:
 - name: select_spread_50_s2
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 50
@@ -1275,7 +1429,9 @@ stages:
   seed: 2
 - name: finetune_spread_50_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1302,7 +1458,7 @@ stages:
 - name: select_random_150_s2
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 150
     min_frame_gap: 2
   inputs:
@@ -1317,7 +1473,9 @@ stages:
   seed: 2
 - name: finetune_random_150_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1326,7 +1484,7 @@ stages:
 - name: select_u_150_s2
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 150
     min_frame_gap: 2
@@ -1342,7 +1500,9 @@ stages:
   seed: 2
 - name: finetune_u_150_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1351,7 +1511,7 @@ stages:
 - name: select_spread_150_s2
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 150
@@ -1368,7 +1528,9 @@ stages:
   seed: 2
 - name: finetune_spread_150_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1395,7 +1557,7 @@ stages:
 - name: select_random_600_s2
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 600
     min_frame_gap: 2
   inputs:
@@ -1410,7 +1572,9 @@ stages:
   seed: 2
 - name: finetune_random_600_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1419,7 +1583,7 @@ stages:
 - name: select_u_600_s2
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 600
     min_frame_gap: 2
@@ -1435,7 +1599,9 @@ stages:
   seed: 2
 - name: finetune_u_600_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1444,7 +1610,7 @@ stages:
 - name: select_spread_600_s2
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 600
@@ -1461,7 +1627,9 @@ stages:
   seed: 2
 - name: finetune_spread_600_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1488,7 +1656,7 @@ stages:
 - name: select_random_2400_s2
   type: select
   params:
-    rules: *id003
+    rules: *id002
     budget: 2400
     min_frame_gap: 2
   inputs:
@@ -1503,7 +1671,9 @@ stages:
   seed: 2
 - name: finetune_random_2400_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1512,7 +1682,7 @@ stages:
 - name: select_u_2400_s2
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 2400
     min_frame_gap: 2
@@ -1528,7 +1698,9 @@ stages:
   seed: 2
 - name: finetune_u_2400_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1537,7 +1709,7 @@ stages:
 - name: select_spread_2400_s2
   type: select
   params:
-    rules: *id005
+    rules: *id004
     u_threshold: 0.1
     spread: true
     budget: 2400
@@ -1554,7 +1726,9 @@ stages:
   seed: 2
 - name: finetune_spread_2400_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1597,7 +1771,9 @@ stages:
   seed: 2
 - name: finetune_all_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - pool_s2
@@ -1636,6 +1812,26 @@ stages:
   - pool_s2
   - label_random_150_s2
   seed: 2
+- name: finetune_random_150_r1_s2
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s2
+  - label_random_150_s2
+  seed: 1002
+- name: finetune_random_150_r2_s2
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s2
+  - label_random_150_s2
+  seed: 2002
 - name: evaluate_checks_b150_s2
   type: evaluate
   params:
@@ -1643,12 +1839,16 @@ stages:
       finetune_random_150_s2: random@150
       finetune_two_thirds_150_s2: two_thirds@150
       finetune_no_replay_150_s2: no_replay@150
+      finetune_random_150_r1_s2: repeat1@150
+      finetune_random_150_r2_s2: repeat2@150
     resamples: 1000
     reference: random@150
   inputs:
   - finetune_random_150_s2
   - finetune_two_thirds_150_s2
   - finetune_no_replay_150_s2
+  - finetune_random_150_r1_s2
+  - finetune_random_150_r2_s2
   - eval_collect
   - eval_label
   seed: 2
@@ -1674,6 +1874,26 @@ stages:
   - pool_s2
   - label_random_2400_s2
   seed: 2
+- name: finetune_random_2400_r1_s2
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s2
+  - label_random_2400_s2
+  seed: 1002
+- name: finetune_random_2400_r2_s2
+  type: finetune
+  params:
+    batch_size: 16
+    lr: 0.0001
+  inputs:
+  - pretrain
+  - pool_s2
+  - label_random_2400_s2
+  seed: 2002
 - name: evaluate_checks_b2400_s2
   type: evaluate
   params:
@@ -1681,12 +1901,16 @@ stages:
       finetune_random_2400_s2: random@2400
       finetune_two_thirds_2400_s2: two_thirds@2400
       finetune_no_replay_2400_s2: no_replay@2400
+      finetune_random_2400_r1_s2: repeat1@2400
+      finetune_random_2400_r2_s2: repeat2@2400
     resamples: 1000
     reference: random@2400
   inputs:
   - finetune_random_2400_s2
   - finetune_two_thirds_2400_s2
   - finetune_no_replay_2400_s2
+  - finetune_random_2400_r1_s2
+  - finetune_random_2400_r2_s2
   - eval_collect
   - eval_label
   seed: 2
@@ -1715,7 +1939,7 @@ stages:
 - name: select_eits_u_2400_s2
   type: select
   params:
-    rules: *id004
+    rules: *id003
     u_threshold: 0.1
     budget: 2400
     min_frame_gap: 2
@@ -1731,7 +1955,9 @@ stages:
   seed: 2
 - name: finetune_eits_u_2400_s2
   type: finetune
-  params: *id002
+  params:
+    batch_size: 16
+    lr: 0.0001
   inputs:
   - pretrain
   - eits_pool_s2
@@ -1756,7 +1982,8 @@ stages:
 - name: regime_report
   type: label_efficiency
   params:
-    title: 'The paper''s regime: what a label buys from 50 to 2,400 labels (preset default)'
+    title: 'The paper''s regime: what a label buys from 50 to 2,400 labels (preset default: seeds 0, 1, 2; budgets 50, 150,
+      600, 2,400)'
     evaluations:
     - evaluate_b50_s0
     - evaluate_b150_s0
@@ -1814,6 +2041,8 @@ stages:
       eits_u: EITS walks, u > 0.1 best first
       two_thirds: Random frames, 2/3 of the steps
       no_replay: Random frames, no replay
+      repeat1: Random frames, the same labels, another fine-tune seed (1)
+      repeat2: Random frames, the same labels, another fine-tune seed (2)
     budgets:
     - 50
     - 150
@@ -1882,11 +2111,27 @@ stages:
       - select_random_150_s0
       - select_random_150_s1
       - select_random_150_s2
+      repeat1@150:
+      - select_random_150_s0
+      - select_random_150_s1
+      - select_random_150_s2
+      repeat2@150:
+      - select_random_150_s0
+      - select_random_150_s1
+      - select_random_150_s2
       two_thirds@2400:
       - select_random_2400_s0
       - select_random_2400_s1
       - select_random_2400_s2
       no_replay@2400:
+      - select_random_2400_s0
+      - select_random_2400_s1
+      - select_random_2400_s2
+      repeat1@2400:
+      - select_random_2400_s0
+      - select_random_2400_s1
+      - select_random_2400_s2
+      repeat2@2400:
       - select_random_2400_s0
       - select_random_2400_s1
       - select_random_2400_s2
@@ -1955,6 +2200,14 @@ stages:
       - finetune_no_replay_150_s0
       - finetune_no_replay_150_s1
       - finetune_no_replay_150_s2
+      repeat1@150:
+      - finetune_random_150_r1_s0
+      - finetune_random_150_r1_s1
+      - finetune_random_150_r1_s2
+      repeat2@150:
+      - finetune_random_150_r2_s0
+      - finetune_random_150_r2_s1
+      - finetune_random_150_r2_s2
       two_thirds@2400:
       - finetune_two_thirds_2400_s0
       - finetune_two_thirds_2400_s1
@@ -1963,6 +2216,14 @@ stages:
       - finetune_no_replay_2400_s0
       - finetune_no_replay_2400_s1
       - finetune_no_replay_2400_s2
+      repeat1@2400:
+      - finetune_random_2400_r1_s0
+      - finetune_random_2400_r1_s1
+      - finetune_random_2400_r1_s2
+      repeat2@2400:
+      - finetune_random_2400_r2_s0
+      - finetune_random_2400_r2_s1
+      - finetune_random_2400_r2_s2
       eits_u@2400:
       - finetune_eits_u_2400_s0
       - finetune_eits_u_2400_s1
@@ -2040,6 +2301,18 @@ stages:
   - select_random_150_s0
   - select_random_150_s1
   - select_random_150_s2
+  - select_random_150_s0
+  - select_random_150_s1
+  - select_random_150_s2
+  - select_random_150_s0
+  - select_random_150_s1
+  - select_random_150_s2
+  - select_random_2400_s0
+  - select_random_2400_s1
+  - select_random_2400_s2
+  - select_random_2400_s0
+  - select_random_2400_s1
+  - select_random_2400_s2
   - select_random_2400_s0
   - select_random_2400_s1
   - select_random_2400_s2
@@ -2094,12 +2367,24 @@ stages:
   - finetune_no_replay_150_s0
   - finetune_no_replay_150_s1
   - finetune_no_replay_150_s2
+  - finetune_random_150_r1_s0
+  - finetune_random_150_r1_s1
+  - finetune_random_150_r1_s2
+  - finetune_random_150_r2_s0
+  - finetune_random_150_r2_s1
+  - finetune_random_150_r2_s2
   - finetune_two_thirds_2400_s0
   - finetune_two_thirds_2400_s1
   - finetune_two_thirds_2400_s2
   - finetune_no_replay_2400_s0
   - finetune_no_replay_2400_s1
   - finetune_no_replay_2400_s2
+  - finetune_random_2400_r1_s0
+  - finetune_random_2400_r1_s1
+  - finetune_random_2400_r1_s2
+  - finetune_random_2400_r2_s0
+  - finetune_random_2400_r2_s1
+  - finetune_random_2400_r2_s2
   - finetune_eits_u_2400_s0
   - finetune_eits_u_2400_s1
   - finetune_eits_u_2400_s2

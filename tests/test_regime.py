@@ -130,3 +130,19 @@ def test_with_auto_copies_the_rule_it_stands_for_at_each_budget():
                            "ap50_segm": [0.0] * 5, "frames": [50, 50, 900, 900, 0]})
     auto = with_auto(points, cover_below=600).query("rule == 'auto'").set_index("model").ap50_bbox.to_dict()
     assert auto == {"auto@50": 2.0, "auto@900": 3.0}
+
+
+def test_the_variance_split_separates_the_finetune_seed_from_the_pool():
+    from curator.evaluation.regime import variance_split
+
+    # two pools (seeds): random@150 at 20 and 24; two more fine-tunes of each pool's labels at +-1 around it
+    rows = []
+    for seed, centre in ((0, 20.0), (1, 24.0)):
+        for rule, ap in (("random", centre), ("repeat1", centre + 1.0), ("repeat2", centre - 1.0)):
+            rows.append({"model": f"{rule}@150", "kind": "budget", "rule": rule, "budget": 150, "seed": seed, "ap50_bbox": ap})
+    boot = pd.DataFrame([_diff("repeat1@150", "random@150", 1.0, 0.6) | {"seed": 0},
+                         _diff("repeat1@150", "random@150", 1.0, 0.8) | {"seed": 1}])
+    table = variance_split(pd.DataFrame(rows), boot)
+    # SD over seeds sqrt(8) = 2.83; within a seed SD 1; the pool sqrt(8 - 1) = 2.65; bootstrap SE 0.70
+    assert "| 150 | 2 | 2.83 | 1.00 | 2.65 | 0.70 |" in table
+    assert variance_split(pd.DataFrame(rows[:1]), None) == ""

@@ -125,6 +125,34 @@ def auto_lines(points: pd.DataFrame, budgets: list[int], cover_below: int) -> li
     return [line]
 
 
+def variance_split(points: pd.DataFrame, bootstrap: pd.DataFrame | None) -> str:
+    """Where a cell's spread over seeds comes from, at each budget with repeated fine-tunes
+    (``repeat<k>@<budget>``: random frames, the same labels, other fine-tune seeds): the fine-tune
+    seed (SD within a seed's repeats, pooled), the pool (houses, walks and frames: what is left of
+    the SD over seeds), and the evaluation frames (bootstrap SE of a paired difference, shared by
+    every seed, so more seeds do not shrink it)."""
+    repeats = points[points.rule.str.match(r"^repeat\d+$")]
+    if repeats.empty:
+        return ""
+    lines = ["### Where the spread comes from (random frames; AP50 bbox SD, points)\n",
+             ("| budget | seeds | SD over seeds | fine-tune seed (within a seed, pooled) | pool: houses, walks, frames (the rest) "
+              "| evaluation frames (mean bootstrap SE of a paired difference) |"),
+             "|---|---|---|---|---|---|"]
+    for budget, rep in repeats.groupby("budget"):
+        base = points[(points.rule == "random") & (points.budget == budget)]
+        within = pd.concat([base, rep]).groupby("seed").ap50_bbox.var(ddof=1).dropna()
+        ft_sd = math.sqrt(within.mean()) if len(within) else float("nan")
+        total = base.ap50_bbox.std(ddof=1) if len(base) > 1 else float("nan")
+        pool = math.sqrt(max(0.0, total ** 2 - ft_sd ** 2)) if not (math.isnan(total) or math.isnan(ft_sd)) else float("nan")
+        boot = float("nan")
+        if bootstrap is not None and len(bootstrap):
+            d = bootstrap[(bootstrap.task == "bbox") & (bootstrap.category == "average")
+                          & bootstrap.model.str.endswith(f"@{int(budget)}") & (bootstrap.model != f"random@{int(budget)}")]
+            boot = float(d.se.mean()) if len(d) else float("nan")
+        lines.append(f"| {int(budget):,} | {base.seed.nunique()} | {total:.2f} | {ft_sd:.2f} | {pool:.2f} | {boot:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def finetune_times(rows: pd.DataFrame) -> str:
     """The fine-tunes' wall time, epochs and steps: ``rows`` (model, seed, seconds, epochs, steps, frames)."""
     if rows.empty:

@@ -101,13 +101,14 @@ def regime_sections(ctx: StageContext, params: LabelEfficiencyParams, spec: Curv
     """targets 'regime': the auto row added, the regime's targets, the fine-tunes' times (curator.evaluation.regime)."""
     from dataclasses import replace
 
-    from curator.evaluation.regime import AUTO, finetune_times, regime_targets, with_auto
+    from curator.evaluation.regime import AUTO, finetune_times, regime_targets, variance_split, with_auto
     from curator.selection.rules import AUTO_COVER_BELOW
 
     cover = params.auto_cover_below or AUTO_COVER_BELOW
     spec = replace(spec, rules={**spec.rules, AUTO: f"auto: spread below {cover:,}, u best first from it (same frames)"})
     points = with_auto(points, cover)
-    return spec, points, regime_targets(points, bootstrap, params.budgets, cover), [finetune_times(finetune_rows(ctx, params.finetunes))]
+    extra = [variance_split(points, bootstrap), finetune_times(finetune_rows(ctx, params.finetunes))]
+    return spec, points, regime_targets(points, bootstrap, params.budgets, cover), [e for e in extra if e]
 
 
 @stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="3", needs=("metrics",),

@@ -45,8 +45,15 @@ class RegimePreset:
     min_frame_gap: int = 2
     check_budgets: tuple[int, ...] = (150, 2400)
     """Budgets of the fine-tune checks: random frames at two-thirds of the steps, and without replay."""
+    repeats: int = 2
+    """Extra fine-tunes of random frames at each check budget, same labels, other fine-tune seeds
+    (stage seed + 1000 k): the fine-tune seed's share of the variance, apart from the pool's."""
     walker: str = "eits"
     """The shipped policy whose walks (same houses, same size) give the EITS arm at the largest budget."""
+    all_pass: bool = True
+    """The no-budget row (every frame with u > delta)."""
+    eits: bool = True
+    """The EITS arm: the walker's pools and u best first at the largest budget."""
     resamples: int = 1000
     publish_dir: str | None = None
     comment: str = ""
@@ -54,6 +61,7 @@ class RegimePreset:
         "eits_u": "EITS walks, u > 0.1 best first",
         "two_thirds": "Random frames, 2/3 of the steps",
         "no_replay": "Random frames, no replay",
+        "repeat": "Random frames, the same labels, another fine-tune seed",
     })
 
 
@@ -74,6 +82,22 @@ REGIME = RegimePreset(
 
 ALL_PASS = "u > 0.1, all"
 """The no-budget row's model name: every frame of the pool with u > 0.1 (the paper's Table III)."""
+
+
+def partial(done: set[str], preset: RegimePreset = REGIME) -> RegimePreset:
+    """The preset cut to the cells whose evaluate stages are in ``done`` (stage names): the seeds
+    and budgets every one of whose cells finished, the checks, no-budget row and EITS arm where
+    every kept seed has them. Its report (``regime_report``) reads what has finished so far."""
+    from dataclasses import replace
+
+    seeds = tuple(s for s in preset.seeds if any(f"evaluate_b{b}_s{s}" in done for b in preset.budgets))
+    budgets = tuple(b for b in preset.budgets if seeds and all(f"evaluate_b{b}_s{s}" in done for s in seeds))
+    if not budgets:
+        raise ValueError(f"regime: no budget has finished for every seed begun ({', '.join(map(str, seeds)) or 'none'})")
+    checks = tuple(b for b in preset.check_budgets if b in budgets and all(f"evaluate_checks_b{b}_s{s}" in done for s in seeds))
+    return replace(preset, name="partial", seeds=seeds, budgets=budgets, check_budgets=checks,
+                   all_pass=all(f"evaluate_all_s{s}" in done for s in seeds),
+                   eits=max(preset.budgets) in budgets and all(f"evaluate_eits_s{s}" in done for s in seeds))
 
 
 def check_epochs(budget: int) -> int:
@@ -108,7 +132,7 @@ def build_regime(preset: RegimePreset = REGIME) -> dict[str, Any]:
             frames.setdefault(model, []).append(sel)
         else:  # the same frames as the cell whose labels it trains on
             frames.setdefault(model, []).append(labels.replace("label_", "select_", 1))
-        stages.append(stage(ft, "finetune", finetune, ["pretrain", pool, lab], seed))
+        stages.append(stage(ft, "finetune", dict(finetune), ["pretrain", pool, lab], seed))
         finetunes.setdefault(model, []).append(ft)
         return ft
 
@@ -132,8 +156,9 @@ def build_regime(preset: RegimePreset = REGIME) -> dict[str, Any]:
                 select = {**rules[rule][1], "budget": budget, "min_frame_gap": preset.min_frame_gap}
                 names[cell(f"{rule}_{budget}", pool, select, preset.finetune, f"{rule}@{budget}", seed)] = f"{rule}@{budget}"
             evaluate(f"evaluate_b{budget}_s{seed}", names, f"random@{budget}", seed)
-        everything = {"rules": ["u"], "u_threshold": preset.delta, "min_frame_gap": preset.min_frame_gap}
-        evaluate(f"evaluate_all_s{seed}", {cell("all", pool, everything, preset.finetune, ALL_PASS, seed): ALL_PASS}, None, seed)
+        if preset.all_pass:
+            everything = {"rules": ["u"], "u_threshold": preset.delta, "min_frame_gap": preset.min_frame_gap}
+            evaluate(f"evaluate_all_s{seed}", {cell("all", pool, everything, preset.finetune, ALL_PASS, seed): ALL_PASS}, None, seed)
         for budget in preset.check_budgets:
             random_labels = f"label_random_{budget}_s{seed}"
             names = {f"finetune_random_{budget}_s{seed}": f"random@{budget}"}
@@ -141,7 +166,13 @@ def build_regime(preset: RegimePreset = REGIME) -> dict[str, Any]:
                        f"two_thirds@{budget}", seed, random_labels)] = f"two_thirds@{budget}"
             names[cell(f"no_replay_{budget}", pool, {}, {**preset.finetune, "replay": 0.0}, f"no_replay@{budget}", seed,
                        random_labels)] = f"no_replay@{budget}"
+            for k in range(1, preset.repeats + 1):
+                ft = cell(f"random_{budget}_r{k}", pool, {}, preset.finetune, f"repeat{k}@{budget}", seed, random_labels)
+                stages[-1]["seed"] = seed + 1000 * k
+                names[ft] = f"repeat{k}@{budget}"
             evaluate(f"evaluate_checks_b{budget}_s{seed}", names, f"random@{budget}", seed)
+        if not preset.eits:
+            continue
         walked = f"{preset.walker}_pool_s{seed}"
         stages.append(stage(walked, "collect", {**walks, "policy": preset.walker}, None, seed))
         stages.append(stage(f"{walked}_detect", "detect", None, [walked, "pretrain"], seed))
@@ -151,11 +182,14 @@ def build_regime(preset: RegimePreset = REGIME) -> dict[str, Any]:
         evaluate(f"evaluate_eits_s{seed}", {f"finetune_random_{top}_s{seed}": f"random@{top}",
                                            f"finetune_u_{top}_s{seed}": f"u@{top}", eits: f"eits_u@{top}"},
                  f"random@{top}", seed)
-    shown = {k: rules[k][0] for k in preset.rules} | preset.arm_names
+    arms = {k: v for k, v in preset.arm_names.items() if k != "repeat"}
+    arms |= {f"repeat{k}": f"{preset.arm_names['repeat']} ({k})" for k in range(1, preset.repeats + 1)}
+    shown = {k: rules[k][0] for k in preset.rules} | arms
     report: dict[str, Any] = {
-        "title": f"The paper's regime: what a label buys from {min(preset.budgets)} to {top:,} labels (preset {preset.name})",
+        "title": f"The paper's regime: what a label buys from {min(preset.budgets)} to {top:,} labels (preset {preset.name}: "
+                 f"seeds {', '.join(map(str, preset.seeds))}; budgets {', '.join(f'{b:,}' for b in preset.budgets)})",
         "evaluations": evaluations, "evaluation_seeds": evaluation_seeds, "rules": shown,
-        "budgets": list(preset.budgets), "no_budget": [ALL_PASS], "frames": frames, "finetunes": finetunes,
+        "budgets": list(preset.budgets), "no_budget": [ALL_PASS] if preset.all_pass else [], "frames": frames, "finetunes": finetunes,
         "targets": "regime", "files_prefix": "regime",
     }
     out = curves_stage("regime_report", report, evaluations, frames, preset.publish_dir)
