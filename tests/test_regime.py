@@ -146,3 +146,22 @@ def test_the_variance_split_separates_the_finetune_seed_from_the_pool():
     # SD over seeds sqrt(8) = 2.83; within a seed SD 1; the pool sqrt(8 - 1) = 2.65; bootstrap SE 0.70
     assert "| 150 | 2 | 2.83 | 1.00 | 2.65 | 0.70 |" in table
     assert variance_split(pd.DataFrame(rows[:1]), None) == ""
+
+
+def test_a_partial_run_file_keeps_the_finished_cells_only(tmp_path):
+    import yaml
+
+    from curator.studies.regime import partial, render_partial
+
+    for name in ("evaluate_b150_s0", "evaluate_b2400_s0", "evaluate_eits_s0", "evaluate_checks_b150_s0", "evaluate_b150_s1"):
+        write_stage(tmp_path, name, "evaluate", {"metrics": _metrics({"Pre-trained": 1.0})})
+    (tmp_path / "evaluate_b600_s0").mkdir()  # begun, not finished: no manifest
+    cut = partial({"evaluate_b150_s0", "evaluate_b2400_s0", "evaluate_eits_s0", "evaluate_checks_b150_s0"})
+    assert (cut.seeds, cut.budgets, cut.check_budgets, cut.eits, cut.all_pass) == ((0,), (150, 2400), (150,), True, False)
+    spec = yaml.safe_load(render_partial(tmp_path))
+    # seed 1 finished only 150: the budgets every begun seed finished
+    report = next(s for s in spec["stages"] if s["name"] == "regime_report")["params"]
+    assert spec["workdir"] == str(tmp_path) and report["budgets"] == [150] and report["evaluation_seeds"] == [0, 1]
+    assert "(preset partial: seeds 0, 1; budgets 150)" in report["title"]
+    with pytest.raises(ValueError, match="no budget has finished"):
+        partial(set())

@@ -12,6 +12,7 @@ own evaluate stage: ``curator run pipelines/regime.yaml --to evaluate_b2400_s0``
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from curator.detectors.builtin.finetune import default_epochs
@@ -214,3 +215,22 @@ def render_regime(preset: RegimePreset = REGIME) -> str:
         f"u > {preset.delta:g} best first at {top:,}.\n"
     )
     return generated(__name__, f"RegimePreset {preset.name!r}", comment, build_regime(preset))
+
+
+def finished_evaluations(workdir: str | Path) -> set[str]:
+    """The evaluate stages of ``workdir`` that finished (their manifest is written last)."""
+    from curator.pipeline.manifest import read_manifest
+
+    return {d.name for d in Path(workdir).glob("evaluate_*") if read_manifest(d) is not None}
+
+
+def render_partial(workdir: str | Path) -> str:
+    """A run file of the cells finished in ``workdir`` so far: every stage of those cells is cached
+    there, so running it renders the regime report over what has finished, marked partial."""
+    preset = partial(finished_evaluations(workdir))
+    spec = {**build_regime(preset), "workdir": str(workdir)}
+    comment = (f"# pipelines/regime.yaml cut to the cells finished in {workdir}: seeds {', '.join(map(str, preset.seeds))}, "
+               f"budgets {', '.join(map(str, preset.budgets))}.\n# Rendered by `python -m curator.studies --regime-partial "
+               f"{workdir}`; run it with `curator run FILE --to regime_report`.\n")
+    return generated(__name__, "partial", comment, spec)
+
