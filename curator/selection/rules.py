@@ -264,6 +264,8 @@ class Selection:
     """Scored frames left out because an earlier round labeled them."""
     capped: dict[int, int] = field(default_factory=dict)
     """Per class id, passing frames passed over because the class had its share of the budget."""
+    covered_objects: int | None = None
+    """With ``cover``: the map objects the chosen frames show (curator.selection.cover)."""
 
 
 def choose_frames(
@@ -277,9 +279,13 @@ def choose_frames(
     spread: bool = False,
     exclude: Collection[tuple[str, int, int]] = (),
     max_class_share: float | None = None,
+    cover: dict | None = None,
 ) -> Selection:
     """The selection for ``scores`` (a DataFrame with the scores columns), leaving out the frame
     keys in ``exclude`` (labeled in earlier rounds).
+
+    ``cover`` (frame key -> its map objects, curator.selection.cover.frame_objects) spends the
+    budget on distinct map objects first, over every scored frame, then on the ranked passing ones.
 
     Raises :class:`EmptySelectionError` when nothing passes, unless ``allow_empty``.
     """
@@ -309,13 +315,19 @@ def choose_frames(
         )
     chosen = scores.assign(rule=passed, score=scores[rank_by].astype(np.float64))[mask]
     chosen = chosen.sort_values(["score", *KEY_COLUMNS], ascending=[False, True, True, True], kind="mergesort")
-    if spread:
+    covered = None
+    if cover is not None:
+        from curator.selection.cover import cover_first
+
+        everything = scores[~excluded].assign(rule="", score=0.0)
+        chosen, covered = cover_first(everything, chosen, cover, budget, walk)
+    elif spread:
         chosen = spread_over_places(chosen, min_frame_gap, budget, walk)
     else:
         chosen = apply_gap_and_budget(chosen, min_frame_gap, budget, walk)
     out = chosen[[*KEY_COLUMNS, "rule", "score"]].assign(rank=np.arange(len(chosen), dtype=np.int32))
     table = pa.Table.from_pandas(out.reset_index(drop=True), schema=SELECTIONS.schema, preserve_index=False)
-    return Selection(table, int(excluded.sum()), dict(walk.capped))
+    return Selection(table, int(excluded.sum()), dict(walk.capped), covered)
 
 
 def select_frames(scores: pd.DataFrame, rules: list[Rule], **options) -> pa.Table:

@@ -58,6 +58,13 @@ class SelectParams(StageParams):
         json_schema_extra={"cache": "when_set"},
     )
 
+    cover: bool = Field(
+        False, description="Cover first: spend the budget on distinct 3D objects of the map (a pseudo_label input: its "
+        "map_objects), one well-visible view each, class by class, ranked by the views each object would propagate to; then "
+        "on the rules' ranking (curator.selection.cover).", json_schema_extra={"cache": "when_set"})
+    cover_min_area: int = Field(
+        100, ge=1, description="cover: an object counts as shown by a frame when its map mask there has this many pixels "
+        "(4x the oracle label's 25-pixel floor: a view a person can draw).", json_schema_extra={"cache": "when_set"})
     auto_cover_below: int = Field(
         AUTO_COVER_BELOW, ge=1, description=f"Rule auto: budgets below this take covering picks (spread), the rest uncertain "
         f"ones (u best first); {AUTO_COVER_BELOW} is where the regime study's curves cross (benchmarks/results/regime/regime.md).",
@@ -67,6 +74,8 @@ class SelectParams(StageParams):
     def _share_needs_a_budget(self):
         if self.max_class_share is not None and self.budget is None:
             raise ValueError("max_class_share caps a share of the budget: set budget too")
+        if self.cover and self.spread:
+            raise ValueError("cover and spread are two orders of the same budget: choose one")
         if "auto" in self.rules and (len(self.rules) > 1 or self.spread or self.budget is None):
             raise ValueError("rule auto picks u or u spread over places by the label budget: use it alone (no other rule, no "
                              "spread) and set budget")
@@ -90,6 +99,18 @@ def frames_sources(stage: InputStage) -> set[str]:
     return out
 
 
+def map_objects(ctx: StageContext, min_area: int) -> dict:
+    """cover: frame key -> the map objects it shows, from the pseudo_label input."""
+    from curator.selection.cover import frame_objects
+
+    found = [s for s in ctx.inputs.values() if "map_objects" in s.manifest.tables]
+    if len(found) != 1:
+        raise StageInputError(f"stage {ctx.stage_name!r}: cover needs the map's 3D objects: give it exactly one pseudo_label "
+                              f"stage of the scored frames as an input (found {len(found)}: {[s.name for s in found]})")
+    labels = found[0].table("labels").read(["scene_id", "episode_index", "frame_index", "annotation_index", "area"]).to_pandas()
+    return frame_objects(labels, found[0].table("map_objects").read().to_pandas(), min_area)
+
+
 def earlier_rounds(ctx: StageContext) -> dict[str, set[tuple[str, int, int]]]:
     """Frame keys labeled by each label / import input, checked to be frames these scores scored."""
     from curator.store.frames import keys_of_table
@@ -98,7 +119,7 @@ def earlier_rounds(ctx: StageContext) -> dict[str, set[tuple[str, int, int]]]:
     scored_from = frames_sources(scores)
     rounds = {}
     for name, s in ctx.inputs.items():
-        if "labels" not in s.manifest.tables:
+        if "labels" not in s.manifest.tables or "map_objects" in s.manifest.tables:  # a pseudo_label input: the map's objects
             continue
         labeled_from = frames_sources(s)
         if scored_from and labeled_from and not scored_from & labeled_from:
@@ -136,7 +157,7 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
     chosen = choose_frames(
         scores, rules, combine=params.combine, rank_by=params.rank_by, budget=params.budget,
         min_frame_gap=params.min_frame_gap, allow_empty=params.allow_empty, spread=spread, exclude=exclude,
-        max_class_share=params.max_class_share,
+        max_class_share=params.max_class_share, cover=map_objects(ctx, params.cover_min_area) if params.cover else None,
     )
     table = chosen.table
     ctx.write("selections", table)
@@ -147,6 +168,9 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
                "report": f"{ctx.stage_name}: {table.num_rows:,} of {len(scores):,} frames chosen by {rule}"
                          + (f", budget {params.budget}" if params.budget is not None else "")
                          + (f", {chosen.excluded:,} labeled in earlier rounds left out" if rounds else "")}
+    if chosen.covered_objects is not None:
+        summary["covered_objects"] = chosen.covered_objects
+        summary["report"] += f", {chosen.covered_objects:,} map objects covered first"
     if rounds:
         summary["earlier_rounds"] = {name: len(keys) for name, keys in rounds.items()}
         summary["excluded"] = chosen.excluded
