@@ -1,25 +1,41 @@
 """Which labels a fine-tune trains on: every round's labels together (a frame labeled twice is an
-error that names both inputs), and map labels of unsure 3D objects left out."""
+error that names both inputs), and map labels of unsure 3D objects left out.
+
+Stacked (the finetune stage's ``stack``): human labels first, their propagation to other views
+second, map labels last, each only on frames the ones before it left unlabeled; a frame labeled
+by two inputs of the same kind stays an error. A map label then never contradicts a person: a
+map object a human labeled is, in every view where it is visible, propagated there first."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+MACHINE_SOURCES = {"propagated": 1, "map": 2}
+"""Precedence of a label source when stacked: human and simulator labels 0, then these."""
 
-def merge_rounds(by_input: Mapping[str, Sequence[Mapping[str, Any]]], stage_name: str) -> list[dict]:
+
+def precedence(rows: Sequence[Mapping[str, Any]]) -> int:
+    """An input's rank when stacked: its least trusted label source (a mixed input ranks as its machine part)."""
+    return max((MACHINE_SOURCES.get(r["label_source"], 0) for r in rows), default=0)
+
+
+def merge_rounds(by_input: Mapping[str, Sequence[Mapping[str, Any]]], stage_name: str, stacked: bool = False) -> list[dict]:
     """The rows of every labels input, in input order; ValueError naming the frame and both inputs
-    when two inputs label one frame."""
+    when two inputs label one frame, unless ``stacked`` and one ranks before the other (the
+    module docstring): the frame then keeps the first one's labels."""
+    rank = {name: precedence(rows) if stacked else 0 for name, rows in by_input.items()}
     owner: dict[tuple, str] = {}
-    for name, rows in by_input.items():
-        for key in {(r["scene_id"], r["episode_index"], r["frame_index"]) for r in rows}:
-            if key in owner:
+    for name in sorted(by_input, key=lambda n: rank[n]):  # stable: input order within a rank
+        for key in {(r["scene_id"], r["episode_index"], r["frame_index"]) for r in by_input[name]}:
+            if key in owner and rank[owner[key]] == rank[name]:
                 raise ValueError(
                     f"stage {stage_name!r}: frame {key} is labeled by both {owner[key]!r} and {name!r}; keep one of "
                     "them (select with the earlier round among its inputs never picks a labeled frame again)"
                 )
-            owner[key] = name
-    return [dict(r) for rows in by_input.values() for r in rows]
+            owner.setdefault(key, name)
+    return [dict(r) for name, rows in by_input.items() for r in rows
+            if owner[(r["scene_id"], r["episode_index"], r["frame_index"])] == name]
 
 
 def drop_unconfident(labels: Sequence[Mapping[str, Any]], map_objects: Sequence[Mapping[str, Any]] | None,

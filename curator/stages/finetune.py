@@ -50,19 +50,13 @@ class FinetuneParams(StageParams, TargetSettings):
     weight_decay: float = Field(1e-4, ge=0, description="AdamW weight decay.")
     warmup_steps: int = Field(10, ge=0, description="Linear warm-up steps before the rate (or its cosine decay).")
     augment: bool = Field(True, description="Random flips, zoom, shifts and colour jitter (as in pre-training).")
-    holdout_fraction: float = Field(
-        0.0, ge=0, lt=1,
-        description="Tail of each episode's labeled frames held out for early stopping (default 0: none, train all epochs; "
-                    "on a few hundred frames the held-out loss stops far too early, see curator.detectors.builtin.finetune).",
-    )
+    holdout_fraction: float = Field(0.0, ge=0, lt=1, description="Tail of each episode's labeled frames held out for early "
+                                    "stopping (default 0: none, all epochs; on a few hundred frames the held-out loss stops far "
+                                    "too early, see curator.detectors.builtin.finetune).")
     patience: int = Field(8, ge=1, description="Stop after this many epochs without a better held-out loss.")
-    ema_decay: float = Field(
-        0.0, ge=0, lt=1,
-        description="Keep the exponential moving average of the weights, this decay per step, instead of the last "
-                    "weights (0: the last weights). Averages out the last steps' noise, so a fine-tune's AP50 hangs "
-                    "less on its seed.",
-        json_schema_extra={"cache": "when_set"},
-    )
+    ema_decay: float = Field(0.0, ge=0, lt=1, description="Keep the exponential moving average of the weights, this decay "
+                             "per step, instead of the last weights (0: the last weights). Averages out the last steps' noise, so "
+                             "a fine-tune's AP50 hangs less on its seed.", json_schema_extra={"cache": "when_set"})
     source_weights: dict[str, float] | None = Field(
         None, description="Presentations per epoch of a frame by where its labels came from (label_source: 'simulator', "
         "'coco', 'map', 'propagated', ...), e.g. {map: 0.5}: half of the map-labeled frames, drawn once by the seed, "
@@ -71,6 +65,10 @@ class FinetuneParams(StageParams, TargetSettings):
     min_confidence: float | None = Field(
         None, gt=0, le=1, description="Map labels (a pseudo_label input) of 3D objects whose confidence (map_objects) is below "
         "this are left out; frames left with none are dropped.", json_schema_extra={"cache": "when_set"})
+    stack: bool = Field(
+        False, description="Labels inputs of different kinds on one frame: human labels first, propagated second, map labels "
+        "last, each only where the ones before left a frame unlabeled (default: any frame labeled twice is an error; "
+        "curator.labeling.rounds).", json_schema_extra={"cache": "when_set"})
     unlabeled_pixels: Literal["background", "ignore"] = Field(
         "background", description="Frames labeled from the 3D map or by propagation (label_source 'map', 'propagated') "
         "mark only the objects the map is sure of: 'ignore' leaves their background pixels farther than ignore_margin_px "
@@ -102,7 +100,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
 
     start = load_detector(model_path(ctx, params.checkpoint, "a starting model"), device=ctx.device, precision=ctx.precision,
                           **params.torchvision.load_options())
-    labels = training_labels(ctx, params.min_confidence)
+    labels = training_labels(ctx, params.min_confidence, params.stack)
     if isinstance(start, BuiltinDetector):
         return _finetune_builtin(ctx, params, start, labels)
     return _finetune_torchvision(ctx, params, start, labels)

@@ -22,15 +22,16 @@ def model_path(ctx: StageContext, checkpoint: str | None, what: str = "a model")
     return source.artifact("model")
 
 
-def training_labels(ctx: StageContext, min_confidence: float | None) -> list[dict]:
-    """Every labels input's rows (rounds train together), less the map labels of unsure objects."""
+def training_labels(ctx: StageContext, min_confidence: float | None, stacked: bool = False) -> list[dict]:
+    """Every labels input's rows (rounds train together; ``stacked``: human, then propagated, then
+    map labels, each on the frames the ones before left), less the map labels of unsure objects."""
     from curator.labeling.rounds import drop_unconfident, merge_rounds
 
     by_input = {name: s.table("labels").read().to_pylist() for name, s in ctx.inputs.items() if "labels" in s.manifest.tables}
     maps = [s for s in ctx.inputs.values() if "map_objects" in s.manifest.tables]
     map_objects = [r for s in maps for r in s.table("map_objects").read().to_pylist()] if maps else None
     try:
-        return drop_unconfident(merge_rounds(by_input, ctx.stage_name), map_objects, min_confidence, ctx.stage_name)
+        return drop_unconfident(merge_rounds(by_input, ctx.stage_name, stacked), map_objects, min_confidence, ctx.stage_name)
     except ValueError as e:
         raise StageInputError(str(e)) from None
 

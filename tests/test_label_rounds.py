@@ -1,0 +1,40 @@
+"""Which labels a fine-tune trains on (curator.labeling.rounds): rounds together, a frame labeled
+twice refused, and stacked human > propagated > map labels."""
+
+from __future__ import annotations
+
+import pytest
+
+from curator.labeling.rounds import drop_unconfident, merge_rounds
+
+
+def _rows(frames: list[int], source: str, objects: int = 1) -> list[dict]:
+    return [{"scene_id": "s", "episode_index": 0, "frame_index": f, "annotation_index": k, "label_source": source}
+            for f in frames for k in range(objects)]
+
+
+BY_INPUT = {"label_r1": _rows([0, 5], "simulator"), "propagate_r1": _rows([1, 2, 3], "propagated"),
+            "pseudo": _rows([0, 2, 7, 8], "map", objects=2)}
+
+
+def test_a_frame_labeled_by_two_inputs_is_refused_unless_stacked():
+    with pytest.raises(ValueError, match=r"frame \('s', 0, 0\) is labeled by both 'label_r1' and 'pseudo'"):
+        merge_rounds(BY_INPUT, "ft")
+    rows = merge_rounds(BY_INPUT, "ft", stacked=True)
+    # human labels on 0 and 5, propagation on 1-3, map labels only on 7 and 8 (0 and 2 are taken)
+    assert {(r["frame_index"], r["label_source"]) for r in rows} == {
+        (0, "simulator"), (5, "simulator"), (1, "propagated"), (2, "propagated"), (3, "propagated"), (7, "map"), (8, "map")}
+    assert len(rows) == 2 + 3 + 2 * 2
+
+
+def test_stacking_keeps_two_inputs_of_one_kind_on_one_frame_an_error():
+    two_humans = {"label_r1": _rows([0], "simulator"), "import_r2": _rows([0], "coco")}
+    with pytest.raises(ValueError, match="labeled by both 'label_r1' and 'import_r2'"):
+        merge_rounds(two_humans, "ft", stacked=True)
+
+
+def test_unsure_map_objects_are_left_out():
+    rows = merge_rounds(BY_INPUT, "ft", stacked=True)
+    objects = [{"scene_id": "s", "episode_index": 0, "object_id": 1, "confidence": 0.5}]
+    kept = drop_unconfident(rows, objects, 0.7, "ft")
+    assert [(r["frame_index"], r["annotation_index"]) for r in kept if r["label_source"] == "map"] == [(7, 0), (8, 0)]
