@@ -3,7 +3,8 @@
 One module per study, each with the question it answers in its docstring and a ``render_*``
 function that writes its generated file(s) in pipelines/: benchmark (the paper's comparison,
 benchmark.yaml and benchmark_paper.yaml), exploration, policies, shipped_exploration, table1,
-selection, finetune_stability, self_training, regime (the paper's label regime) and label_efficiency (label_efficiency.yaml and
+selection, finetune_stability, self_training, stacked (the levers at 150 labels together), regime (the paper's
+label regime) and label_efficiency (label_efficiency.yaml and
 label_efficiency_tiny.yaml); common holds what several share. ``python -m curator.studies``
 (re)writes every generated file, ``--check`` fails when one is stale (a test does too). The
 studies that publish reports write them to benchmarks/results/<study>/ (benchmarks/results/README.md).
@@ -22,6 +23,7 @@ from curator.studies import (
     regime,
     selection,
     self_training,
+    stacked,
     shipped_exploration,
     table1,
 )
@@ -41,4 +43,5 @@ def files() -> dict[Path, str]:
             PIPELINES / "selection.yaml": selection.render_selection(selection.SELECTION),
             PIPELINES / "finetune_stability.yaml": finetune_stability.render_finetune_stability(),
             PIPELINES / "self_training.yaml": self_training.render_self_training(),
-            PIPELINES / "regime.yaml": regime.render_regime()}
+            PIPELINES / "regime.yaml": regime.render_regime(),
+            PIPELINES / "stacked.yaml": stacked.render_stacked()}
