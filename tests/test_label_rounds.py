@@ -38,3 +38,43 @@ def test_unsure_map_objects_are_left_out():
     objects = [{"scene_id": "s", "episode_index": 0, "object_id": 1, "confidence": 0.5}]
     kept = drop_unconfident(rows, objects, 0.7, "ft")
     assert [(r["frame_index"], r["annotation_index"]) for r in kept if r["label_source"] == "map"] == [(7, 0), (8, 0)]
+
+
+def _stage(work, name: str, type_: str, tables: dict | None = None, inputs: tuple[str, ...] = ()):
+    import json
+
+    from curator.pipeline.manifest import MANIFEST
+    from support.labeling import as_input, write_stage
+
+    write_stage(work, name, type_, tables or {})
+    path = work / name / MANIFEST
+    manifest = json.loads(path.read_text())
+    manifest["input_digests"] = {i: f"digest-of-{i}" for i in inputs}
+    path.write_text(json.dumps(manifest))
+    return as_input(work / name)
+
+
+def test_a_second_round_must_start_from_the_model_that_rebuilt_the_map(tmp_path):
+    from curator.pipeline.config import Settings
+    from curator.pipeline.context import StageContext
+    from curator.pipeline.context import StageInputError
+    from curator.stages.models import check_second_round
+
+    objects = {"map_objects": [{"scene_id": "s", "episode_index": 0, "object_id": 1, "category_id": 1, "voxels": 9,
+                                "confidence": 0.9, "frames": 3}]}
+    _stage(tmp_path, "pretrain", "pretrain")
+    round1 = _stage(tmp_path, "finetune_r1", "finetune", inputs=("pretrain",))
+    _stage(tmp_path, "detect_pre", "detect", inputs=("pretrain",))
+    _stage(tmp_path, "detect_r1", "detect", inputs=("finetune_r1",))
+    stale = _stage(tmp_path, "pseudo_pre", "pseudo_label", objects, inputs=("detect_pre",))
+    fresh = _stage(tmp_path, "pseudo_r1", "pseudo_label", objects, inputs=("detect_r1",))
+
+    def ctx(*inputs):
+        return StageContext(stage_name="finetune_r2", stage_type="finetune", stage_dir=tmp_path / "finetune_r2", workdir=tmp_path,
+                            seed=0, settings=Settings(), outputs=(), cache_key="k", inputs={s.name: s for s in inputs})
+
+    check_second_round(ctx(round1, fresh), None)  # on from round 1, on round 1's map
+    with pytest.raises(StageInputError, match="map labels 'pseudo_pre' come from the map of 'pretrain'.s detections, but it "
+                                              "starts from 'finetune_r1'"):
+        check_second_round(ctx(round1, stale), None)
+    check_second_round(ctx(round1, stale), "model.safetensors")  # a checkpoint file: no lineage to check

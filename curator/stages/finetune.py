@@ -30,7 +30,7 @@ from curator.detectors.builtin.configuration import TargetSettings
 from curator.detectors.torchvision.configuration import TorchvisionRecipe
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
-from curator.stages.models import loss_curve_rows, model_path, train_epochs, training_labels, with_epochs
+from curator.stages.models import check_second_round, loss_curve_rows, model_path, train_epochs, training_labels, with_epochs
 
 
 class FinetuneParams(StageParams, TargetSettings):
@@ -100,6 +100,7 @@ def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
 
     start = load_detector(model_path(ctx, params.checkpoint, "a starting model"), device=ctx.device, precision=ctx.precision,
                           **params.torchvision.load_options())
+    check_second_round(ctx, params.checkpoint)
     labels = training_labels(ctx, params.min_confidence, params.stack)
     if isinstance(start, BuiltinDetector):
         return _finetune_builtin(ctx, params, start, labels)

@@ -63,3 +63,33 @@ def with_epochs(params, labeled_frames: int):
     from curator.detectors.builtin.finetune import default_epochs
 
     return params if params.epochs is not None else params.model_copy(update={"epochs": default_epochs(labeled_frames)})
+
+
+def map_model(ctx: StageContext, stage) -> str | None:
+    """The model stage whose detections built a pseudo_label input's map: its detect input's model input."""
+    from curator.pipeline.manifest import read_manifest
+
+    for name in stage.manifest.input_digests:
+        detect = read_manifest(ctx.workdir / name)
+        if detect is not None and detect.type == "detect":
+            for model in detect.input_digests:
+                found = read_manifest(ctx.workdir / model)
+                if found is not None and found.type in MODEL_STAGE_TYPES:
+                    return model
+    return None
+
+
+def check_second_round(ctx: StageContext, checkpoint: str | None) -> None:
+    """A fine-tune that starts from another fine-tune and trains on map labels must start from the
+    model whose detections rebuilt that map (a second round fine-tunes on from the first); refused
+    by name otherwise. A checkpoint file, or map labels from the pre-trained model's map under a
+    pretrain start, pass."""
+    start = None if checkpoint is not None else ctx.input_of_types(*MODEL_STAGE_TYPES)
+    if start is None or start.manifest.type != "finetune":
+        return
+    for s in ctx.inputs.values():
+        if "map_objects" in s.manifest.tables and (model := map_model(ctx, s)) not in (None, start.name):
+            raise StageInputError(
+                f"stage {ctx.stage_name!r}: its map labels {s.name!r} come from the map of {model!r}'s detections, but it starts "
+                f"from {start.name!r}; a second round fine-tunes on from the model that rebuilt the map: start from {model!r}, "
+                f"or detect and pseudo_label again with {start.name!r}")
