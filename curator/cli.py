@@ -14,9 +14,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 
 from curator import __version__
+from curator.cli_help import FlagCommand, FlagGroup
 
 app = typer.Typer(help="curator: turn an embodied agent's exploration into a labeled training set.", no_args_is_help=True,
-                  pretty_exceptions_enable=False, add_completion=False)
+                  pretty_exceptions_enable=False, add_completion=False, cls=FlagGroup)
 console = Console(stderr=True)
 out = Console()
 log = logging.getLogger("curator")
@@ -56,11 +57,11 @@ def _fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def _load(pipeline_file: Path, overrides: list[str], workdir: Optional[Path]):
+def _load(pipeline_file: Path, overrides: list[str], workdir: Optional[Path], check_paths: bool = True, to: list[str] | None = None):
     from curator.pipeline import PipelineError, load_pipeline
 
     try:
-        return load_pipeline(pipeline_file, overrides, workdir)
+        return load_pipeline(pipeline_file, overrides, workdir, check_paths=check_paths, to=to or ())
     except PipelineError as e:
         console.print("[bold red]error:[/] " + _escape(str(e)), highlight=False)
         raise typer.Exit(2) from None
@@ -70,14 +71,15 @@ def _fmt_rows(rows: dict[str, int]) -> str:
     return ", ".join(f"{t}: {n}" for t, n in rows.items()) or "-"
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def run(
     pipeline_file: Annotated[Path, typer.Argument(help="Pipeline YAML file.", exists=True, dir_okay=False)],
     workdir: Annotated[Optional[Path], typer.Option("--workdir", help="Replace the file's workdir.")] = None,
     set_: Annotated[Optional[list[str]], typer.Option("--set", "-s", help="Set one param: STAGE.PARAM=VALUE (repeatable).")] = None,
     force: Annotated[Optional[list[str]], typer.Option("--force", help="Rerun STAGE and everything downstream ('all' for every stage).")] = None,
     from_stage: Annotated[Optional[str], typer.Option("--from", help="Rerun from STAGE on (STAGE and downstream).")] = None,
-    to_stage: Annotated[Optional[str], typer.Option("--to", help="Stop after STAGE (run only what it needs).")] = None,
+    to_stage: Annotated[list[str] | None, typer.Option("--to", help="Stop after STAGE (run only what it needs; repeatable: "
+                                                          "what each one needs).")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Print what would run and why; run nothing.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars (same as `curator --quiet run`).")] = False,
 ) -> None:
@@ -87,7 +89,7 @@ def run(
     if quiet:
         _State.quiet = True
         logging.getLogger().setLevel("ERROR")
-    pipeline = _load(pipeline_file, set_ or [], workdir)
+    pipeline = _load(pipeline_file, set_ or [], workdir, to=to_stage)
     force_arg: bool | list[str] = False
     if force:
         force_arg = True if "all" in force else list(force)
@@ -132,19 +134,21 @@ def run(
               f"(finished units of {failed[0].name!r} are resumed).")
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def validate(
     pipeline_file: Annotated[Path, typer.Argument(help="Pipeline YAML file.", exists=True, dir_okay=False)],
     set_: Annotated[Optional[list[str]], typer.Option("--set", "-s", help="STAGE.PARAM=VALUE")] = None,
+    to_stage: Annotated[list[str] | None, typer.Option("--to", help="Check the outside files (recordings, checkpoints, "
+                                                          "annotations) only of what STAGE needs, as `run --to` does.")] = None,
 ) -> None:
-    """Check a pipeline file without running anything."""
-    p = _load(pipeline_file, set_ or [], None)
+    """Check a pipeline file without running anything: keys, values, inputs, and the files it names."""
+    p = _load(pipeline_file, set_ or [], None, to=to_stage)
     names = [s.name for s in p.stages]
     shown = " -> ".join(names) if len(names) <= 12 else " -> ".join(names[:5]) + " -> ... -> " + " -> ".join(names[-3:])
     out.print(f"{pipeline_file}: ok ({len(names)} stages: {shown})")
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def stages(
     name: Annotated[Optional[str], typer.Argument(help="Show only this stage type.")] = None,
 ) -> None:
@@ -171,7 +175,7 @@ def stages(
         out.print()
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exists=True, file_okay=False)],
            pipeline_file: Annotated[Optional[Path], typer.Option("--pipeline", "-p", help="Compare against this pipeline file (shows stale stages).")] = None,
            as_json: Annotated[bool, typer.Option("--json", help="One JSON object per stage instead of the table (with each "
@@ -182,6 +186,8 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
     from curator.pipeline.manifest import changed_outputs, read_manifest
     from curator.pipeline.runner import plan
 
+    if pipeline_file is None:
+        _require_workdir(workdir)
     t = Table(title=f"status of {workdir}")
     for col in ("stage", "type", "state", "rows", "size", "finished"):
         t.add_column(col)
@@ -189,7 +195,7 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
     records: list[dict] = []
     with digest_cache(workdir):
         if pipeline_file is not None:
-            pipeline = _load(pipeline_file, [], workdir)
+            pipeline = _load(pipeline_file, [], workdir, check_paths=False)
             rows = [(it.stage.name, it.stage.type.name, "done" if it.action == "skip" else
                      ("missing" if read_manifest(workdir / it.stage.name) is None else f"stale: {it.reason}")) for it in plan(pipeline)]
         else:
@@ -204,8 +210,9 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
             if rerun_dir(d).exists():
                 state += f" (an unfinished rerun waits in {rerun_dir(d).name}; a run with its params resumes it)"
             t.add_row(name, stage_type, state, _fmt_rows({k: m.rows(k) for k in m.tables}) if m else "-",
-                      _size(m.total_bytes()) if m else "-", m.finished_at if m else "")
+                      _size(output_bytes(d, m)) if m else "-", m.finished_at if m else "")
             records.append({"stage": name, "type": stage_type, "state": state, "rows": {k: m.rows(k) for k in m.tables} if m else {},
+                            "bytes": output_bytes(d, m) if m else None,
                             "seconds": m.seconds if m else None, "finished": m.finished_at if m else None,
                             "commit": (m.commit or None) if m else None})
     if as_json:
@@ -221,6 +228,33 @@ def status(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
 def _stage_dirs(workdir: Path) -> list[Path]:
     """The stage folders of a workdir (hidden build folders of reruns left out)."""
     return sorted(p for p in workdir.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def not_a_workdir(folder: Path) -> str | None:
+    """Why ``folder`` is no workdir (None when it is one): `curator run` leaves its lock file or a
+    stage folder with a manifest in every workdir, so a folder with neither was never run into."""
+    from curator.pipeline.manifest import MANIFEST
+    from curator.pipeline.runner import LOCK_FILE
+
+    if (folder / LOCK_FILE).exists() or any((d / MANIFEST).exists() for d in _stage_dirs(folder)):
+        return None
+    what = ("a workdir is the folder a pipeline's `workdir:` names; `curator run` writes one folder per stage there, "
+            "each with a manifest.json")
+    if (folder / MANIFEST).exists():
+        return f"{folder} is a stage folder, not a workdir: pass its workdir, {folder.parent} ({what})"
+    return f"{folder} is not a workdir: it holds no stage folder with a manifest.json ({what})"
+
+
+def _require_workdir(folder: Path) -> None:
+    if (why := not_a_workdir(folder)) is not None:
+        _fail(why, code=2)
+
+
+def output_bytes(stage_dir: Path, m) -> int:
+    """Bytes of a stage's outputs: its table shards (sizes from the manifest) and its other files
+    (a model, an export; sizes from disk), so a stage that writes only files does not show 0 B."""
+    files = (stage_dir / f for f in m.files)
+    return m.total_bytes() + sum(f.stat().st_size for f in files if f.is_file())
 
 
 def _manifest_state(workdir: Path, d: Path, m) -> str:
@@ -240,7 +274,7 @@ def _manifest_state(workdir: Path, d: Path, m) -> str:
     return "done" if missing is None else f"broken: {missing}"
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def verify(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exists=True, file_okay=False)]) -> None:
     """Check every output file against its manifest's SHA-256; exit 1 naming each bad file.
 
@@ -249,6 +283,7 @@ def verify(workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exis
     from curator.store.digests import sha256_file
     from curator.pipeline.manifest import changed_outputs, read_manifest
 
+    _require_workdir(workdir)
     problems: list[str] = []
     checked = stages = 0
     for d in _stage_dirs(workdir):
@@ -276,7 +311,7 @@ def _size(n: int) -> str:
     return str(n)
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def bench(
     name: Annotated[str, typer.Argument(help="Benchmark name (a module of curator.benchmarks; a wrong name lists them).")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on the last line.")] = False,
@@ -299,7 +334,7 @@ def bench(
         out.print(t)
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def schemas(
     write: Annotated[bool, typer.Option("--write", help="Regenerate the files in schemas/.")] = False,
 ) -> None:
@@ -316,7 +351,7 @@ def schemas(
     out.print("schemas/ is up to date")
 
 
-@app.command()
+@app.command(cls=FlagCommand)
 def bundle(
     stage_dir: Annotated[Path, typer.Argument(help="A finished pretrain stage folder, e.g. runs/pretrain/pretrain.", exists=True, file_okay=False)],
 ) -> None:

@@ -12,7 +12,7 @@ import curator.detectors.detect as detect_mod
 from curator.categories import NUM_CLASSES_WITH_BG
 from curator.detectors import BuiltinDetector, DenseDetectorNet
 from curator.detectors.rle import box_from_mask, rle_to_mask
-from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline import PipelineError, StageContext, StageParams, stage
 from curator.store.codecs import encode_depth, encode_rgb
 from curator.store.schemas import DETECTIONS
 from support.pipelines import read_table, run_pipeline
@@ -117,5 +117,5 @@ def test_missing_model_is_a_clear_error(tmp_path):
         run_pipeline(spec, tmp_path)
     spec["stages"][1]["params"] = {"checkpoint": str(tmp_path / "nothing.pt")}
     (tmp_path / "b").mkdir()
-    with pytest.raises(RuntimeError, match="no such file"):
-        run_pipeline(spec, tmp_path / "b")
+    with pytest.raises(PipelineError, match=r"stages\[1\]\.params\.checkpoint \(line \d+\): no such file or folder: .*nothing\.pt"):
+        run_pipeline(spec, tmp_path / "b")  # refused before any stage runs

@@ -14,7 +14,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "curator"
 
 FLOORS: list[tuple[str, ...]] = [
-    ("curator", "categories", "device", "geometry", "strict_model", "provenance", "measures"),
+    ("curator", "categories", "device", "geometry", "strict_model", "provenance", "measures", "cli_help"),
     ("store",),
     ("sim", "sources"),
     ("detectors", "mapping"),

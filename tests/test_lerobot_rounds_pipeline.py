@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pyarrow as pa
+import pytest
 import yaml
 
 from curator.store.frames import FrameKey
@@ -23,7 +24,15 @@ TOY = {"min_size": 96, "max_size": 128, "rois_per_image": 64, "proposals_per_ima
 
 
 def test_pipeline_file_is_valid():
-    pipeline = load_pipeline(PIPELINE)
+    from curator.pipeline import PipelineError
+
+    with pytest.raises(PipelineError) as err:  # its placeholder dataset, model and annotation files are named at their lines
+        load_pipeline(PIPELINE)
+    for place in ("stages[0].params.lerobot.path (line 25): no such file or folder: data/lerobot/my_dataset",
+                  "params.checkpoint (line 44): no such file or folder: data/models/my_maskrcnn.pt",
+                  "params.annotations (line 67): no such file or folder: data/annotations/round1.json"):
+        assert place in str(err.value)
+    pipeline = load_pipeline(PIPELINE, check_paths=False)
     assert pipeline.stage("collect").params.source == "lerobot"
     assert {"import_r1", "score_r2"} <= {i for i in pipeline.stage("select_r2").spec.inputs}
 

@@ -24,9 +24,16 @@ def _spec() -> dict:
     return spec
 
 
-def test_robot_log_pipeline_file_is_valid():
+def test_robot_log_pipeline_file_is_valid(tmp_path):
+    from curator.pipeline import PipelineError
+
     _spec()
-    pipeline = load_pipeline(PIPELINE)
+    with pytest.raises(PipelineError, match=r"stages\[1\]\.params\.rosbag\.path \(line 23\): no such file or folder: "
+                                            r"data/recordings/my_robot_run\.bag .*-s collect\.rosbag\.path=PATH"):
+        load_pipeline(PIPELINE)  # the placeholder recording is refused before anything runs, at its line
+    bag = tmp_path / "run.bag"
+    bag.write_bytes(b"")
+    pipeline = load_pipeline(PIPELINE, [f"collect.rosbag.path={bag}"])
     collect = pipeline.stage("collect").params
     assert collect.source == "rosbag" and collect.rosbag.path.endswith(".bag")
 

@@ -280,6 +280,16 @@ def test_inspect_command_lists_topics(tmp_path, capsys):
     assert inspect_main([str(tmp_path / "missing.bag")]) == 1
 
 
+def test_inspect_command_on_a_missing_path_prints_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    missing = tmp_path / "missing.bag"
+    r = subprocess.run([sys.executable, "-m", "curator.sources", str(missing)], capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode == 1 and r.stdout == "" and "Traceback" not in r.stderr
+    assert r.stderr.splitlines() == [r.stderr.strip()] and r.stderr.startswith(f"error: {missing}: no such file or folder (give ")
+
+
 def test_resize_scales_images_depth_and_intrinsics(tmp_path):
     path, truth = _record(tmp_path, "ros1", SyntheticLogSpec(n_frames=2, color="jpeg"))
     rows, _ = _ingest(path, image_size=(32, 24))

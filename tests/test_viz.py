@@ -249,3 +249,24 @@ def test_map_labels_are_shown_beside_the_detections(tmp_path):
     for buf in rec.column("/" + p.map_labels, "SegmentationImage:buffer"):
         ids |= set(np.frombuffer(bytes(buf[0]), np.uint16).tolist())
     assert ids == {0, 6} and result.meta["episodes"][0]["map_labels"] == len(rows)
+
+
+def test_collect_picks_the_frames_stage_and_what_reads_it(tmp_path):
+    """`inspect --collect NAME`: a run with two collect stages shows the one named, with only the stages that read it."""
+    import shutil
+
+    from curator.viz.run_data import InspectError
+
+    run = write_synthetic_run(tmp_path / "work", episodes=1, frames=4)
+    shutil.copytree(run / "collect", run / "recorded")  # a second collect stage that nothing reads
+    default = find_stages(run)
+    assert default.frames.name == "collect" and default.detect.name == "detect" and default.selects
+    other = find_stages(run, collect="recorded")
+    assert other.frames.name == "recorded" and other.detect is None and other.score is None and not other.selects
+    with pytest.raises(InspectError, match="no finished stage 'nope' with a frames table; stages with frames: collect, recorded"):
+        find_stages(run, collect="nope")
+    res = CliRunner().invoke(app, ["inspect", str(run), "--collect", "nope"])
+    assert res.exit_code == 1 and "--collect nope" in _flat(res.output)
+    res = CliRunner().invoke(app, ["inspect", str(run), "--collect", "recorded", "--save", str(tmp_path / "r.rrd")])
+    assert res.exit_code == 0, res.output
+    assert "recorded" in json.loads(sidecar_path(tmp_path / "r.rrd").read_text())["stages"]

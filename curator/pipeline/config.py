@@ -6,14 +6,18 @@ place (``stages[3].params.threshold``) and, where the YAML has one, its line.
 
 from __future__ import annotations
 
+import difflib
+import glob
 import re
-from collections.abc import Sequence
+import types
+import typing
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import ConfigDict, Field, ValidationError, create_model, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
 
 from curator.categories import CATEGORIES
 from curator.device import Precision
@@ -187,14 +191,70 @@ def _place(path: Sequence[Any], lines: dict[tuple, int]) -> str:
     return _format_path(path) + (f" (line {line})" if line else "")
 
 
-def _pydantic_problems(err: ValidationError, prefix: tuple, lines: dict[tuple, int]) -> list[str]:
+def _did_you_mean(word: str, choices: Iterable[str]) -> str:
+    """"; did you mean 'score'?" for a near miss among ``choices`` ('' when none is near)."""
+    match = difflib.get_close_matches(word, [str(c) for c in choices], n=1, cutoff=0.6)
+    return f"; did you mean {match[0]!r}?" if match else ""
+
+
+def _members(annotation: Any) -> tuple[Any, ...]:
+    """A union's members (``X | None`` -> X, None); any other annotation alone."""
+    return typing.get_args(annotation) if typing.get_origin(annotation) in (Union, types.UnionType) else (annotation,)
+
+
+def _as_model(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model an annotation holds (``RosbagSourceParams | None`` -> RosbagSourceParams)."""
+    models = [m for m in _members(annotation) if isinstance(m, type) and issubclass(m, BaseModel)]
+    return models[0] if models else None
+
+
+def _item_type(annotation: Any) -> Any:
+    """The items' type of a list, tuple or dict annotation (Any when it has none)."""
+    for member in _members(annotation):
+        origin, args = typing.get_origin(member), typing.get_args(member)
+        if origin is dict and len(args) == 2:
+            return args[1]
+        if origin in (list, tuple, set, frozenset) and args:
+            return args[0]
+    return Any
+
+
+def _model_at(model: type[BaseModel] | None, loc: Sequence[Any]) -> type[BaseModel] | None:
+    """The model (a nested block's too) that ``loc`` points into, following fields, list items and
+    dict values; None where the path leaves the models (a union member's tag, say)."""
+    annotation: Any = model
+    for part in loc:
+        m = _as_model(annotation)
+        if m is not None:
+            if part not in m.model_fields:
+                return None
+            annotation = m.model_fields[part].annotation
+        else:
+            annotation = _item_type(annotation)
+    return _as_model(annotation)
+
+
+def _unknown_key(key: Any, parent: tuple, model: type[BaseModel] | None, stage_type: str | None) -> str:
+    """An unknown key's message: the near miss and the valid keys of its block (a nested block's too,
+    which `curator stages` does not list)."""
+    if model is None:
+        return "unknown key (check the spelling; `curator stages` lists every param)"
+    keys = list(model.model_fields)
+    block = f" of {_format_path(parent)}" if parent else ""
+    doc = f" (`curator stages {stage_type}` documents each)" if stage_type and not parent else ""
+    return f"unknown key {key!r}{_did_you_mean(str(key), keys) or ';'} valid keys{block}: {', '.join(keys)}{doc}"
+
+
+def _pydantic_problems(err: ValidationError, prefix: tuple, lines: dict[tuple, int], model: type[BaseModel] | None = None,
+                       stage_type: str | None = None) -> list[str]:
+    """Each error of ``err`` at its place; ``model`` (validated at ``prefix``) names the valid keys of a misspelt one."""
     problems = []
     for e in err.errors():
         loc = prefix + tuple(e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
-            msg = "unknown key (check the spelling; `curator stages` lists every param)"
-        elif "input" in e and e["type"] not in ("missing",) and "got " not in msg:
+            msg = _unknown_key(e["loc"][-1], tuple(e["loc"][:-1]), _model_at(model, e["loc"][:-1]), stage_type)
+        elif "input" in e and e["type"] not in ("missing",) and "got " not in msg and not isinstance(e["input"], dict):
             msg = f"{msg} (got {e['input']!r})"
         problems.append(f"{_place(loc, lines)}: {msg}")
     return problems
@@ -243,10 +303,11 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
 # validation
 
 
-def _topological(stages: list[Stage]) -> list[Stage] | list[str]:
-    """Stages in dependency order, or the names along a cycle."""
+def _topological(stages: Sequence[Any]) -> list[Any]:
+    """Stages (anything with ``name`` and ``inputs``) in dependency order, or the names along a
+    cycle (strings); inputs that name no stage are left to the other checks."""
     by_name = {s.name: s for s in stages}
-    order: list[Stage] = []
+    order: list[Any] = []
     state: dict[str, int] = {}  # 1 visiting, 2 done
     stack: list[str] = []
 
@@ -258,7 +319,7 @@ def _topological(stages: list[Stage]) -> list[Stage] | list[str]:
         state[n] = 1
         stack.append(n)
         for i in by_name[n].inputs:
-            cyc = visit(i)
+            cyc = visit(i) if i in by_name and i != n else None
             if cyc:
                 return cyc
         stack.pop()
@@ -273,59 +334,145 @@ def _topological(stages: list[Stage]) -> list[Stage] | list[str]:
     return order
 
 
+def _cycle_problem(cycle: list[str], indexed: Sequence[tuple[int, StageSpec]], lines: dict[tuple, int]) -> str:
+    """The cycle at the input that closes it: its last stage lists the first as input."""
+    i, spec = next((i, s) for i, s in indexed if s.name == cycle[-2])
+    j = spec.inputs.index(cycle[-1])
+    return (f"{_place(('stages', i, 'inputs', j), lines)}: stages form a cycle: {' -> '.join(cycle)} (each lists the next "
+            f"as an input); drop one of these inputs")
+
+
+def _upstream_names(specs: Sequence[StageSpec], targets: Iterable[str]) -> set[str]:
+    """The names ``targets`` depend on (transitively), themselves included; unknown names are skipped."""
+    by_name = {s.name: s for s in specs}
+    out: set[str] = set()
+    todo = [t for t in targets if t in by_name]
+    while todo:
+        n = todo.pop()
+        if n not in out:
+            out.add(n)
+            todo.extend(i for i in by_name[n].inputs if i in by_name)
+    return out
+
+
+def _path_values(params: BaseModel, dotted: str) -> list[tuple[tuple, str]]:
+    """(place under params, path) of each path a dotted param holds: one, a list or a {name: path} dict."""
+    value: Any = params
+    for part in dotted.split("."):
+        value = getattr(value, part, None)
+        if value is None:
+            return []
+    loc = tuple(dotted.split("."))
+    if isinstance(value, (str, Path)):
+        return [(loc, str(value))]
+    if isinstance(value, dict):
+        return [(loc + (k,), str(v)) for k, v in value.items()]
+    return [(loc + (i,), str(v)) for i, v in enumerate(value)]
+
+
+def _missing(path: str) -> str | None:
+    """Why ``path`` (a file, a folder or a glob pattern) names nothing, or None when it does."""
+    if glob.has_magic(path):
+        return None if glob.glob(path) else "no file or folder matches the pattern"
+    return None if Path(path).exists() else "no such file or folder"
+
+
+def _path_problems(i: int, stage: Stage, lines: dict[tuple, int]) -> list[str]:
+    """The outside files and folders a stage's params name (its type's ``paths``) that are not there.
+
+    Paths resolve as the stages and sources open them: relative to the current directory."""
+    problems = []
+    for dotted in stage.type.paths:
+        for loc, path in _path_values(stage.params, dotted):
+            why = _missing(path)
+            if why is None:
+                continue
+            where = "" if Path(path).is_absolute() else f" (relative paths are relative to the current directory, {Path.cwd()})"
+            key = ".".join(str(p) for p in loc if isinstance(p, str))
+            problems.append(f"{_place(('stages', i, 'params', *loc), lines)}: {why}: {path}{where}; correct the path "
+                            f"(or set it with -s {stage.name}.{key}=PATH)")
+    return problems
+
+
+def _parsed_specs(raw_stages: Any) -> list[tuple[int, StageSpec]]:
+    """The stages whose own keys parse, with their index (the others' problems are reported already)."""
+    out = []
+    for i, item in enumerate(raw_stages if isinstance(raw_stages, list) else []):
+        try:
+            out.append((i, StageSpec.model_validate(item)))
+        except ValidationError:
+            pass
+    return out
+
+
 def validate_pipeline(raw: Any, source: str = "<pipeline>", lines: dict[tuple, int] | None = None,
-                      base_dir: Path | None = None, workdir: str | Path | None = None) -> Pipeline:
-    """Validate a parsed pipeline mapping; raise PipelineError listing every problem."""
+                      base_dir: Path | None = None, workdir: str | Path | None = None,
+                      check_paths: bool = True, to: Collection[str] = ()) -> Pipeline:
+    """Validate a parsed pipeline mapping; raise PipelineError listing every problem at once.
+
+    ``check_paths`` refuses outside files and folders that are not there (recordings, checkpoints,
+    annotation files); with ``to`` (the stages a run stops after), only those of the stages they
+    need, so a run that stops before an import does not wait for the annotators' file.
+    """
     lines = lines or {}
     if not isinstance(raw, dict):
         raise PipelineError(source, ["the file must be a mapping with keys workdir, seed, settings, stages"])
     raw = dict(raw)
     if workdir is not None:
         raw["workdir"] = str(workdir)
+    problems: list[str] = []
+    top: PipelineFile | None = None
     try:
         top = PipelineFile.model_validate(raw)
-    except ValidationError as e:
-        raise PipelineError(source, _pydantic_problems(e, (), lines)) from None
+        indexed = list(enumerate(top.stages))
+    except ValidationError as e:  # the stages that parse are still checked, so every problem is reported at once
+        problems += _pydantic_problems(e, (), lines, PipelineFile)
+        indexed = _parsed_specs(raw.get("stages"))
+    specs = [spec for _, spec in indexed]
 
-    types = load_stages()
-    problems: list[str] = []
-    stages: list[Stage] = []
-    names = [s.name for s in top.stages]
-    for i, spec in enumerate(top.stages):
+    stage_types = load_stages()
+    stages: list[tuple[int, Stage]] = []
+    names = [s.get("name") if isinstance(s, dict) else None for s in raw.get("stages") or []]
+    for i, spec in indexed:
         if names.count(spec.name) > 1 and names.index(spec.name) != i:
-            problems.append(f"{_place(('stages', i, 'name'), lines)}: duplicate stage name {spec.name!r}")
-        st = types.get(spec.type)
+            first = names.index(spec.name)
+            problems.append(f"{_place(('stages', i, 'name'), lines)}: duplicate stage name {spec.name!r} (also "
+                            f"{_place(('stages', first, 'name'), lines)}); each stage writes to <workdir>/<name>/, so "
+                            f"rename one")
+        st = stage_types.get(spec.type)
         if st is None:
-            problems.append(
-                f"{_place(('stages', i, 'type'), lines)}: unknown stage type {spec.type!r}; known types: {', '.join(types)}"
-            )
+            problems.append(f"{_place(('stages', i, 'type'), lines)}: unknown stage type {spec.type!r}"
+                            f"{_did_you_mean(spec.type, stage_types) or ';'} known types: {', '.join(stage_types)}")
             continue
         if spec.executor == "ray" and not st.distributed:
-            distributed = ", ".join(n for n, t in types.items() if t.distributed)
+            distributed = ", ".join(n for n, t in stage_types.items() if t.distributed)
             problems.append(f"{_place(('stages', i, 'executor'), lines)}: stage type {spec.type!r} runs in one process; "
                             f"executor 'ray' applies to {distributed} (drop the key)")
         try:
             params = st.params.model_validate(spec.params)
         except ValidationError as e:
-            problems.extend(_pydantic_problems(e, ("stages", i, "params"), lines))
+            problems.extend(_pydantic_problems(e, ("stages", i, "params"), lines, st.params, st.name))
             continue
-        stages.append(Stage(spec=spec, type=st, params=params))
+        stages.append((i, Stage(spec=spec, type=st, params=params)))
 
-    for i, spec in enumerate(top.stages):
+    known = [n for n in names if isinstance(n, str)]
+    indexed = [(i, spec) for i, spec in indexed if names.index(spec.name) == i]  # a duplicate's graph checks would mislead
+    for i, spec in indexed:
         for j, inp in enumerate(spec.inputs):
             if inp == spec.name:
                 problems.append(f"{_place(('stages', i, 'inputs', j), lines)}: stage {spec.name!r} lists itself as input")
-            elif inp not in names:
-                st = types.get(spec.type)
-                hint = ""
+            elif inp not in known:
+                st = stage_types.get(spec.type)
+                hint = _did_you_mean(inp, [n for n in known if n != spec.name])
                 if st and st.needs:
                     prod = sorted({p for t in st.needs for p in producers_of(t)})
-                    hint = f"; add a stage named {inp!r} (of type {' or '.join(prod)}) that produces it" if prod else ""
+                    if prod:
+                        hint += f"{' Else' if hint else ';'} add a stage named {inp!r} (of type {' or '.join(prod)}) that produces it"
                 problems.append(
                     f"{_place(('stages', i, 'inputs', j), lines)}: input {inp!r} of stage {spec.name!r} is not a stage in this file{hint}"
                 )
-    by_name = {s.name: s for s in stages}
-    for i, s in enumerate(top.stages):
+    by_name = {s.name: s for i, s in stages if names.index(s.name) == i}
+    for i, s in indexed:
         st = by_name.get(s.name)
         if st is None or any(inp not in by_name for inp in s.inputs):
             continue
@@ -337,20 +484,27 @@ def validate_pipeline(raw: Any, source: str = "<pipeline>", lines: dict[tuple, i
                     f"{_place(('stages', i, 'inputs'), lines)}: stage {s.name!r} ({s.type}) needs table {table!r} "
                     f"but none of its inputs produces it; add an input from a stage of type {' or '.join(prod) or '?'}"
                 )
-    if problems:
+    cycle = _topological([s for _, s in indexed])
+    if cycle and isinstance(cycle[0], str):
+        problems.append(_cycle_problem(cycle, indexed, lines))
+    if check_paths:
+        needed = _upstream_names(specs, to) if to else set(by_name)
+        for i, st in stages:
+            if st.name in needed:
+                problems.extend(_path_problems(i, st, lines))
+    if problems or top is None:
         raise PipelineError(source, problems)
 
-    order = _topological(stages)
-    if order and isinstance(order[0], str):
-        raise PipelineError(source, [f"stages form a cycle: {' -> '.join(order)}"])
+    order = _topological([st for _, st in stages])
     wd = Path(top.workdir)
     if not wd.is_absolute() and base_dir is not None and workdir is None:
         wd = base_dir / wd
-    return Pipeline(path=None, workdir=wd, seed=top.seed, settings=top.settings, stages=order)  # type: ignore[arg-type]
+    return Pipeline(path=None, workdir=wd, seed=top.seed, settings=top.settings, stages=order)
 
 
-def load_pipeline(path: str | Path, overrides: Sequence[str] = (), workdir: str | Path | None = None) -> Pipeline:
-    """Read, override and validate a pipeline YAML file.
+def load_pipeline(path: str | Path, overrides: Sequence[str] = (), workdir: str | Path | None = None,
+                  check_paths: bool = True, to: Collection[str] = ()) -> Pipeline:
+    """Read, override and validate a pipeline YAML file (``check_paths`` and ``to``: see validate_pipeline).
 
     A relative ``workdir`` in the file is relative to the current directory (where `curator run`
     is called), like every other path a user types.
@@ -377,7 +531,7 @@ def load_pipeline(path: str | Path, overrides: Sequence[str] = (), workdir: str 
             raw = apply_overrides(raw, overrides)
     except ValueError as e:
         raise PipelineError(source, [str(e)]) from None
-    p = validate_pipeline(raw, source=source, lines=lines, workdir=workdir)
+    p = validate_pipeline(raw, source=source, lines=lines, workdir=workdir, check_paths=check_paths, to=to)
     return Pipeline(path=path, workdir=p.workdir, seed=p.seed, settings=p.settings, stages=p.stages)
 
 

@@ -49,12 +49,14 @@ def file_fingerprint(paths: Any) -> str:
 
 def path_params_fingerprint(*names: str) -> Callable[[Any], str]:
     """A stage ``fingerprint`` hashing the content of the files named by params ``names``
-    (each a path, a folder or None), e.g. ``path_params_fingerprint("checkpoint")``."""
+    (each a path, a folder or None), e.g. ``path_params_fingerprint("checkpoint")``. The names go
+    with it as ``path_params``: the stage registry takes them as the params validation checks exist."""
 
     def fingerprint(params: Any) -> str:
         paths = [v for n in names for v in _as_paths(getattr(params, n, None))]
         return file_fingerprint(paths) if paths else ""
 
+    fingerprint.path_params = names  # type: ignore[attr-defined]
     return fingerprint
 
 

@@ -35,6 +35,8 @@ class StageType:
     # content of outside inputs (e.g. a recording's size and mtime), hashed into the cache key
     fingerprint: Callable[[Any], str] | None = None
     distributed: bool = False  # its units go through ctx.map_units, so executor: ray can run them
+    # dotted params naming files or folders outside the workdir (a recording, a checkpoint), checked before anything runs
+    paths: tuple[str, ...] = field(default=())
 
     @property
     def doc(self) -> str:
@@ -58,6 +60,7 @@ def stage(
     needs: tuple[str, ...] = (),
     fingerprint: Callable[[Any], str] | None = None,
     distributed: bool = False,
+    paths: tuple[str, ...] | None = None,
 ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register ``fn(ctx, params) -> summary dict`` as stage type ``name``.
 
@@ -66,14 +69,18 @@ def stage(
     pipeline that lacks them is rejected before anything runs. ``fingerprint(params)`` returns a
     string describing files outside the workdir that the stage reads (a recording, a checkpoint),
     so replacing such a file at the same path invalidates the cache. ``distributed`` says the
-    stage runs its units through ``ctx.map_units``, so ``executor: ray`` applies to it.
+    stage runs its units through ``ctx.map_units``, so ``executor: ray`` applies to it. ``paths``
+    names the params (dotted for a nested block: ``rosbag.path``) that hold such outside files or
+    folders, so a missing one is refused with its YAML line before anything runs; by default the
+    params a ``path_params_fingerprint`` hashes.
     """
 
     def register(fn: Callable[..., Any]) -> Callable[..., Any]:
         if name in _REGISTRY and _REGISTRY[name].fn is not fn:
             raise ValueError(f"stage type {name!r} registered twice")
         _REGISTRY[name] = StageType(name=name, params=params, outputs=tuple(outputs), version=version, fn=fn,
-                                   needs=tuple(needs), fingerprint=fingerprint, distributed=distributed)
+                                   needs=tuple(needs), fingerprint=fingerprint, distributed=distributed,
+                                   paths=tuple(getattr(fingerprint, "path_params", ()) if paths is None else paths))
         return fn
 
     return register

@@ -61,6 +61,8 @@ from curator.store.tables import atomic_write_bytes
 log = logging.getLogger("curator")
 
 Action = Literal["run", "resume", "skip", "excluded"]
+LOCK_FILE = ".curator.run.lock"
+"""In every workdir a run has used: one `curator run` per workdir at a time (workdir_lock)."""
 
 
 @dataclass
@@ -160,13 +162,16 @@ def plan(
     pipeline: Pipeline,
     force: bool | Iterable[str] = False,
     from_stage: str | None = None,
-    to_stage: str | None = None,
+    to_stage: str | Iterable[str] | None = None,
 ) -> list[PlanItem]:
-    """Decide for every stage whether it runs, resumes, is skipped (cached) or excluded, and why."""
-    for n in [*(force if not isinstance(force, bool) else []), from_stage, to_stage]:
+    """Decide for every stage whether it runs, resumes, is skipped (cached) or excluded, and why.
+
+    ``to_stage`` is one stage or several (``--to a --to b``): what each of them needs runs."""
+    targets = [to_stage] if isinstance(to_stage, str) else list(to_stage or [])
+    for n in [*(force if not isinstance(force, bool) else []), from_stage, *targets]:
         if n is not None:
             pipeline.stage(n)  # raises KeyError naming the stages
-    selected = pipeline.upstream(to_stage) if to_stage else {s.name for s in pipeline.stages}
+    selected = set().union(*(pipeline.upstream(t) for t in targets)) if targets else {s.name for s in pipeline.stages}
     forced: dict[str, str] = {}
     if force is True:
         forced = {s.name: "forced (--force)" for s in pipeline.stages}
@@ -191,7 +196,7 @@ def plan(
             stage_dir = pipeline.workdir / st.name
             manifest = read_manifest(stage_dir)
             if st.name not in selected:
-                action, reason = "excluded", f"not needed for --to {to_stage}"
+                action, reason = "excluded", f"not needed for --to {', '.join(targets)}"
             elif st.name in forced:
                 action, reason = "run", forced[st.name]
             else:
@@ -212,7 +217,7 @@ def plan(
 def workdir_lock(workdir: Path):
     """One `curator run` per workdir at a time."""
     workdir.mkdir(parents=True, exist_ok=True)
-    f = open(workdir / ".curator.run.lock", "w")
+    f = open(workdir / LOCK_FILE, "w")
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

@@ -17,9 +17,14 @@ def main(argv: list[str]) -> int:
         return 2
     status = 0
     for path in argv:
+        if not Path(path).exists():
+            print(f"error: {path}: no such file or folder (give a ROS 1 .bag, a .mcap file, a ROS 2 bag folder or a LeRobot "
+                  f"dataset folder holding {INFO}; relative paths are relative to the current directory)", file=sys.stderr)
+            status = 1
+            continue
         try:
             print(describe_dataset(path) if (Path(path) / INFO).is_file() else describe_recording(path))
-        except SourceError as err:
+        except (SourceError, OSError) as err:  # a message naming the file, never a traceback
             print(f"error: {err}", file=sys.stderr)
             status = 1
     return status

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.executor import UnitOutput
@@ -56,6 +56,17 @@ class CollectParams(StageParams):
         None, description="source 'lerobot': dataset folders, camera key, depth / pose / intrinsics keys, episodes.",
         json_schema_extra={"cache": "when_set"},
     )
+
+    @field_validator(*RECORDED_SOURCES)
+    @classmethod
+    def _block_of_the_source(cls, block, info: ValidationInfo):
+        """A source block beside another ``source`` would be ignored (the simulator would run instead)."""
+        source = info.data.get("source")
+        if block is not None and source is not None and info.field_name != source:
+            raise ValueError(f"`{info.field_name}:` is set but source is {source!r}, so collect would ignore it"
+                             + (" and run the simulator" if source == "sim" else "")
+                             + f"; add `source: {info.field_name}` (or drop the `{info.field_name}:` block)")
+        return block
 
     @model_validator(mode="after")
     def _recorded_source_params(self):
@@ -179,7 +190,7 @@ def _recording_fingerprint(params: CollectParams) -> str:
 
 
 @stage("collect", params=CollectParams, outputs=("frames", "instances"), version="2",
-       fingerprint=_recording_fingerprint, distributed=True)
+       fingerprint=_recording_fingerprint, distributed=True, paths=tuple(f"{s}.path" for s in RECORDED_SOURCES))
 def collect(ctx: StageContext, params: CollectParams) -> dict:
     """Run an agent in the simulator, or read recorded robot data, and write the frames (and instances) tables."""
     if params.source == "sim":

@@ -11,6 +11,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from curator.cli_help import FlagCommand
 from curator.viz.serve import GRPC_PORT, LOOPBACK, WEB_PORT, is_loopback, signals_interrupt, wait_until_stopped
 
 app = typer.Typer(add_completion=False)
@@ -23,7 +24,7 @@ def _fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-@app.command("inspect")
+@app.command("inspect", cls=FlagCommand)
 def inspect_command(
     ctx: typer.Context,
     workdir: Annotated[Path, typer.Argument(help="A run's workdir.", exists=True, file_okay=False)],
@@ -37,6 +38,9 @@ def inspect_command(
     web_port: Annotated[int, typer.Option("--web-port", help="Web viewer port of --serve.", min=1, max=65535)] = WEB_PORT,
     replay: Annotated[bool, typer.Option("--replay/--no-replay", help="Replay episodes for the per-voxel disagreement view "
                                          "when the score stage's saved map lacks it (--no-replay: faster, that view empty).")] = True,
+    collect: Annotated[str | None, typer.Option("--collect", help="The stage whose frames to show, when the run has several "
+                                                   "collect stages (default: the one the later stages read); detections, "
+                                                   "scores and selections come from the stages that read it.")] = None,
 ) -> None:
     """Look at a run in Rerun: 3D semantic map, trajectory, frames, detections, scores, chosen frames."""
     from curator.viz.recording import inspect_run
@@ -59,7 +63,7 @@ def inspect_command(
     with signals_interrupt():
         try:
             result = inspect_run(workdir, episode or None, mode=mode, save_path=save, on_episode=progress, replay=replay,
-                                 host=host, grpc_port=port, web_port=web_port)
+                                 host=host, grpc_port=port, web_port=web_port, collect=collect)
         except InspectError as e:
             _fail(str(e))
         except KeyboardInterrupt as e:

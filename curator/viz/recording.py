@@ -85,6 +85,7 @@ def inspect_run(
     host: str = LOOPBACK,
     grpc_port: int = GRPC_PORT,
     web_port: int = WEB_PORT,
+    collect: str | None = None,
 ) -> Inspection:
     """Log a run's frames, detections, scores, selections and maps into one recording.
 
@@ -94,11 +95,13 @@ def inspect_run(
     curator.viz.serve). ``on_episode(done, total)`` reports progress.
     ``replay=False`` skips replaying episodes whose saved map lacks per-voxel disagreement
     (faster; that 3D view stays empty). Without a saved map the episode is always replayed.
+    ``collect`` names the stage whose frames are shown (default: the one the later stages read;
+    curator.viz.run_data.find_stages).
     Returns the sidecar's content (also for spawn/serve, where nothing is written) and the
     recording stream (keep it referenced while a viewer or server is fed from it).
     """
     workdir = Path(workdir)
-    stages = find_stages(workdir)
+    stages = find_stages(workdir, collect)
     available = list_episodes(stages)
     if episodes:
         known = sorted({e.episode for e in available})

@@ -59,11 +59,13 @@ class RunStages:
         return [s for s in (self.frames, self.detect, self.score, *self.selects, self.map_labels) if s is not None]
 
 
-def find_stages(workdir: Path) -> RunStages:
+def find_stages(workdir: Path, collect: str | None = None) -> RunStages:
     """Finished stages by manifest type.
 
     With several stages of one type, the one that the later stages read (through their
     manifests' ``input_keys``) wins; every ``select``-type stage is kept (one rule each).
+    ``collect`` names the stage whose frames are shown (`inspect --collect NAME`); the other
+    roles are then taken only from the stages that read it (directly or through others).
     """
     workdir = Path(workdir)
     if not workdir.is_dir():
@@ -73,6 +75,14 @@ def find_stages(workdir: Path) -> RunStages:
         m = read_manifest(d)
         if m is not None:
             refs.append(StageRef(d.name, d, m))
+    chosen = None
+    if collect is not None:
+        chosen = next((r for r in refs if r.name == collect and "frames" in r.manifest.tables), None)
+        if chosen is None:
+            have = [r.name for r in refs if "frames" in r.manifest.tables]
+            raise InspectError(f"--collect {collect}: {workdir} has no finished stage {collect!r} with a frames table; "
+                               f"stages with frames: {', '.join(have) or 'none'}")
+        refs = [r for r in refs if r.name in downstream_of(refs, collect)]
     by_type: dict[str, list[StageRef]] = {}
     for r in refs:
         by_type.setdefault(r.manifest.type, []).append(r)
@@ -82,11 +92,13 @@ def find_stages(workdir: Path) -> RunStages:
         found = [r for t in types for r in by_type.get(t, []) if table in r.manifest.tables]
         if len(found) > 1:
             preferred = [r for r in found if r.name in read_by_others] or found
-            log.warning("several %s stages (%s); inspecting %r", "/".join(types), ", ".join(r.name for r in found), preferred[0].name)
+            hint = " (--collect NAME picks another)" if table == "frames" else ""
+            log.warning("several %s stages (%s); inspecting %r%s", "/".join(types), ", ".join(r.name for r in found),
+                        preferred[0].name, hint)
             return preferred[0]
         return found[0] if found else None
 
-    frames = pick(FRAME_SOURCE_TYPES, "frames")
+    frames = chosen or pick(FRAME_SOURCE_TYPES, "frames")
     if frames is None:  # any finished stage that has a frames table will do
         frames = next((r for r in refs if "frames" in r.manifest.tables), None)
     if frames is None:
@@ -100,6 +112,19 @@ def find_stages(workdir: Path) -> RunStages:
         selects=[r for r in by_type.get("select", []) if "selections" in r.manifest.tables],
         map_labels=pick(("pseudo_label",), "labels"),
     )
+
+
+def downstream_of(refs: list[StageRef], name: str) -> set[str]:
+    """Names of the finished stages that read ``name`` (by their manifests' inputs, transitively), itself included."""
+    out = {name}
+    grew = True
+    while grew:
+        grew = False
+        for r in refs:
+            if r.name not in out and any(i in out for i in r.manifest.input_keys):
+                out.add(r.name)
+                grew = True
+    return out
 
 
 def _read_episode(reader: TableReader | None, scene_id: str, episode: int, columns: list[str] | None = None) -> pa.Table | None:

@@ -124,7 +124,7 @@ def run_child(pipeline_file: str, events: str, fault: dict | None, to_stage: str
     from curator.pipeline.runner import plan, run_pipeline
 
     logging.getLogger("curator").setLevel(logging.WARNING)
-    pipeline = load_pipeline(Path(pipeline_file))
+    pipeline = load_pipeline(Path(pipeline_file), to=[to_stage] if to_stage else ())  # as `curator run --to`
     install_hook(pipeline.workdir.resolve(), Path(events), Fault(**fault) if fault else None)
     results = run_pipeline(pipeline, plan(pipeline, force=force, to_stage=to_stage))
     failed = [r.error for r in results if r.status == "failed"]

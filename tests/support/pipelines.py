@@ -20,15 +20,16 @@ def write_pipeline(spec: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def load_dict(spec: dict[str, Any], tmp_path: Path, overrides: list[str] | None = None) -> Pipeline:
+def load_dict(spec: dict[str, Any], tmp_path: Path, overrides: list[str] | None = None, to: str | None = None) -> Pipeline:
+    """Write and load ``spec``; with ``to``, outside files are checked only for the stages it needs (as `--to`)."""
     spec = dict(spec)
     spec.setdefault("workdir", str(tmp_path / "work"))
-    return load_pipeline(write_pipeline(spec, tmp_path / "pipeline.yaml"), overrides or [])
+    return load_pipeline(write_pipeline(spec, tmp_path / "pipeline.yaml"), overrides or [], to=[to] if to else ())
 
 
 def run_pipeline(spec: dict[str, Any], tmp_path: Path, overrides: list[str] | None = None, **plan_args: Any) -> list[StageResult]:
     """Validate and run ``spec`` (workdir defaults to tmp_path/work); raise if a stage failed."""
-    pipeline = load_dict(spec, tmp_path, overrides)
+    pipeline = load_dict(spec, tmp_path, overrides, to=plan_args.get("to_stage"))
     results = _run(pipeline, plan(pipeline, **plan_args))
     failed = [r for r in results if r.status == "failed"]
     if failed:
