@@ -28,7 +28,10 @@ def world(tmp_path_factory):
     BuiltinDetector(DenseDetectorNet(), PostprocessConfig(score_threshold=1.01)).save(tmp / "silent")  # predicts nothing
     silent = write_stage(tmp, "silent", "pretrain", {})
     BuiltinDetector(DenseDetectorNet()).save(tmp / "noisy")
-    noisy = write_stage(tmp, "noisy", "finetune", {}, summary={"labeled_frames": 7, "objects": 20, "steps": 3, "kept_epoch": 1})
+    noisy = write_stage(tmp, "noisy", "finetune", {}, summary={"labeled_frames": 7, "objects": 20, "steps": 3, "kept_epoch": 1,
+                                                                 "objects_per_class": {"chair": 12, "couch": 8, "potted_plant": 0,
+                                                                                       "bed": 0, "toilet": 0, "tv": 0},
+                                                                 "empty_frames": 2})
     return tmp, collect, labels, silent, noisy
 
 
@@ -47,10 +50,17 @@ def test_empty_prediction_set_scores_zero_and_the_report_has_both_blocks(world):
     assert all(r["ap50"] == 0.0 or math.isnan(r["ap50"]) for r in silent_rows)
     report = summary["report"]
     lines = report.splitlines()
-    header = next(line for line in lines if line.startswith("Task"))
-    assert header.split()[2:] == [*CATEGORIES, "average", "95", "%", "interval"]
-    assert sum(line.startswith("Bbox") for line in lines) == 1 and sum(line.startswith("Segm") for line in lines) == 1
+    header = next(line for line in lines if line.startswith("AP50 bbox"))
+    assert header.split()[2:] == ["chair", "couch", "plant", "bed", "toilet", "tv", "mean"]
+    assert max(len(line) for line in lines) <= 80  # readable on an 80-column terminal
+    assert any(line.startswith("noisy − Pre-trained: bbox ") and "its 95 % interval" in line for line in lines)
+    assert "Paired difference to Pre-trained: difference ± standard error [95 % interval]" in report
+    assert sum(line.startswith("AP50 bbox") for line in lines) == 1 and sum(line.startswith("AP50 segm") for line in lines) == 1
     assert "fine-tuned on 7 labeled frames" in report
+    flat = " ".join(report.split())  # the notes wrap at 80 columns
+    assert "labeled objects: chair 12, couch 8, potted_plant 0, bed 0, toilet 0, tv 0, 2 frames with none (no potted_plant, " \
+           "bed, toilet, tv labeled: nothing new learned about them)" in flat
+    assert f"weights: {tmp / 'noisy'}" in flat  # the stage's model artifact (here its folder: nothing declared)
     stamp_line, written = (tmp / "evaluate" / "report.txt").read_text().split("\n\n", 1)
     assert written.strip() == report.strip()  # the file opens with its stamp, then the summary's table
     assert "config hash" in stamp_line and "CPU" in stamp_line and "measured by stages run at" in stamp_line
@@ -104,5 +114,6 @@ def test_report_marks_categories_without_ground_truth():
     table.update(chair=50.0, average=50.0)
     res = AP50Result(ap50={"bbox": table, "segm": table}, n_images=3, n_truth={"chair": 4})
     report = format_report({"A": res}, 3, res.n_truth)
-    row = next(line for line in report.splitlines() if line.startswith("Bbox"))
-    assert row.split()[2:] == ["50.00", "-", "-", "-", "-", "-", "50.00"]
+    lines = report.splitlines()
+    row = lines[lines.index(next(line for line in lines if line.startswith("AP50 bbox"))) + 1]
+    assert row.split() == ["A", "50.00", "-", "-", "-", "-", "-", "50.00"]

@@ -62,7 +62,8 @@ def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
     coco = json.loads((work / "export" / "coco" / "annotations.json").read_text())
     assert len(coco["images"]) == len(labeled) and (work / "export" / "coco" / "label_studio_tasks.json").exists()
     report = by["evaluate"].summary["report"]
-    assert "Pre-trained" in report and "Fine-tuned" in report and "Bbox" in report and "Segm" in report
+    assert "Pre-trained" in report and "Fine-tuned" in report and "AP50 bbox" in report and "AP50 segm" in report
+    assert max(len(line) for line in report.splitlines()) <= 80 and "Fine-tuned (u > 0.1 spread) − Pre-trained: bbox" in report
     assert str(work / "export" / "coco") in by["export"].summary["report"]
     assert "frames chosen" in by["select"].summary["report"] and "Paired difference to Pre-trained" in report
     metrics = read_table(work, "evaluate", "metrics")

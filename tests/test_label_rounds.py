@@ -78,3 +78,11 @@ def test_a_second_round_must_start_from_the_model_that_rebuilt_the_map(tmp_path)
                                               "starts from 'finetune_r1'"):
         check_second_round(ctx(round1, stale), None)
     check_second_round(ctx(round1, stale), "model.safetensors")  # a checkpoint file: no lineage to check
+
+
+def test_label_counts_per_class_and_empty_frames():
+    from curator.labeling.rounds import label_counts
+
+    rows = [{"scene_id": "s", "episode_index": 0, "frame_index": f, "category_id": c} for f, c in ((0, 1), (0, 1), (0, 6), (1, 0), (2, 3))]
+    assert label_counts(rows) == {"objects_per_class": {"chair": 2, "couch": 0, "potted_plant": 1, "bed": 0, "toilet": 0, "tv": 1},
+                                  "empty_frames": 1}

@@ -9,43 +9,71 @@ import math
 from curator.categories import CATEGORIES
 from curator.evaluation.ap import MEAN_KEY
 
+SHORT = {"potted_plant": "plant", MEAN_KEY: "mean"}
+"""Column labels of the text table (the category names elsewhere stay whole)."""
+WIDTH = 80
+
+
+def verdict(model: str, reference: str, diff) -> str:
+    """One line in words: does the paired difference's 95 % interval exclude 0?"""
+    words = ("its 95 % interval excludes 0" if diff.excludes_zero else "its 95 % interval holds 0: it cannot be told from 0 "
+             "on this evaluation set")
+    return f"{model} − {reference}: bbox {diff.value:+.2f} [{diff.low:+.2f}, {diff.high:+.2f}], {words}"
+
+
+def _count(n: int, unit: str) -> str:
+    return f"{n} {unit}{'' if n == 1 else 's'}"
+
+
+def _two_tasks(model: str, bbox: str, segm: str) -> list[str]:
+    """``  model: bbox ..., segm ...`` on one line, or segm on the next where one would pass 80 columns."""
+    line = f"  {model}: bbox {bbox}, segm {segm}"
+    return [line] if len(line) <= WIDTH else [f"  {model}: bbox {bbox},", f"    segm {segm}"]
+
+
+def _wrapped(text: str, indent: str = "    ") -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, WIDTH, subsequent_indent=indent, break_on_hyphens=False) or [""]
+
 
 def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: dict[str, str] | None = None,
                   boot=None) -> str:
-    """Table I: a bbox block and a segm block, one row per model, AP50 (0-100) per category; with
-    ``boot`` (curator.evaluation.intervals.BootstrapAP50) each mean's interval and the paired
-    differences to the reference follow.
-
-    Columns are as narrow as their names allow, so the table fits 80 characters with short model names.
-    """
+    """Table I in 80 columns: a bbox and a segm block, one row per model, AP50 (0-100) per category
+    and their mean; with ``boot`` (curator.evaluation.intervals.BootstrapAP50) each mean's 95 %
+    interval, the paired differences to the reference (± the bootstrap standard error, brackets the
+    95 % percentile interval) and a verdict line per model, then the notes (model, training data)."""
     cols = [*CATEGORIES, MEAN_KEY]
-    widths = [max(len(c) + 1, 7) for c in cols]
-    name_w = max([len("Method") + 2, *(len(m) + 1 for m in results)])
-    header = f"{'Task':<5}{'Method':<{name_w}}" + "".join(f"{c:>{w}}" for c, w in zip(cols, widths))
-    if boot is not None:
-        header += "  95 % interval"
-    rule = "-" * len(header)
-    lines = [f"AP50 on {n_images} evaluation frames; objects: " + ", ".join(f"{c} {n_truth.get(c, 0)}" for c in CATEGORIES),
-             rule, header]
+    labels = [SHORT.get(c, c) for c in cols]
+    widths = [max(len(label) + 1, 7) for label in labels]
+    name_w = max([len("AP50 bbox") + 1, *(len(m) + 1 for m in results)])
+    rule = "-" * (name_w + sum(widths))
+    unit = f" ({_count(boot.n_units, boot.unit)})" if boot is not None and boot.unit == "episode" else ""
+    lines = [f"AP50 on {n_images} evaluation frames{unit}", *_wrapped(
+        "objects: " + ", ".join(f"{c} {n_truth.get(c, 0)}" for c in CATEGORIES))]
     for task in ("bbox", "segm"):
-        lines.append(rule)
-        for i, (model, res) in enumerate(results.items()):
+        lines += [rule, f"{'AP50 ' + task:<{name_w}}" + "".join(f"{c:>{w}}" for c, w in zip(labels, widths))]
+        for model, res in results.items():
             cells = "".join(
                 f"{'-':>{w}}" if math.isnan(res.ap50[task][c]) else f"{res.ap50[task][c]:{w}.2f}" for c, w in zip(cols, widths)
             )
-            if boot is not None:
-                iv = boot.ap50[model][task][MEAN_KEY]
-                cells += f"  [{iv.low:.2f}, {iv.high:.2f}]" if not math.isnan(iv.low) else "  -"
-            lines.append(f"{(task.capitalize() if i == 0 else ''):<5}{model:<{name_w}}{cells}")
+            lines.append(f"{model:<{name_w}}{cells}")
     lines.append(rule)
-    if boot is not None and boot.differences:
-        lines.append(f"Paired difference to {boot.reference}, mean AP50: difference ± SE [95 % interval], "
-                     f"{boot.resamples} resamples of {boot.n_units} {boot.unit}s")
-        for model, diff in boot.differences.items():
-            lines.append(f"  {model}: bbox {diff['bbox'][MEAN_KEY].signed()}, segm {diff['segm'][MEAN_KEY].signed()}")
+    if boot is not None:
+        lines.append(f"Mean AP50 with its 95 % interval ({boot.resamples} bootstrap resamples of the {_count(boot.n_units, boot.unit)}):")
+        for model in results:
+            iv = boot.ap50[model]
+            lines += _two_tasks(model, str(iv["bbox"][MEAN_KEY]), str(iv["segm"][MEAN_KEY]))
+        if boot.differences:
+            lines.append(f"Paired difference to {boot.reference}: difference ± standard error [95 % interval]")
+            for model, diff in boot.differences.items():
+                lines += _two_tasks(model, diff["bbox"][MEAN_KEY].signed(), diff["segm"][MEAN_KEY].signed())
+            lines.append(rule)
+            for model, diff in boot.differences.items():
+                lines += _wrapped(verdict(model, boot.reference, diff["bbox"][MEAN_KEY]))
         lines.append(rule)
     for model, note in (notes or {}).items():
-        lines.append(f"{model}: {note}")
+        lines += _wrapped(f"{model}: {note}")
     return "\n".join(lines)
 
 

@@ -53,3 +53,22 @@ def drop_unconfident(labels: Sequence[Mapping[str, Any]], map_objects: Sequence[
     if not kept:
         raise ValueError(f"stage {stage_name!r}, params.min_confidence: {floor} leaves no label; lower it")
     return kept
+
+
+def label_counts(labels: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """What a fine-tune's labels hold: objects per category (every category, 0 included) and the
+    frames labeled empty (only the "labeled, empty" marker row, category 0)."""
+    from collections import Counter
+
+    from curator.categories import CATEGORIES
+
+    per_frame: dict[tuple, int] = {}
+    counts: Counter = Counter()
+    for r in labels:
+        key = (r["scene_id"], r["episode_index"], r["frame_index"])
+        objects = int(r["category_id"] > 0)
+        per_frame[key] = per_frame.get(key, 0) + objects
+        if objects:
+            counts[int(r["category_id"])] += 1
+    return {"objects_per_class": {name: counts.get(i + 1, 0) for i, name in enumerate(CATEGORIES)},
+            "empty_frames": sum(n == 0 for n in per_frame.values())}

@@ -59,7 +59,25 @@ class EvaluateParams(StageParams):
         "interval) or single frames (narrower; only for frames drawn independently).")
 
 
-@stage("evaluate", params=EvaluateParams, outputs=("metrics", "ap50_differences"), version="5", needs=("frames", "labels"),
+def finetune_note(summary: dict, model_path) -> str:
+    """What a fine-tuned model's row means: its training data (objects per class, a class with none
+    named), its steps, and where its weights are."""
+    s = summary
+    replayed = f" + {s['replay_images']} replayed pre-training images" if s.get("replay_images") else ""
+    kept = f", kept epoch {s['kept_epoch']}" if "kept_epoch" in s else ""
+    note = f"fine-tuned on {s['labeled_frames']} labeled frames ({s.get('objects', '?')} objects){replayed}, " \
+           f"{s.get('steps', '?')} steps{kept}"
+    if "objects_per_class" in s:
+        per_class = s["objects_per_class"]
+        note += "; labeled objects: " + ", ".join(f"{c} {n}" for c, n in per_class.items())
+        note += f", {s['empty_frames']} frames with none" if s.get("empty_frames") else ""
+        missing = [c for c, n in per_class.items() if n == 0]
+        note += f" (no {', '.join(missing)} labeled: nothing new learned about {'it' if len(missing) == 1 else 'them'})" \
+            if missing else ""
+    return note + f"; weights: {model_path}"
+
+
+@stage("evaluate", params=EvaluateParams, outputs=("metrics", "ap50_differences"), version="6", needs=("frames", "labels"),
        fingerprint=path_params_fingerprint("checkpoints"))
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
@@ -77,10 +95,7 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
             models[name] = (inp.name, inp.artifact("model"))
             s = inp.manifest.summary
             if inp.manifest.type == "finetune" and "labeled_frames" in s:
-                replayed = f" + {s['replay_images']} replayed pre-training images" if s.get("replay_images") else ""
-                kept = f", kept epoch {s['kept_epoch']}" if "kept_epoch" in s else ""
-                notes[name] = f"fine-tuned on {s['labeled_frames']} labeled frames ({s.get('objects', '?')} objects){replayed}, " \
-                              f"{s.get('steps', '?')} steps{kept}"
+                notes[name] = finetune_note(s, inp.artifact("model"))
     for key, path in params.checkpoints.items():
         models[params.names.get(key, key)] = (key, path)
     unknown = set(params.names) - {src for src, _ in models.values()}

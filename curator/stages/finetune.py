@@ -15,9 +15,8 @@ Stage folder (declared output ``model``: the weights detect, evaluate and finetu
     finetune/
         model.safetensors, model_card.json     the weights (best held-out epoch; torchvision: model.pt)
         loss_curve/part-*.parquet, .png        table loss_curve (train per step, holdout per epoch), its plot
-        checkpoint.pt, best.pt, history.json   training state: a killed run resumes from these
-
-One unit of work per epoch; a killed run resumes at the step of its last checkpoint.
+        checkpoint.pt, best.pt, history.json   training state: a killed run resumes at its last step
+                                               (one unit of work per epoch)
 """
 
 from __future__ import annotations
@@ -28,6 +27,7 @@ from pydantic import Field
 
 from curator.detectors.builtin.configuration import TargetSettings
 from curator.detectors.torchvision.configuration import TorchvisionRecipe
+from curator.labeling.rounds import label_counts
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
 from curator.stages.models import check_second_round, loss_curve_rows, model_path, train_epochs, training_labels, with_epochs
@@ -144,11 +144,12 @@ def _finetune_builtin(ctx: StageContext, params: FinetuneParams, start, labels: 
         metrics=metrics,
     )
     ctx.declare_output("model", WEIGHTS_FILE)
-    return {"model_id": detector.model_id, "parent_model_id": parent_id, "labeled_frames": len(data.labeled.keys), **metrics}
+    return {"model_id": detector.model_id, "parent_model_id": parent_id, "labeled_frames": len(data.labeled.keys), **metrics,
+            **label_counts(labels)}
 
 
 TORCHVISION_UNUSED = ("replay", "holdout_fraction", "patience", "boundary_radius", "small_instance_weight", "lr", "weight_decay")
-"""Params of the built-in model's recipe that a torchvision model card leaves out."""
+# params of the built-in model's recipe that a torchvision model card leaves out
 
 
 def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labels: list[dict]) -> dict:
@@ -193,7 +194,7 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
     )
     ctx.declare_output("model", TORCHVISION_WEIGHTS)
     return {"model_id": model_id, "parent_model_id": parent_id, "architecture": start.architecture, "labeled_frames": len(frames),
-            **metrics,
+            **metrics, **label_counts(labels),
             "report": f"{ctx.stage_name}: {start.architecture} fine-tuned on {len(frames)} labeled frames, {run.step} steps, "
                       f"loss {metrics['first_epoch_loss']:.3f} -> {metrics['final_train_loss']:.3f}"
                       + (f", {metrics['frames_per_s']:.2f} frames/s" if metrics["frames_per_s"] else "")}
