@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from curator.selection.cover import cover_first, frame_objects
-from curator.selection.rules import Walk
+from curator.selection.walk import Walk
 
 # One episode: frame -> [(object id, category, mask area)]. Chairs 1 (seen in 5 frames) and 2 (2),
 # couch 3 (3 frames), plant 4 (1 frame, and once too small to count).

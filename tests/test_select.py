@@ -149,7 +149,8 @@ BALANCE = pd.DataFrame(
 def test_class_share_caps_the_budget_of_one_predicted_class():
     rules = resolve_rules(BALANCE, ("u",))
     assert select_frames(BALANCE, rules, budget=5).column("frame_index").to_pylist() == [0, 1, 2, 3, 4]
-    from curator.selection.rules import choose_frames, frame_class
+    from curator.selection.rules import choose_frames
+    from curator.selection.walk import frame_class
 
     # frame 3's uncertain objects are mostly couches; frame 8 ties couch and tv: the first (most uncertain) wins
     assert [frame_class(x) for x in BALANCE["places_label"]] == [1, 1, 1, 2, 1, 1, 2, 6, 2, 0]
@@ -198,10 +199,11 @@ def _labels_of(selections) -> list[dict]:
 def test_two_rounds_through_the_stage_choose_disjoint_frames(tmp_path):
     import json
 
-    from curator.pipeline.manifest import MANIFEST
-    from curator.pipeline.runner import StageFailed
     from support.labeling import run_stage_fn, write_stage
     from support.pipelines import read_table
+
+    from curator.pipeline.manifest import MANIFEST
+    from curator.pipeline.runner import StageFailed
 
     collect = write_stage(tmp_path, "collect", "collect", {})
     scores = write_stage(tmp_path, "score", "score", {"scores": _score_rows(SCORES)})
@@ -241,8 +243,9 @@ def test_a_class_share_without_a_budget_is_refused_when_the_pipeline_is_read():
 
 
 def test_a_budget_beyond_the_candidates_is_refused_and_an_unfilled_one_warns(tmp_path):
-    from curator.pipeline.runner import StageFailed
     from support.labeling import run_stage_fn, write_stage
+
+    from curator.pipeline.runner import StageFailed
 
     scores = write_stage(tmp_path, "score", "score", {"scores": _score_rows(SCORES)})
     n = len(SCORES)

@@ -20,7 +20,7 @@ from collections import defaultdict
 
 import pandas as pd
 
-from curator.selection.rules import KEY_COLUMNS, Walk, apply_gap_and_budget
+from curator.selection.walk import KEY_COLUMNS, Walk, apply_gap_and_budget
 
 ObjectKey = tuple[str, int, int]
 """(scene_id, episode_index, object_id): a map object lives in one episode's map."""

@@ -25,11 +25,11 @@ from curator.selection.rules import (
     RuleName,
     auto_choice,
     choose_frames,
-    class_cap,
     missing_columns,
     resolve_rules,
     with_random_key,
 )
+from curator.selection.walk import class_cap
 
 
 class SelectParams(StageParams):
