@@ -84,3 +84,30 @@ def test_recorded_source_without_its_block_fails_validation(tmp_path):
     spec["stages"][0]["params"]["rosbag"] = {"path": "x.bag", "topcs": {}}
     with pytest.raises(PipelineError, match=r"stages\[0\]\.params\.rosbag\.topcs.*unknown key"):
         load_dict(spec, tmp_path)
+
+
+def test_a_recording_with_a_torchvision_detector_at_its_native_size(tmp_path):
+    """pipelines/robot_log_torchvision.yaml: both placeholders refused up front; then end to end on
+    a synthetic MCAP at 128x96 with a (random) torchvision Faster R-CNN state dict."""
+    from curator.pipeline import PipelineError
+    from test_finetune_torchvision import random_mobilenet
+
+    path = PIPELINE.with_name("robot_log_torchvision.yaml")
+    with pytest.raises(PipelineError) as refused:
+        load_pipeline(path)
+    assert "rosbag.path (line 19): no such file" in str(refused.value) and "checkpoint (line 33): no such file" in str(refused.value)
+    spec = yaml.safe_load(path.read_text())
+    spec.pop("workdir")
+    bag = tmp_path / "robot_run"
+    write_rosbag(bag, SyntheticLogSpec(n_frames=40, width=128, height=96, fx=120.0, fy=120.0, cx=63.5, cy=47.5, color="jpeg"),
+                 fmt="mcap")
+    checkpoint = random_mobilenet(tmp_path / "team_model.pt", num_classes=91)  # a COCO-sized head
+    results = run_pipeline(spec, tmp_path, [f"collect.rosbag.path={bag}", f"detect.checkpoint={checkpoint}", "detect.min_size=96",
+                                            "detect.score_threshold=0.01", "select.budget=3", "select.rules=[random]"])
+    by_name = {r.name: r for r in results}
+    frames = read_table(tmp_path / "work", "collect", "frames")
+    assert frames.num_rows == by_name["collect"].summary["frames"] > 0
+    assert {frames.column("width")[0].as_py(), frames.column("height")[0].as_py()} == {128, 96}  # the recorded size
+    assert read_table(tmp_path / "work", "score", "scores").num_rows == frames.num_rows
+    coco = json.loads((tmp_path / "work" / "export" / "coco" / "annotations.json").read_text())
+    assert len(coco["images"]) == by_name["select"].rows["selections"] == 3 and coco["images"][0]["width"] == 128
