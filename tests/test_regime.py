@@ -165,3 +165,15 @@ def test_a_partial_run_file_keeps_the_finished_cells_only(tmp_path):
     assert "(preset partial: seeds 0, 1; budgets 150)" in report["title"]
     with pytest.raises(ValueError, match="no budget has finished"):
         partial(set())
+
+
+def test_per_category_table_lists_the_pretrained_model_and_each_rule():
+    from curator.evaluation.regime import per_category
+
+    def seed(offset: float) -> pd.DataFrame:
+        return pd.DataFrame([{"model": m, "task": "bbox", "category": c, "ap50": ap + offset}
+                             for m, ap in (("Pre-trained", 10.0), ("random@150", 12.0), ("u@150", 14.0))
+                             for c in ("chair", "bed", "average")])
+    table = per_category([seed(0.0), seed(1.0)], [150])
+    assert "| model | chair | bed | average |" in table and "| u@150 | 14.50 | 14.50 | 14.50 |" in table
+    assert table.index("Pre-trained") < table.index("random@150") < table.index("u@150")

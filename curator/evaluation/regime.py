@@ -153,6 +153,26 @@ def variance_split(points: pd.DataFrame, bootstrap: pd.DataFrame | None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def per_category(metrics: list[pd.DataFrame], budgets: list[int], rules: tuple[str, ...] = FIXED_RULES) -> str:
+    """AP50 bbox per category (mean over seeds) of the pre-trained model and each fixed rule at each
+    budget: which categories a label budget buys, and which it does not."""
+    rows = pd.concat([m.assign(seed=i) for i, m in enumerate(metrics)], ignore_index=True)
+    rows = rows[(rows.task == "bbox")]
+    models = [PRETRAINED, *[f"{r}@{b}" for b in budgets for r in rules]]
+    table = rows[rows.model.isin(models)].pivot_table(index="model", columns="category", values="ap50", aggfunc="mean")
+    if table.empty:
+        return ""
+    from curator.categories import CATEGORIES
+
+    columns = [c for c in (*CATEGORIES, "average") if c in table.columns]
+    lines = ["### AP50 bbox per category (mean over seeds)\n", "| model | " + " | ".join(columns) + " |",
+             "|---|" + "---|" * len(columns)]
+    for model in (m for m in models if m in table.index):
+        lines.append(f"| {model} | " + " | ".join("-" if pd.isna(table.loc[model, c]) else f"{table.loc[model, c]:.2f}"
+                                                 for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def finetune_times(rows: pd.DataFrame) -> str:
     """The fine-tunes' wall time, epochs and steps: ``rows`` (model, seed, seconds, epochs, steps, frames)."""
     if rows.empty:

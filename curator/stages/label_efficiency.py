@@ -97,17 +97,18 @@ def finetune_rows(ctx: StageContext, finetunes: dict[str, list[str]]) -> pd.Data
 
 
 def regime_sections(ctx: StageContext, params: LabelEfficiencyParams, spec: CurveSpec, points: pd.DataFrame,
-                    bootstrap: pd.DataFrame) -> tuple[CurveSpec, pd.DataFrame, list[str], list[str]]:
+                    bootstrap: pd.DataFrame, metrics: list[pd.DataFrame]) -> tuple[CurveSpec, pd.DataFrame, list[str], list[str]]:
     """targets 'regime': the auto row added, the regime's targets, the fine-tunes' times (curator.evaluation.regime)."""
     from dataclasses import replace
 
-    from curator.evaluation.regime import AUTO, finetune_times, regime_targets, variance_split, with_auto
+    from curator.evaluation.regime import AUTO, finetune_times, per_category, regime_targets, variance_split, with_auto
     from curator.selection.rules import AUTO_COVER_BELOW
 
     cover = params.auto_cover_below or AUTO_COVER_BELOW
     spec = replace(spec, rules={**spec.rules, AUTO: f"auto: spread below {cover:,}, u best first from it (same frames)"})
     points = with_auto(points, cover)
-    extra = [variance_split(points, bootstrap), finetune_times(finetune_rows(ctx, params.finetunes))]
+    extra = [per_category(metrics, params.budgets), variance_split(points, bootstrap),
+             finetune_times(finetune_rows(ctx, params.finetunes))]
     return spec, points, regime_targets(points, bootstrap, params.budgets, cover), [e for e in extra if e]
 
 
@@ -127,7 +128,7 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     points = points_table(metrics, spec, frames)
     target_lines, extra = None, []
     if params.targets == "regime":
-        spec, points, target_lines, extra = regime_sections(ctx, params, spec, points, bootstrap)
+        spec, points, target_lines, extra = regime_sections(ctx, params, spec, points, bootstrap, metrics)
     stats = curve_stats(points, params.reference)
     if stats.empty or params.reference not in set(stats.rule):
         raise StageInputError(f"stage {ctx.stage_name!r}: no '<rule>@<budget>' models of the reference rule "
