@@ -1167,26 +1167,6 @@ stages:
   - pool_s1
   - label_random_150_s1
   seed: 1
-- name: finetune_random_150_r1_s1
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s1
-  - label_random_150_s1
-  seed: 1001
-- name: finetune_random_150_r2_s1
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s1
-  - label_random_150_s1
-  seed: 2001
 - name: evaluate_checks_b150_s1
   type: evaluate
   params:
@@ -1194,16 +1174,12 @@ stages:
       finetune_random_150_s1: random@150
       finetune_two_thirds_150_s1: two_thirds@150
       finetune_no_replay_150_s1: no_replay@150
-      finetune_random_150_r1_s1: repeat1@150
-      finetune_random_150_r2_s1: repeat2@150
     resamples: 1000
     reference: random@150
   inputs:
   - finetune_random_150_s1
   - finetune_two_thirds_150_s1
   - finetune_no_replay_150_s1
-  - finetune_random_150_r1_s1
-  - finetune_random_150_r2_s1
   - eval_collect
   - eval_label
   seed: 1
@@ -1229,26 +1205,6 @@ stages:
   - pool_s1
   - label_random_2400_s1
   seed: 1
-- name: finetune_random_2400_r1_s1
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s1
-  - label_random_2400_s1
-  seed: 1001
-- name: finetune_random_2400_r2_s1
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s1
-  - label_random_2400_s1
-  seed: 2001
 - name: evaluate_checks_b2400_s1
   type: evaluate
   params:
@@ -1256,16 +1212,12 @@ stages:
       finetune_random_2400_s1: random@2400
       finetune_two_thirds_2400_s1: two_thirds@2400
       finetune_no_replay_2400_s1: no_replay@2400
-      finetune_random_2400_r1_s1: repeat1@2400
-      finetune_random_2400_r2_s1: repeat2@2400
     resamples: 1000
     reference: random@2400
   inputs:
   - finetune_random_2400_s1
   - finetune_two_thirds_2400_s1
   - finetune_no_replay_2400_s1
-  - finetune_random_2400_r1_s1
-  - finetune_random_2400_r2_s1
   - eval_collect
   - eval_label
   seed: 1
@@ -1812,26 +1764,6 @@ stages:
   - pool_s2
   - label_random_150_s2
   seed: 2
-- name: finetune_random_150_r1_s2
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s2
-  - label_random_150_s2
-  seed: 1002
-- name: finetune_random_150_r2_s2
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s2
-  - label_random_150_s2
-  seed: 2002
 - name: evaluate_checks_b150_s2
   type: evaluate
   params:
@@ -1839,16 +1771,12 @@ stages:
       finetune_random_150_s2: random@150
       finetune_two_thirds_150_s2: two_thirds@150
       finetune_no_replay_150_s2: no_replay@150
-      finetune_random_150_r1_s2: repeat1@150
-      finetune_random_150_r2_s2: repeat2@150
     resamples: 1000
     reference: random@150
   inputs:
   - finetune_random_150_s2
   - finetune_two_thirds_150_s2
   - finetune_no_replay_150_s2
-  - finetune_random_150_r1_s2
-  - finetune_random_150_r2_s2
   - eval_collect
   - eval_label
   seed: 2
@@ -1874,26 +1802,6 @@ stages:
   - pool_s2
   - label_random_2400_s2
   seed: 2
-- name: finetune_random_2400_r1_s2
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s2
-  - label_random_2400_s2
-  seed: 1002
-- name: finetune_random_2400_r2_s2
-  type: finetune
-  params:
-    batch_size: 16
-    lr: 0.0001
-  inputs:
-  - pretrain
-  - pool_s2
-  - label_random_2400_s2
-  seed: 2002
 - name: evaluate_checks_b2400_s2
   type: evaluate
   params:
@@ -1901,16 +1809,12 @@ stages:
       finetune_random_2400_s2: random@2400
       finetune_two_thirds_2400_s2: two_thirds@2400
       finetune_no_replay_2400_s2: no_replay@2400
-      finetune_random_2400_r1_s2: repeat1@2400
-      finetune_random_2400_r2_s2: repeat2@2400
     resamples: 1000
     reference: random@2400
   inputs:
   - finetune_random_2400_s2
   - finetune_two_thirds_2400_s2
   - finetune_no_replay_2400_s2
-  - finetune_random_2400_r1_s2
-  - finetune_random_2400_r2_s2
   - eval_collect
   - eval_label
   seed: 2
@@ -2113,12 +2017,8 @@ stages:
       - select_random_150_s2
       repeat1@150:
       - select_random_150_s0
-      - select_random_150_s1
-      - select_random_150_s2
       repeat2@150:
       - select_random_150_s0
-      - select_random_150_s1
-      - select_random_150_s2
       two_thirds@2400:
       - select_random_2400_s0
       - select_random_2400_s1
@@ -2129,12 +2029,8 @@ stages:
       - select_random_2400_s2
       repeat1@2400:
       - select_random_2400_s0
-      - select_random_2400_s1
-      - select_random_2400_s2
       repeat2@2400:
       - select_random_2400_s0
-      - select_random_2400_s1
-      - select_random_2400_s2
       eits_u@2400:
       - select_eits_u_2400_s0
       - select_eits_u_2400_s1
@@ -2202,12 +2098,8 @@ stages:
       - finetune_no_replay_150_s2
       repeat1@150:
       - finetune_random_150_r1_s0
-      - finetune_random_150_r1_s1
-      - finetune_random_150_r1_s2
       repeat2@150:
       - finetune_random_150_r2_s0
-      - finetune_random_150_r2_s1
-      - finetune_random_150_r2_s2
       two_thirds@2400:
       - finetune_two_thirds_2400_s0
       - finetune_two_thirds_2400_s1
@@ -2218,12 +2110,8 @@ stages:
       - finetune_no_replay_2400_s2
       repeat1@2400:
       - finetune_random_2400_r1_s0
-      - finetune_random_2400_r1_s1
-      - finetune_random_2400_r1_s2
       repeat2@2400:
       - finetune_random_2400_r2_s0
-      - finetune_random_2400_r2_s1
-      - finetune_random_2400_r2_s2
       eits_u@2400:
       - finetune_eits_u_2400_s0
       - finetune_eits_u_2400_s1
@@ -2302,11 +2190,7 @@ stages:
   - select_random_150_s1
   - select_random_150_s2
   - select_random_150_s0
-  - select_random_150_s1
-  - select_random_150_s2
   - select_random_150_s0
-  - select_random_150_s1
-  - select_random_150_s2
   - select_random_2400_s0
   - select_random_2400_s1
   - select_random_2400_s2
@@ -2314,11 +2198,7 @@ stages:
   - select_random_2400_s1
   - select_random_2400_s2
   - select_random_2400_s0
-  - select_random_2400_s1
-  - select_random_2400_s2
   - select_random_2400_s0
-  - select_random_2400_s1
-  - select_random_2400_s2
   - select_eits_u_2400_s0
   - select_eits_u_2400_s1
   - select_eits_u_2400_s2
@@ -2368,11 +2248,7 @@ stages:
   - finetune_no_replay_150_s1
   - finetune_no_replay_150_s2
   - finetune_random_150_r1_s0
-  - finetune_random_150_r1_s1
-  - finetune_random_150_r1_s2
   - finetune_random_150_r2_s0
-  - finetune_random_150_r2_s1
-  - finetune_random_150_r2_s2
   - finetune_two_thirds_2400_s0
   - finetune_two_thirds_2400_s1
   - finetune_two_thirds_2400_s2
@@ -2380,11 +2256,7 @@ stages:
   - finetune_no_replay_2400_s1
   - finetune_no_replay_2400_s2
   - finetune_random_2400_r1_s0
-  - finetune_random_2400_r1_s1
-  - finetune_random_2400_r1_s2
   - finetune_random_2400_r2_s0
-  - finetune_random_2400_r2_s1
-  - finetune_random_2400_r2_s2
   - finetune_eits_u_2400_s0
   - finetune_eits_u_2400_s1
   - finetune_eits_u_2400_s2

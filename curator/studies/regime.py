@@ -49,6 +49,9 @@ class RegimePreset:
     repeats: int = 2
     """Extra fine-tunes of random frames at each check budget, same labels, other fine-tune seeds
     (stage seed + 1000 k): the fine-tune seed's share of the variance, apart from the pool's."""
+    repeat_seeds: tuple[int, ...] = (0,)
+    """The seeds whose checks repeat the fine-tune (one pool tells the fine-tune seed's spread; at
+    2,400 labels each repeat costs a 10-minute fine-tune)."""
     walker: str = "eits"
     """The shipped policy whose walks (same houses, same size) give the EITS arm at the largest budget."""
     all_pass: bool = True
@@ -167,7 +170,7 @@ def build_regime(preset: RegimePreset = REGIME) -> dict[str, Any]:
                        f"two_thirds@{budget}", seed, random_labels)] = f"two_thirds@{budget}"
             names[cell(f"no_replay_{budget}", pool, {}, {**preset.finetune, "replay": 0.0}, f"no_replay@{budget}", seed,
                        random_labels)] = f"no_replay@{budget}"
-            for k in range(1, preset.repeats + 1):
+            for k in range(1, preset.repeats + 1 if seed in preset.repeat_seeds else 1):
                 ft = cell(f"random_{budget}_r{k}", pool, {}, preset.finetune, f"repeat{k}@{budget}", seed, random_labels)
                 stages[-1]["seed"] = seed + 1000 * k
                 names[ft] = f"repeat{k}@{budget}"
