@@ -59,6 +59,9 @@ def test_seeds_needed_and_a_target_line():
     assert line == ("- u − random ≥ +1.5, SE ≤ 0.5: 2.00 ± 0.58 (n = 3 seeds; per seed +2.00, +1.00, +3.00) — not met; "
                     "an SE of 0.5 would need about 4 seeds at this spread")
     assert difference_target("x", pd.Series([], dtype=float).to_numpy(), 8.0, None).endswith("not measured yet")
+    one = difference_target("r − pre", pd.Series([11.5]).to_numpy(), 8.0, 0.5, [1.82])
+    assert one == ("- r − pre ≥ +8.0, SE ≤ 0.5: 11.50 (n = 1 seed; per seed +11.50; bootstrap SE over the evaluation episodes "
+                   "1.82) — not met; one seed has no SE over seeds")
 
 
 def _metrics(models: dict[str, float]) -> list[dict]:
@@ -114,7 +117,8 @@ def test_the_regime_report_adds_auto_checks_its_targets_and_lists_every_finetune
     # auto is spread at 150 (21.5, 22.7) and u at 2400 (31.0, 32.2); random 20/21 and 29/30
     assert "| auto: spread below 600, u best first from it (same frames) | 22.10 ± 0.60 | 31.60 ± 0.60 |" in text
     assert "random@2,400 − pre-trained ≥ +8.0: 11.00 ± 0.00 (n = 2 seeds; per seed +11.00, +11.00) — met" in text
-    assert "u > 0.1 best first − random at 2,400 ≥ +1.5, SE ≤ 0.5: 2.10 ± 0.10 (n = 2 seeds; per seed +2.00, +2.20) — met" in text
+    assert ("u > 0.1 best first − random at 2,400 ≥ +1.5, SE ≤ 0.5: 2.10 ± 0.10 (n = 2 seeds; per seed +2.00, +2.20; bootstrap SE "
+            "over the evaluation episodes 0.80, 0.80) — met") in text
     assert "EITS walks + u best first − random-goal walks + random frames at 2,400 ≥ +2.0, SE ≤ 0.7: not measured yet" in text
     assert "random@600 − random@150" not in text  # no 600 budget in this toy
     assert ("Converged at 150 labels (AP50 at 2/3 of the steps − at the last, within 1 bootstrap SE): seed 0: -0.30 ± 0.90, "

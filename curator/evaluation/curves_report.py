@@ -196,7 +196,7 @@ def markdown(stats: pd.DataFrame, points: pd.DataFrame, spec: CurveSpec, header:
                                  f"{_fmt(g.ap50_bbox.mean(), _se(g.ap50_bbox))} |" for m, g in nb) + "\n")
     budgeted = points[points.kind == "budget"]
     sd = budgeted.groupby(["rule", "budget"]).ap50_bbox.agg(lambda v: v.std(ddof=1) if len(v) > 1 else float("nan"))
-    sd_rows = [f"| {name} | " + " | ".join(f"{sd.get((rule, b), float('nan')):.2f}" for b in budgets) + " |"
+    sd_rows = [f"| {name} | " + " | ".join(_fmt(sd.get((rule, b), float("nan")), float("nan")) for b in budgets) + " |"
                for rule, name in spec.rules.items()]
     parts.append("### Standard deviation of AP50 bbox over seeds (each seed: its own houses, walks, frames and "
                  "fine-tuning seed)\n\n" + head + "\n".join(sd_rows) + "\n")

@@ -51,15 +51,28 @@ def seeds_needed(se: float, seeds: int, target_se: float) -> int | None:
     return max(seeds, math.ceil(seeds * (se / target_se) ** 2 - 1e-9))
 
 
-def difference_target(label: str, diffs: np.ndarray, at_least: float, max_se: float | None) -> str:
-    """One target line: mean ± SE (n), per seed, met or not, and the seeds a missed SE would need."""
+def bootstrap_se(bootstrap: pd.DataFrame | None, model: str, reference: str) -> list[float]:
+    """Each seed's bootstrap SE of AP50 bbox ``model`` − ``reference`` over the evaluation set (either order)."""
+    if bootstrap is None or bootstrap.empty:
+        return []
+    d = bootstrap[(bootstrap.task == "bbox") & (bootstrap.category == "average")]
+    pair = d[((d.model == model) & (d.reference == reference)) | ((d.model == reference) & (d.reference == model))]
+    return pair.sort_values("seed").se.dropna().tolist()
+
+
+def difference_target(label: str, diffs: np.ndarray, at_least: float, max_se: float | None,
+                      boot_se: list[float] | None = None) -> str:
+    """One target line: mean ± SE (n), per seed, each seed's bootstrap SE over the evaluation set
+    where known, met or not, and the seeds a missed SE would need."""
     if len(diffs) == 0:
         return f"- {label} ≥ {at_least:+.1f}" + (f", SE ≤ {max_se}" if max_se else "") + ": not measured yet"
     mean, se = float(diffs.mean()), standard_error(diffs)
     met = mean >= at_least and (max_se is None or (not math.isnan(se) and se <= max_se))
     per_seed = ", ".join(f"{d:+.2f}" for d in diffs)
+    boot = f"; bootstrap SE over the evaluation episodes {', '.join(f'{b:.2f}' for b in boot_se)}" if boot_se else ""
+    seeds = f"{len(diffs)} seed" + ("" if len(diffs) == 1 else "s")
     line = (f"- {label} ≥ {at_least:+.1f}" + (f", SE ≤ {max_se}" if max_se else "")
-            + f": {_fmt(mean, se)} (n = {len(diffs)} seeds; per seed {per_seed}) — {'met' if met else 'not met'}")
+            + f": {_fmt(mean, se)} (n = {seeds}; per seed {per_seed}{boot}) — {'met' if met else 'not met'}")
     if max_se and not met:
         need = seeds_needed(se, len(diffs), max_se)
         line += (f"; an SE of {max_se} would need about {need} seeds at this spread" if need
@@ -70,12 +83,17 @@ def difference_target(label: str, diffs: np.ndarray, at_least: float, max_se: fl
 def regime_targets(points: pd.DataFrame, bootstrap: pd.DataFrame, budgets: list[int], cover_below: int) -> list[str]:
     """The regime study's targets (issue table), each with its figures and met / not met."""
     top = max(budgets)
-    out = [difference_target(f"random@{top:,} − pre-trained", _pair(points, "random", top, PRETRAINED), 8.0, None)]
+    def boot(model: str, reference: str) -> list[float]:
+        return bootstrap_se(bootstrap, model, reference)
+
+    out = [difference_target(f"random@{top:,} − pre-trained", _pair(points, "random", top, PRETRAINED), 8.0, None,
+                             boot(PRETRAINED, f"random@{top}"))]
     if 600 in budgets and 150 in budgets:
         out.append(difference_target("random@600 − random@150", _pair(points, "random", 600, "random", 150), 3.0, 0.5))
-    out.append(difference_target(f"u > 0.1 best first − random at {top:,}", _pair(points, "u", top, "random"), 1.5, 0.5))
+    out.append(difference_target(f"u > 0.1 best first − random at {top:,}", _pair(points, "u", top, "random"), 1.5, 0.5,
+                                 boot(f"u@{top}", f"random@{top}")))
     out.append(difference_target(f"EITS walks + u best first − random-goal walks + random frames at {top:,}",
-                                 _pair(points, "eits_u", top, "random"), 2.0, 0.7))
+                                 _pair(points, "eits_u", top, "random"), 2.0, 0.7, boot(f"eits_u@{top}", f"random@{top}")))
     out.append(difference_target(f"(what the walk buys) EITS walks + u best first − random-goal walks + u best first at {top:,}",
                                  _pair(points, "eits_u", top, "u"), 0.0, None))
     out += convergence_lines(bootstrap, budgets)
@@ -104,7 +122,7 @@ def auto_lines(points: pd.DataFrame, budgets: list[int], cover_below: int) -> li
     """auto against the best fixed rule at each budget (within 1 paired SE over seeds?)."""
     from curator.selection.rules import auto_choice
 
-    cells, met_all, measured = [], True, False
+    cells, met_all, measured, judged = [], True, False, True
     for b in budgets:
         means = {r: points[(points.rule == r) & (points.budget == b)].ap50_bbox.mean() for r in FIXED_RULES}
         means = {r: m for r, m in means.items() if not math.isnan(m)}
@@ -116,12 +134,14 @@ def auto_lines(points: pd.DataFrame, budgets: list[int], cover_below: int) -> li
         diffs = _pair(points, chosen, b, best)
         mean, se = (float(diffs.mean()), standard_error(diffs)) if len(diffs) else (float("nan"), float("nan"))
         ok = chosen == best or (not math.isnan(se) and abs(mean) <= se)
+        judged &= chosen == best or not math.isnan(se)
         met_all &= ok
         cells.append(f"{b:,}: auto = {chosen}, best {best}, {_fmt(mean, se)}")
     if not measured:
         return ["- auto within 1 paired SE of the best fixed rule at every budget: not measured yet"]
+    verdict = "met" if met_all else "not met" if judged else "not judged (one seed: no SE over seeds where auto is not the best)"
     line = (f"- auto (covering picks below {cover_below:,} labels) within 1 paired SE of the best fixed rule at every budget "
-            f"measured ({'; '.join(cells)}) — {'met' if met_all else 'not met'}")
+            f"measured ({'; '.join(cells)}) — {verdict}")
     return [line]
 
 
