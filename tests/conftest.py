@@ -32,6 +32,7 @@ SLOW_GROUPS = (
     "tests/test_benchmarks_quick.py",
     "tests/test_policy_stage.py",
     "tests/test_viz_serve.py",
+    "tests/test_label_studio.py",
 )
 """The longest groups (about 20 s to 100 s each on two cores), handed out first under xdist so
 that no worker is left with a long one at the end; measured with ``--durations``, any order works."""
@@ -54,6 +55,23 @@ def pytest_collection_modifyitems(config, items):
     if os.environ.get("PYTEST_XDIST_WORKER"):
         rank = {g: i for i, g in enumerate(SLOW_GROUPS)}
         items.sort(key=lambda item: rank.get(_group(item), len(rank)))  # stable: each group keeps its order
+
+
+@pytest.fixture(scope="session")
+def label_studio(tmp_path_factory):
+    """A real Label Studio server on 127.0.0.1 (tests/support/label_studio_server.py), for the
+    session; ended, with every process it started, when the tests end. Without its virtual
+    environment the tests that use it fail, saying how to install it, unless
+    CURATOR_SKIP_LABEL_STUDIO=1 skips them."""
+    from support import label_studio_server as ls
+
+    if os.environ.get("CURATOR_SKIP_LABEL_STUDIO") == "1":
+        pytest.skip("CURATOR_SKIP_LABEL_STUDIO=1: the tests against a real Label Studio server are skipped")
+    if not ls.installed():
+        pytest.fail(ls.missing_message(), pytrace=False)
+    server = ls.start(tmp_path_factory.mktemp("label-studio"))
+    yield server
+    ls.stop(server)
 
 
 @pytest.fixture

@@ -64,10 +64,13 @@ def spec(workdir: Path, annotations: Path) -> dict:
 
 
 STAGE_TYPES = [s["type"] for s in spec(Path("."), Path("."))["stages"]]
+SERVER_STAGE_TYPES = {"annotate", "collect_annotations"}
+"""Stage types that need a running Label Studio (tests/test_label_studio.py). A killed push leaves
+its tasks on the server and no output; the rerun finds them by frame key and adds none."""
 
 
 def test_the_pipeline_has_every_stage_type():
-    assert set(STAGE_TYPES) == {n for n, t in load_stages().items() if t.fn.__module__.startswith("curator.")}
+    assert set(STAGE_TYPES) | SERVER_STAGE_TYPES == {n for n, t in load_stages().items() if t.fn.__module__.startswith("curator.")}
 
 
 def write_spec(path: Path, workdir: Path, annotations: Path) -> Path:

@@ -331,6 +331,9 @@ def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> S
         summary = dict(st.type.fn(ctx, st.params) or {})
         seconds = time.perf_counter() - t0
         extra = summary.pop("_manifest_extra", {})
+        if "_external" in summary:  # what it read outside was known only once it ran (a pull that waited for annotators)
+            external = str(summary.pop("_external"))
+            key = cache_key(st, input_digests, pipeline, external)
         tables = _output_tables(st, ctx)
         files = _stage_files(build, st.type.outputs)
         file_digests = {f: sha256_file(build / f) for f in files}

@@ -17,11 +17,13 @@ Stage folder::
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
 from pydantic import Field
 
 from curator.pipeline import StageContext, StageParams, stage
+from curator.store.frames import FrameKey
 
 EXPORT_DIR = "coco"
 MACHINE_LABEL_STAGES = ("pseudo_label", "propagate")
@@ -34,6 +36,54 @@ def as_preannotation(label: dict, stage_type: str) -> dict:
     return {**{k: label[k] for k in ("scene_id", "episode_index", "frame_index", "box", "mask_rle")},
             "instance_index": int(label["annotation_index"]), "label": int(label["category_id"]), "score": 1.0,
             "model_id": f"curator-{label['label_source']}"}
+
+
+@dataclass
+class ChosenFrames:
+    """The frames to send to annotators, and what to send with them."""
+
+    keys: set[FrameKey]
+    chosen_by: str
+    """'labels', 'selections' or 'all frames'."""
+    labels: dict[FrameKey, list] | None
+    """The labels rows of a labels input (not a machine's), by frame; None without one."""
+    preannotations: dict[FrameKey, list] | None
+    """Detections-like rows (curator.labeling.coco reads them) by frame: the map's or propagation's
+    labels when an input has them, else the detections; None without either."""
+
+
+def choose_frames(ctx: StageContext) -> ChosenFrames:
+    """The labeled frames when an input has ``labels``, else the selected ones, else every frame;
+    and their pre-annotations (shared by ``export`` and ``annotate``)."""
+    from curator.labeling.coco import group_by_key
+    from curator.store.frames import frame_keys, keys_of_table
+
+    machine = [inp for inp in ctx.inputs.values() if inp.manifest.type in MACHINE_LABEL_STAGES]
+    labels_tables = [inp.table("labels") for inp in ctx.inputs.values()
+                     if "labels" in inp.manifest.tables and inp.manifest.type not in MACHINE_LABEL_STAGES]
+    selections = ctx.input_tables("selections")
+    detections_tables = ctx.input_tables("detections")
+    labels = None
+    if labels_tables:
+        labels = group_by_key(r for t in labels_tables for r in t.read().to_pylist())
+        keys, chosen_by = set(labels), "labels"
+    elif selections:
+        keys = {k for t in selections for k in keys_of_table(t.read(["scene_id", "episode_index", "frame_index"]))}
+        chosen_by = "selections"
+    else:
+        keys, chosen_by = set(frame_keys(ctx.input_table("frames"))), "all frames"
+    detections = None
+    if machine:  # the map's labels are better pre-annotations than single-frame detections
+        detections = group_by_key(
+            as_preannotation(r, inp.manifest.type) for inp in machine for r in inp.table("labels").read().to_pylist()
+            if (r["scene_id"], r["episode_index"], r["frame_index"]) in keys and int(r["category_id"]) != 0  # not the "empty" marker
+        )
+    elif detections_tables:
+        detections = group_by_key(
+            r for t in detections_tables for r in t.read().to_pylist()
+            if (r["scene_id"], r["episode_index"], r["frame_index"]) in keys
+        )
+    return ChosenFrames(keys, chosen_by, labels, detections)
 
 
 class ExportParams(StageParams):
@@ -55,38 +105,15 @@ class ExportParams(StageParams):
     )
 
 
-@stage("export", params=ExportParams, outputs=(), version="1", needs=("frames",))
+@stage("export", params=ExportParams, outputs=(), version="2", needs=("frames",))
 def export(ctx: StageContext, params: ExportParams) -> dict:
     """COCO export (images/ + annotations.json) of the chosen frames, plus COCO-results and Label Studio pre-annotations."""
-    from curator.labeling.coco import ExportOptions, group_by_key, write_export
-    from curator.store.frames import frame_keys, iter_frames, keys_of_table
+    from curator.labeling.coco import ExportOptions, write_export
+    from curator.store.frames import iter_frames
 
     frames = ctx.input_table("frames")
-    machine = [inp for inp in ctx.inputs.values() if inp.manifest.type in MACHINE_LABEL_STAGES]
-    labels_tables = [inp.table("labels") for inp in ctx.inputs.values()
-                     if "labels" in inp.manifest.tables and inp.manifest.type not in MACHINE_LABEL_STAGES]
-    selections = ctx.input_tables("selections")
-    detections_tables = ctx.input_tables("detections")
-    labels = None
-    if labels_tables:
-        labels = group_by_key(r for t in labels_tables for r in t.read().to_pylist())
-        keys, chosen_by = set(labels), "labels"
-    elif selections:
-        keys = {k for t in selections for k in keys_of_table(t.read(["scene_id", "episode_index", "frame_index"]))}
-        chosen_by = "selections"
-    else:
-        keys, chosen_by = set(frame_keys(frames)), "all frames"
-    detections = None
-    if machine:  # the map's labels are better pre-annotations than single-frame detections
-        detections = group_by_key(
-            as_preannotation(r, inp.manifest.type) for inp in machine for r in inp.table("labels").read().to_pylist()
-            if (r["scene_id"], r["episode_index"], r["frame_index"]) in keys
-        )
-    elif detections_tables:
-        detections = group_by_key(
-            r for t in detections_tables for r in t.read().to_pylist()
-            if (r["scene_id"], r["episode_index"], r["frame_index"]) in keys
-        )
+    chosen = choose_frames(ctx)
+    keys, chosen_by, labels, detections = chosen.keys, chosen.chosen_by, chosen.labels, chosen.preannotations
     rows = list(iter_frames(frames, keys))
     missing = len(keys) - len(rows)
     if missing:

@@ -166,6 +166,18 @@ LABELS = table_schema(
     ],
 )
 
+ANNOTATION_TASKS = table_schema(
+    "annotation_tasks",
+    1,
+    "One row per frame pushed to an annotation tool (Label Studio): its task id in the tool's "
+    "project, so the annotations pulled back are matched to the frame they label.",
+    [
+        *FRAME_KEY_FIELDS,
+        pa.field("project_id", pa.int64(), nullable=False),
+        pa.field("task_id", pa.int64(), nullable=False),
+    ],
+)
+
 MAP_OBJECTS = table_schema(
     "map_objects",
     1,
@@ -271,7 +283,8 @@ POLICY_CURVES = table_schema(
 )
 
 BUILTIN_TABLES: tuple[TableSchema, ...] = (
-    FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, MAP_OBJECTS, METRICS, AP50_DIFFERENCES, LOSS_CURVE, POLICY_CURVES,
+    FRAMES, INSTANCES, DETECTIONS, SCORES, SELECTIONS, LABELS, ANNOTATION_TASKS, MAP_OBJECTS, METRICS, AP50_DIFFERENCES,
+    LOSS_CURVE, POLICY_CURVES,
 )
 """Every table curator's own stages write (``schemas/<table>.schema.json`` are made from these)."""
 
