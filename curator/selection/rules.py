@@ -30,7 +30,8 @@ also keeps the new frames that far from them.
 Budget-aware (``auto``): below ``cover_below`` labels, u > delta spread over places (covering
 picks); from it on, u > delta best first (uncertain picks). The low-budget active-learning
 literature (TypiClust, ProbCover) finds covering picks win at small budgets and uncertain ones at
-large; ``AUTO_COVER_BELOW`` is where curator's regime study measured the two curves cross.
+large; ``AUTO_COVER_BELOW`` is where curator's regime study measured the two curves cross (about
+100 labels so far).
 
 Class balance (``max_class_share``, Lightly's balance strategy as a cap): a frame's class is the
 predicted category most of its uncertain objects (u > delta, ``places_label``) share, the most
@@ -59,8 +60,12 @@ RuleName = Literal["u", "entropy", "disagreement", "random", "auto"]
 RULE_COLUMNS: dict[str, str] = {"u": "u_max", "entropy": "entropy_max", "disagreement": "disagreement", "random": "random_key"}
 
 
-AUTO_COVER_BELOW = 600
-"""Budgets below this take ``spread``, the rest ``u`` best first (benchmarks/results/regime/regime.md)."""
+AUTO_COVER_BELOW = 100
+"""Budgets below this take ``spread``, the rest ``u`` best first: where the regime study's curves
+cross (benchmarks/results/regime/regime.md, seed 0 of 3, AP50 bbox spread − u at 50 / 150 / 600 /
+2,400 labels: +0.39, −0.21, −0.47, −1.04, crossing at about 100 in log budget). One seed, and each
+difference lies within that seed's bootstrap SE (1-2 points): the default follows the curves as
+measured so far."""
 SPREAD_COLUMNS = ("places", "places_u")
 
 
