@@ -99,9 +99,11 @@ def default_epochs(labeled_frames: int) -> int:
     The presentations grow with the square root of the frames above 150: 6,000 x sqrt(n / 150),
     so 600 frames train 20 epochs (12,000 presentations) and 2,400 frames 10 (24,000); within 5
     and 120 epochs. Equal epochs would give 2,400 frames 16 times the steps of 150; equal steps
-    would show each of 2,400 frames 2.5 times. Whether each budget converges at its length is
-    measured by the regime study (pipelines/regime.yaml: AP50 at two-thirds of the steps against
-    the last, benchmarks/results/regime/regime.md).
+    would show each of 2,400 frames 2.5 times. The regime study checks each length against
+    two-thirds of its steps (benchmarks/results/regime/regime.md, seed 0 of 3, AP50 bbox): at 150
+    frames 27 epochs scored +0.54 ± 1.01 against 40 (converged), at 2,400 frames 7 epochs −2.54 ±
+    1.20 against 10: large budgets are still gaining at this length, so set ``epochs`` higher there
+    where the time allows.
     """
     if labeled_frames < 1:
         raise ValueError(f"default_epochs: {labeled_frames} labeled frames; a fine-tune needs at least one")
