@@ -55,7 +55,7 @@ def test_each_generated_pipeline_publishes_to_its_own_study_folder(monkeypatch):
         assert dirs <= {f"benchmarks/results/{path.stem}"}, (path.name, dirs)
         folders.update(dict.fromkeys(dirs, path.name))
     assert set(folders.values()) == {"benchmark.yaml", "table1.yaml", "shipped_exploration.yaml", "label_efficiency.yaml",
-                                     "selection.yaml", "self_training.yaml"}
+                                     "selection.yaml", "self_training.yaml", "regime.yaml", "stacked.yaml"}
     monkeypatch.setattr(sys, "argv", ["python -m curator.studies", "--check"])
     with pytest.raises(SystemExit) as done:
         studies_main()

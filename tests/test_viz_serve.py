@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -91,17 +92,24 @@ def test_a_signal_to_curator_inspect_serve_ends_the_server(tmp_path, sig):
     proc = subprocess.Popen([sys.executable, "-c", "from curator.cli import app; app()", "inspect", str(run), "--serve", "--port", str(grpc_port),
                              "--web-port", str(_free_port())], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
     tree: set[int] = set()
+    said: list[str] = []
     try:
+        # the signal comes once curator serves (it prints "Ctrl-C stops"), the case the CLI documents
         deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and ("127.0.0.1", grpc_port) not in _listening(proc.pid):
-            assert proc.poll() is None, proc.stdout.read()
-            time.sleep(0.3)
+        while time.monotonic() < deadline and not any("Ctrl-C stops" in line for line in said):
+            assert proc.poll() is None, "".join(said) + proc.stdout.read()
+            if select.select([proc.stdout], [], [], 0.3)[0]:
+                said.append(proc.stdout.readline())
+        assert ("127.0.0.1", grpc_port) in _listening(proc.pid), "".join(said)
         tree = {proc.pid, *(c.pid for c in psutil.Process(proc.pid).children(recursive=True))}
         assert len(tree) >= 2, "the viewer never started"
         proc.send_signal(sig)
-        proc.wait(30)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"curator still ran 30 s after {sig.name}; it said: {''.join(said)}")
         time.sleep(0.5)
-        assert not _alive(tree), f"left running after {sig.name}: {_alive(tree)}; curator said: {proc.stdout.read()[-1500:]}"
+        assert not _alive(tree), f"left running after {sig.name}: {_alive(tree)}; curator said: {''.join(said) + proc.stdout.read()}"
     finally:  # whatever failed, the test leaves nothing of the tree behind
         for pid in _alive(tree | {proc.pid}):
             try:
