@@ -65,7 +65,7 @@ def test_stages_status_and_version(tmp_path):
     r = runner.invoke(app, ["status", str(tmp_path / "work"), "--json"])
     status = json.loads(r.output)
     assert r.exit_code == 0 and [s["stage"] for s in status["stages"]] == ["make", "scale"]
-    assert all(s["state"] == "done" and s["seconds"] >= 0 and s["commit"] for s in status["stages"])
+    assert all(s["state"] == "done" and isinstance(s["seconds"], float) and s["commit"] for s in status["stages"])
     assert status["stages"][0]["rows"] == {"rows": 12}
     r = runner.invoke(app, ["--version"])
     assert r.exit_code == 0 and "curator" in r.output
