@@ -27,7 +27,8 @@ def merge_rounds(by_input: Mapping[str, Sequence[Mapping[str, Any]]], stage_name
     rank = {name: precedence(rows) if stacked else 0 for name, rows in by_input.items()}
     owner: dict[tuple, str] = {}
     for name in sorted(by_input, key=lambda n: rank[n]):  # stable: input order within a rank
-        for key in {(r["scene_id"], r["episode_index"], r["frame_index"]) for r in by_input[name]}:
+        frames = dict.fromkeys((r["scene_id"], r["episode_index"], r["frame_index"]) for r in by_input[name])
+        for key in frames:  # row order, so the clash named first does not depend on hashing
             if key in owner and rank[owner[key]] == rank[name]:
                 raise ValueError(
                     f"stage {stage_name!r}: frame {key} is labeled by both {owner[key]!r} and {name!r}; keep one of "
