@@ -271,16 +271,16 @@ def test_map_labeled_frames_can_leave_their_far_background_out_of_the_loss(world
     assert ((ignored != IGNORE_ID) == (background != IGNORE_ID))[~per_frame].all()
 
 
-def test_unset_epochs_grow_with_the_square_root_of_the_labeled_frames():
+def test_unset_epochs_grow_with_the_three_quarter_power_of_the_labeled_frames():
     from curator.detectors.builtin.finetune import default_epochs
     from curator.stages.finetune import FinetuneParams
     from curator.stages.models import with_epochs
 
     assert {n: default_epochs(n) for n in (10, 50, 150, 600, 2400, 10_000, 100_000)} == {
-        10: 120, 50: 120, 150: 40, 600: 20, 2400: 10, 10_000: 5, 100_000: 5}
-    # presentations: 6,000 up to 150 frames, then 6,000 x sqrt(n / 150)
-    assert default_epochs(600) * 600 == 12_000 and default_epochs(2400) * 2400 == 24_000
+        10: 120, 50: 120, 150: 40, 600: 28, 2400: 20, 10_000: 14, 100_000: 8}
+    # presentations: 6,000 up to 150 frames, then 6,000 x (n / 150) ** 0.75
+    assert default_epochs(2400) * 2400 == 48_000
     with pytest.raises(ValueError, match="at least one"):
         default_epochs(0)
     assert FinetuneParams().epochs is None
-    assert with_epochs(FinetuneParams(), 600).epochs == 20 and with_epochs(FinetuneParams(epochs=3), 600).epochs == 3
+    assert with_epochs(FinetuneParams(), 600).epochs == 28 and with_epochs(FinetuneParams(epochs=3), 600).epochs == 3

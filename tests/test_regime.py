@@ -25,7 +25,7 @@ def test_the_regime_pipeline_leaves_epochs_to_the_finetune_stage_and_runs_cell_b
     stages = {s["name"]: s for s in spec["stages"]}
     finetunes = [s for s in spec["stages"] if s["type"] == "finetune"]
     assert all("epochs" not in s["params"] for s in finetunes if "two_thirds" not in s["name"])
-    assert stages["finetune_two_thirds_2400_s1"]["params"]["epochs"] == check_epochs(2400) == 7
+    assert stages["finetune_two_thirds_2400_s1"]["params"]["epochs"] == check_epochs(2400) == 13
     assert stages["finetune_no_replay_150_s2"]["params"]["replay"] == 0.0
     # the checks train on the random cell's labels; the EITS arm walks the same houses with the shipped policy
     assert stages["finetune_two_thirds_150_s0"]["inputs"] == ["pretrain", "pool_s0", "label_random_150_s0"]

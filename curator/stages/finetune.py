@@ -39,8 +39,8 @@ class FinetuneParams(StageParams, TargetSettings):
     )
     epochs: int | None = Field(
         None, ge=1, description="Most passes over the labeled training frames (early stopping may end sooner). Unset: by the "
-        "number of labeled frames n, 6,000 x sqrt(max(n, 150) / 150) presentations (50 frames: 120 epochs, 150: 40, 600: 20, "
-        "2,400: 10, within 5 and 120; curator.detectors.builtin.finetune.default_epochs, measured in "
+        "number of labeled frames n, 6,000 x (max(n, 150) / 150) ** 0.75 presentations (50 frames: 120 epochs, 150: 40, 600: 28, "
+        "2,400: 20, within 5 and 120; curator.detectors.builtin.finetune.default_epochs, measured in "
         "benchmarks/results/regime/).")
     batch_size: int = Field(16, ge=1, description="Frames per optimisation step.")
     lr: float = Field(1e-4, gt=0, description="AdamW learning rate after the warm-up: fixed, or the cosine schedule's peak "

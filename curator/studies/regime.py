@@ -80,7 +80,7 @@ REGIME = RegimePreset(
     eval_min_per_class=SELECTION.eval_min_per_class,
     finetune={"batch_size": 16, "lr": 0.0001},
     publish_dir=f"{RESULTS}/regime",
-    comment="two CPU cores: about 2 hours per seed (the 2,400-label fine-tunes take about 10 min each), resumable; "
+    comment="two CPU cores: about 2.5 hours per seed (the 2,400-label fine-tunes take about 13 min each; seed 0 runs the checks and repeats, about 1.5 hours more), resumable; "
             "each (budget, seed) evaluates on its own, so `--to evaluate_b2400_s0` runs one cell",
 )
 
@@ -210,7 +210,7 @@ def render_regime(preset: RegimePreset = REGIME) -> str:
         f"# Per seed ({', '.join(map(str, preset.seeds))}) random-goal walks in {preset.houses_per_seed} `train` houses of its own "
         f"({preset.pool['scenes'] * preset.pool['episodes_per_scene'] * preset.pool['steps']:,} frames), detected and scored;\n"
         f"# per label budget ({', '.join(map(str, preset.budgets))} frames) and rule: select, oracle labels, fine-tune the shipped\n"
-        "# detector for the finetune stage's default length (epochs unset: 6,000 x sqrt(n / 150) presentations), and\n"
+        "# detector for the finetune stage's default length (epochs unset: 6,000 x (n / 150) ** 0.75 presentations), and\n"
         f"# evaluate on {preset.eval_frames} frames of held-out `test` houses with at least {preset.eval_min_per_class} objects "
         f"of every class. Rules:\n{rules}"
         f"# plus every frame with u > {preset.delta:g} (no budget); random frames at two-thirds of the steps and without replay at\n"

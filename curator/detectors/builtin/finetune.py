@@ -87,6 +87,8 @@ PRESENTATIONS_AT_150 = 6000
 (its fine-tune: +3.33 +- 1.74 AP50 bbox over pre-trained, n = 40 evaluation episodes,
 benchmarks/results/demo/report.txt)."""
 BASE_FRAMES = 150
+PRESENTATIONS_POWER = 0.75
+"""How presentations grow with the labeled frames above 150 (default_epochs)."""
 MIN_EPOCHS = 5
 MAX_EPOCHS = 120
 """50 frames' epochs: below 50 the presentations shrink with the frames (a handful of frames
@@ -96,18 +98,17 @@ is not shown 6,000 times)."""
 def default_epochs(labeled_frames: int) -> int:
     """Epochs of a fine-tune on ``labeled_frames`` when ``epochs`` is left unset.
 
-    The presentations grow with the square root of the frames above 150: 6,000 x sqrt(n / 150),
-    so 600 frames train 20 epochs (12,000 presentations) and 2,400 frames 10 (24,000); within 5
+    The presentations grow as the 3/4 power of the frames above 150: 6,000 x (n / 150) ** 0.75,
+    so 600 frames train 28 epochs (17,000 presentations) and 2,400 frames 20 (48,000); within 5
     and 120 epochs. Equal epochs would give 2,400 frames 16 times the steps of 150; equal steps
     would show each of 2,400 frames 2.5 times. The regime study checks each length against
-    two-thirds of its steps (benchmarks/results/regime/regime.md, seed 0 of 3, AP50 bbox): at 150
-    frames 27 epochs scored +0.54 ± 1.01 against 40 (converged), at 2,400 frames 7 epochs −2.54 ±
-    1.20 against 10: large budgets are still gaining at this length, so set ``epochs`` higher there
-    where the time allows.
+    two-thirds of its steps (benchmarks/results/regime/regime.md, AP50 bbox, seed 0): at 150
+    frames 27 epochs scored +0.54 ± 1.01 against 40 (converged); at 2,400 frames a square-root
+    rule's 10 epochs were still gaining (7 epochs −2.54 ± 1.20 against 10), hence the 3/4 power.
     """
     if labeled_frames < 1:
         raise ValueError(f"default_epochs: {labeled_frames} labeled frames; a fine-tune needs at least one")
-    presentations = PRESENTATIONS_AT_150 * max(1.0, math.sqrt(labeled_frames / BASE_FRAMES))
+    presentations = PRESENTATIONS_AT_150 * max(1.0, labeled_frames / BASE_FRAMES) ** PRESENTATIONS_POWER
     return max(MIN_EPOCHS, min(MAX_EPOCHS, round(presentations / labeled_frames)))
 
 
