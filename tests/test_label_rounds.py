@@ -80,9 +80,16 @@ def test_a_second_round_must_start_from_the_model_that_rebuilt_the_map(tmp_path)
     check_second_round(ctx(round1, stale), "model.safetensors")  # a checkpoint file: no lineage to check
 
 
-def test_label_counts_per_class_and_empty_frames():
+def test_label_counts_per_class_empty_frames_and_frames_per_source():
     from curator.labeling.rounds import label_counts
+    from curator.stages.evaluate import finetune_note
 
-    rows = [{"scene_id": "s", "episode_index": 0, "frame_index": f, "category_id": c} for f, c in ((0, 1), (0, 1), (0, 6), (1, 0), (2, 3))]
-    assert label_counts(rows) == {"objects_per_class": {"chair": 2, "couch": 0, "potted_plant": 1, "bed": 0, "toilet": 0, "tv": 1},
-                                  "empty_frames": 1}
+    rows = [{"scene_id": "s", "episode_index": 0, "frame_index": f, "category_id": c, "label_source": src}
+            for f, c, src in ((0, 1, "simulator"), (0, 1, "simulator"), (0, 6, "simulator"), (1, 0, "simulator"),
+                              (2, 3, "propagated"), (3, 3, "propagated"), (4, 2, "map"))]
+    counts = label_counts(rows)
+    assert counts == {"objects_per_class": {"chair": 2, "couch": 1, "potted_plant": 2, "bed": 0, "toilet": 0, "tv": 1},
+                      "empty_frames": 1, "frames_by_source": {"map": 1, "propagated": 2, "simulator": 2}}
+    note = finetune_note({"labeled_frames": 5, "objects": 6, "steps": 10, **counts}, "m.safetensors")
+    assert note.startswith("fine-tuned on 5 labeled frames: 1 map + 2 propagated + 2 simulator (6 objects), 10 steps")
+    assert "no bed, toilet labeled" in note

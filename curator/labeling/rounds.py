@@ -57,19 +57,23 @@ def drop_unconfident(labels: Sequence[Mapping[str, Any]], map_objects: Sequence[
 
 
 def label_counts(labels: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """What a fine-tune's labels hold: objects per category (every category, 0 included) and the
-    frames labeled empty (only the "labeled, empty" marker row, category 0)."""
+    """What a fine-tune's labels hold: objects per category (every category, 0 included), the
+    frames labeled empty (only the "labeled, empty" marker row, category 0), and the frames each
+    label source labeled (people or the simulator, propagation, the map: what each step added)."""
     from collections import Counter
 
     from curator.categories import CATEGORIES
 
     per_frame: dict[tuple, int] = {}
     counts: Counter = Counter()
+    source_of: dict[tuple, str] = {}
     for r in labels:
         key = (r["scene_id"], r["episode_index"], r["frame_index"])
+        source_of.setdefault(key, r["label_source"])
         objects = int(r["category_id"] > 0)
         per_frame[key] = per_frame.get(key, 0) + objects
         if objects:
             counts[int(r["category_id"])] += 1
     return {"objects_per_class": {name: counts.get(i + 1, 0) for i, name in enumerate(CATEGORIES)},
-            "empty_frames": sum(n == 0 for n in per_frame.values())}
+            "empty_frames": sum(n == 0 for n in per_frame.values()),
+            "frames_by_source": dict(sorted(Counter(source_of.values()).items()))}

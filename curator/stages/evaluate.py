@@ -65,7 +65,9 @@ def finetune_note(summary: dict, model_path) -> str:
     s = summary
     replayed = f" + {s['replay_images']} replayed pre-training images" if s.get("replay_images") else ""
     kept = f", kept epoch {s['kept_epoch']}" if "kept_epoch" in s else ""
-    note = f"fine-tuned on {s['labeled_frames']} labeled frames ({s.get('objects', '?')} objects){replayed}, " \
+    by_source = s.get("frames_by_source", {})
+    sources = f": {' + '.join(f'{n} {src}' for src, n in by_source.items())}" if len(by_source) > 1 else ""
+    note = f"fine-tuned on {s['labeled_frames']} labeled frames{sources} ({s.get('objects', '?')} objects){replayed}, " \
            f"{s.get('steps', '?')} steps{kept}"
     if "objects_per_class" in s:
         per_class = s["objects_per_class"]
