@@ -139,4 +139,5 @@ stages:
       checkpoints: {pretrained: data/models/my_maskrcnn.pt}
       min_size: 480
       names: {pretrained: Your model, finetune_r1: Round 1, finetune_r2: Round 2}
+      reference: pretrained                      # each round paired with your model (default: the first input's)
     inputs: [collect_eval, labels_eval, finetune_r1, finetune_r2]

@@ -32,10 +32,13 @@ SLOW_GROUPS = (
     "tests/test_benchmarks_quick.py",
     "tests/test_policy_stage.py",
     "tests/test_viz_serve.py",
-    "tests/test_label_studio.py",
+    "tests/test_label_studio.py",  # last of them: .ci/run installs its venv in the background meanwhile
 )
 """The longest groups (about 20 s to 100 s each on two cores), handed out first under xdist so
-that no worker is left with a long one at the end; measured with ``--durations``, any order works."""
+that no worker is left with a long one at the end; measured with ``--durations``, any order works,
+except that the Label Studio tests come after the others: their fixture waits for the venv that
+.ci/run installs in the background while the tests start (about 2.5 minutes), and a worker reaches
+them some 3 minutes in, after the groups above; the short groups after them keep the ends even."""
 
 
 def _group(item) -> str:
@@ -59,14 +62,24 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def label_studio(tmp_path_factory):
-    """A real Label Studio server on 127.0.0.1 (tests/support/label_studio_server.py), for the
-    session; ended, with every process it started, when the tests end. Without its virtual
-    environment the tests that use it fail, saying how to install it, unless
-    CURATOR_SKIP_LABEL_STUDIO=1 skips them."""
-    from support import label_studio_server as ls
+    """A real Label Studio server on 127.0.0.1 (curator.labeling.label_studio_server), for the
+    session; ended, with every process it started, when the tests end. Where its venv is still
+    being installed in the background (``CURATOR_LABEL_STUDIO_STATUS``, set by .ci/run), it waits
+    for that install, and fails with its log if the install failed. Without the venv the tests
+    that use it fail, saying how to install it, unless CURATOR_SKIP_LABEL_STUDIO=1 skips them."""
+    from pathlib import Path
+
+    from curator.labeling import label_studio_server as ls
 
     if os.environ.get("CURATOR_SKIP_LABEL_STUDIO") == "1":
         pytest.skip("CURATOR_SKIP_LABEL_STUDIO=1: the tests against a real Label Studio server are skipped")
+    if status := os.environ.get(ls.STATUS_ENV):
+        try:
+            waited = ls.wait_for_install(Path(status))
+        except RuntimeError as e:
+            pytest.fail(str(e), pytrace=False)
+        if waited > 1:
+            print(f"\nwaited {waited:.0f} s for the Label Studio install running in the background")
     if not ls.installed():
         pytest.fail(ls.missing_message(), pytrace=False)
     server = ls.start(tmp_path_factory.mktemp("label-studio"))

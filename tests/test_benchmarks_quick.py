@@ -23,12 +23,17 @@ def _numbers(result: dict) -> dict:
 
 
 QUICK = ["detect", "finetune", "map", "policy", "scale", "sim", "store"]
-"""Every bench but rollout, each with its own test below (rollout's checks its keys too)."""
+"""Every bench but rollout and label_studio, each with its own test below (rollout's checks its
+keys too); label_studio's runs in tests/test_label_studio.py, beside the server tests (it needs
+Label Studio's venv, which .ci/run installs while the tests start)."""
 
 
 def test_every_bench_is_run_here():
-    assert sorted([*QUICK, "rollout"]) == available()
+    from pathlib import Path
+
+    assert sorted([*QUICK, "rollout", "label_studio"]) == available()
     assert all(callable(globals().get(f"test_bench_{name}_quick")) for name in QUICK)
+    assert "def test_bench_label_studio_quick" in (Path(__file__).parent / "test_label_studio.py").read_text()
 
 
 def _bench(argv: list[str]) -> dict:

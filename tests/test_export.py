@@ -177,3 +177,22 @@ def test_map_labels_are_exported_as_pre_annotations_not_annotations(tmp_path):
     expected = [r for r in rows if r["frame_index"] in (1, 2)]
     assert len(predictions) == len(expected) > 0
     assert sorted(p["category_id"] for p in predictions) == sorted(r["category_id"] for r in expected)
+
+
+def test_propagated_frames_join_a_labeled_export_with_their_masks_as_pre_annotations(tmp_path):
+    frames, instances = synthetic_frames(episodes=1, frames=4)
+    collect = write_stage(tmp_path, "collect", "collect", {"frames": frames, "instances": instances})
+    _, truth = run_stage_fn(tmp_path, "truth", "label", {}, [collect])
+    rows = [r for r in read_table(tmp_path, "truth", "labels").to_pylist() if r["category_id"]]
+    human = write_stage(tmp_path, "label", "label", {"labels": [r for r in rows if r["frame_index"] == 0]})
+    spread = [{**r, "label_source": "propagated"} for r in rows if r["frame_index"] in (1, 2)]
+    propagate = write_stage(tmp_path, "propagate", "propagate", {"labels": spread})
+    summary, _ = run_stage_fn(tmp_path, "export", "export", {}, [collect, human, propagate])
+    out = tmp_path / "export" / "coco"
+    assert summary["chosen_by"] == "labels + propagate" and summary["images"] == 3  # frame 3: labeled by neither
+    coco = _coco(out / "annotations.json")
+    assert len(coco.dataset["annotations"]) == sum(r["frame_index"] == 0 for r in rows)  # the person's labels only
+    predictions = json.loads((out / "predictions.json").read_text())
+    assert len(predictions) == len(spread) > 0
+    stems = {im["id"]: im["file_name"] for im in coco.dataset["images"]}
+    assert {stems[p["image_id"]] for p in predictions} == {frame_stem(key_of(r)) + ".png" for r in spread}

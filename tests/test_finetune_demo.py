@@ -40,7 +40,8 @@ def test_demo_file_is_valid_and_shaped_like_the_paper_loop():
     _spec()
     p = load_pipeline(DEMO)
     assert [s.type.name for s in p.stages] == [
-        "pretrain", "collect", "detect", "score", "select", "label", "export", "finetune", "collect", "label", "evaluate"]
+        "pretrain", "collect", "detect", "score", "select", "label", "propagate", "export", "finetune", "collect", "label",
+        "evaluate"]
     assert p.stage("collect").params.scene_set == "train" and p.stage("collect_test").params.scene_set == "test"
     # the shipped detector (default params), walks that cover the houses (random goals until a policy beats them)
     assert p.stage("pretrain").params == type(p.stage("pretrain").params)()
@@ -58,12 +59,16 @@ def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
     assert all(r.status == "ran" for r in results), [(r.name, r.status) for r in results]
     work = tmp_path / "work"
     labeled = {(r["episode_index"], r["frame_index"]) for r in read_table(work, "label", "labels").to_pylist()}
-    assert len(labeled) == by["select"].rows["selections"] == by["finetune"].summary["labeled_frames"]
+    propagated = {(r["episode_index"], r["frame_index"]) for r in read_table(work, "propagate", "labels").to_pylist()}
+    assert len(labeled) == by["select"].rows["selections"] and not labeled & propagated
+    assert by["finetune"].summary["frames_by_source"] == {"propagated": len(propagated), "simulator": len(labeled)}
+    # the export: the labeled frames with their labels, the propagated ones with the propagated masks to check
     coco = json.loads((work / "export" / "coco" / "annotations.json").read_text())
-    assert len(coco["images"]) == len(labeled) and (work / "export" / "coco" / "label_studio_tasks.json").exists()
+    assert len(coco["images"]) == len(labeled | propagated) and (work / "export" / "coco" / "label_studio_tasks.json").exists()
+    assert by["export"].summary["chosen_by"] == "labels + propagate"
     report = by["evaluate"].summary["report"]
     assert "Pre-trained" in report and "Fine-tuned" in report and "AP50 bbox" in report and "AP50 segm" in report
-    assert max(len(line) for line in report.splitlines()) <= 80 and "Fine-tuned (u > 0.1 spread) − Pre-trained: bbox" in report
+    assert max(len(line) for line in report.splitlines()) <= 80 and "Fine-tuned (spread + propagated) − Pre-trained: bbox" in report
     assert str(work / "export" / "coco") in by["export"].summary["report"]
     assert "frames chosen" in by["select"].summary["report"] and "Paired difference to Pre-trained" in report
     metrics = read_table(work, "evaluate", "metrics")
@@ -78,9 +83,10 @@ def test_demo_walkers_reuses_the_demos_stages_and_differs_in_the_walker_only():
     demo = yaml.safe_load(DEMO.read_text())
     assert walkers["workdir"] == demo["workdir"] and walkers["settings"] == demo["settings"]
     mine, theirs = {s["name"]: s for s in walkers["stages"]}, {s["name"]: s for s in demo["stages"]}
-    for name in ("pretrain", "collect", "detect", "score", "select", "label", "finetune", "collect_test", "label_test"):
+    for name in ("pretrain", "collect", "detect", "score", "select", "label", "propagate", "finetune", "collect_test",
+                 "label_test"):
         assert mine[name] == theirs[name], name  # the same definition: the same cache key, run once
-    for name in ("collect", "detect", "score", "select", "label", "finetune"):
+    for name in ("collect", "detect", "score", "select", "label", "propagate", "finetune"):
         twin = mine[f"{name}_eits"]
         assert twin["type"] == mine[name]["type"] and twin.get("params", {}) == {**mine[name].get("params", {}),
                                                                               **({"policy": "eits"} if name == "collect" else {})}

@@ -1,4 +1,4 @@
-"""Annotators in the loop against a REAL Label Studio server (tests/support/label_studio_server.py):
+"""Annotators in the loop against a REAL Label Studio server (curator/labeling/label_studio_server.py):
 push frames with pre-annotations, annotate through the server's HTTP API as a person in the UI
 would (accept, edit, delete, skip, leave open), pull, and check the labels are what was annotated."""
 
@@ -101,19 +101,19 @@ def _same(got, want):
         assert np.array_equal(a, b)
 
 
-def _pull_is_cached(tmp, params, inputs) -> bool:
-    """Whether the planner would skip the pull now: its cache key (with the server's content now)
-    equals the one its manifest recorded."""
+def _pull_is_cached(tmp, params, inputs, name="pull") -> bool:
+    """Whether the planner would skip the pull stage ``name`` now: its cache key (with the
+    server's content now) equals the one its manifest recorded."""
     from curator.pipeline.config import Stage, StageSpec
     from curator.pipeline.manifest import read_manifest
     from curator.pipeline.registry import get_stage_type
 
     st = get_stage_type("collect_annotations")
-    spec = StageSpec(name="pull", type=st.name, params=params, inputs=[i.name for i in inputs])
+    spec = StageSpec(name=name, type=st.name, params=params, inputs=[i.name for i in inputs])
     stage = Stage(spec=spec, type=st, params=st.params.model_validate(params))
     pipeline = Pipeline(path=None, workdir=tmp, seed=0, settings=Settings(device="cpu"), stages=[stage])
     key = cache_key(stage, {i.name: i.manifest.output_digest for i in inputs}, pipeline)
-    return key == read_manifest(tmp / "pull").cache_key
+    return key == read_manifest(tmp / name).cache_key
 
 
 def test_push_annotate_pull_round_trip(run, label_studio, token):
@@ -204,6 +204,27 @@ def test_pull_waits_for_min_completed_then_says_how_many_are_open(run, label_stu
                      [run["collect"]])
 
 
+def test_a_later_round_in_the_same_project_leaves_the_earlier_pull_cached(run, label_studio, token):
+    """Round 2 pushes to round 1's project and its tasks get annotated: round 1's pull (and so its
+    fine-tune and everything after) stays cached; more annotation of round 1's tasks reruns it."""
+    tmp, server = run["tmp"], label_studio
+    person = Person(server)
+    _, push1 = run_stage_fn(tmp, "rpush1", "annotate", _params(server, "rounds"), [run["collect"], run["pseudo"], run["sel4"]])
+    ids1 = [r["task_id"] for r in read_table(tmp, "rpush1", "annotation_tasks").to_pylist()]
+    for tid in ids1[:3]:
+        person.submit(tid, [])
+    params, inputs = _params(server, "rounds", min_completed=3), [run["collect"], push1]
+    run_stage_fn(tmp, "rpull1", "collect_annotations", params, inputs)
+    s2, _ = run_stage_fn(tmp, "rpush2", "annotate", _params(server, "rounds"), [run["collect"], run["pseudo"], run["sel6"]])
+    assert s2["new_tasks"] == 2
+    for r in read_table(tmp, "rpush2", "annotation_tasks").to_pylist():
+        if r["task_id"] not in ids1:
+            person.submit(r["task_id"], [])  # round 2's own tasks annotated
+    assert _pull_is_cached(tmp, params, inputs, "rpull1")
+    person.submit(ids1[3], [])  # round 1's last task annotated: its pull is stale
+    assert not _pull_is_cached(tmp, params, inputs, "rpull1")
+
+
 def test_project_with_other_labels_is_refused_by_name(run, label_studio, token):
     s = requests.Session()
     s.headers["Authorization"] = f"Token {label_studio.token}"
@@ -239,6 +260,35 @@ def test_wrong_token_names_the_variable(run, label_studio, monkeypatch):
     monkeypatch.delenv(TOKEN_ENV)
     with pytest.raises(StageFailed, match=rf"environment variable {TOKEN_ENV} is not set"):
         run_stage_fn(run["tmp"], "tpush", "annotate", _params(label_studio, "x"), [run["collect"], run["sel4"]])
+
+
+def _label_studio_pids() -> set[int]:
+    """Every running Label Studio server process (its command line names label-studio)."""
+    import psutil
+
+    pids = set()
+    for p in psutil.process_iter(["pid", "cmdline"]):
+        if any("label-studio" in part for part in p.info["cmdline"] or []):
+            pids.add(p.info["pid"])
+    return pids
+
+
+def test_bench_label_studio_quick_stops_its_server(label_studio):
+    """`curator bench label_studio --quick` (tests/test_benchmarks_quick.py runs the other benches):
+    it starts a server of its own (the session's fixture only waits for the venv), pushes 5 frames
+    twice (the second adds none), annotates them, pulls them, and leaves no server running."""
+    from typer.testing import CliRunner
+
+    from curator.cli import app
+
+    before = _label_studio_pids()
+    res = CliRunner().invoke(app, ["bench", "label_studio", "--json", "--quick"])
+    assert res.exit_code == 0, res.output
+    result = json.loads(res.output.strip().splitlines()[-1])
+    assert (result["tasks"], result["push_again_new_tasks"], result["pull_open"]) == (5, 0, 0)
+    assert result["push_s"] > 0 and result["pull_s"] > 0 and result["prediction_regions"] > 0
+    assert result["cpu_model"] and result["commit"] and result["date"]
+    assert _label_studio_pids() <= before  # the bench's own server is gone
 
 
 # -- error paths without the real server --------------------------------------------------------
@@ -315,3 +365,45 @@ def test_pipeline_file_is_valid():
     assert pulls[0].params.min_completed == 0.9 and isinstance(pulls[0].params.min_completed, float)
     assert {s.params.token_env for s in pipeline.stages if s.type.name in ("annotate", "collect_annotations")} == {"LABEL_STUDIO_API_KEY"}
     assert {"labels_r1", "score_r2"} <= set(pipeline.stage("select_r2").spec.inputs)
+
+
+def test_server_environment_has_no_network_and_none_of_the_users_settings(tmp_path):
+    from curator.labeling.label_studio_server import server_env
+
+    env = server_env({"PATH": "/bin", "LABEL_STUDIO_HOST": "https://x.org", "DJANGO_DEBUG": "1"}, tmp_path, "t0ken")
+    assert env["PATH"] == "/bin" and "LABEL_STUDIO_HOST" not in env and "DJANGO_DEBUG" not in env
+    assert (env["LABEL_STUDIO_USER_TOKEN"], env["LABEL_STUDIO_BASE_DATA_DIR"]) == ("t0ken", str(tmp_path))
+    assert env["LATEST_VERSION_CHECK"] == "false" and env["SENTRY_DSN"] == ""  # no call to pypi.org or sentry
+
+
+def test_a_background_install_is_waited_for_and_its_failure_shows_its_log(tmp_path):
+    from curator.labeling.label_studio_server import install_state, wait_for_install
+
+    status = tmp_path / "status"
+    assert install_state(None) == ("running", "")
+    with pytest.raises(RuntimeError, match=r"did not finish within 0 s \(its status file .*status is not written yet\)"):
+        wait_for_install(status, timeout_s=0, poll_s=0.01)
+    log = tmp_path / "install.log"
+    log.write_text("Collecting label-studio\nERROR: No matching distribution found for label-studio==1.23.*\n")
+    status.write_text(f"failed {log}\n")
+    with pytest.raises(RuntimeError, match=r"(?s)install running in the background failed.*No matching distribution.*to install it: bash install.sh"):
+        wait_for_install(status, poll_s=0.01)
+    status.write_text("ok\n")
+    assert wait_for_install(status, poll_s=0.01) < 1
+
+
+def test_a_run_with_its_own_categories_pushes_a_project_that_labels_them(run, label_studio, token):
+    """settings.categories reach Label Studio: the project curator creates labels the run's list,
+    and a run with the paper's six refuses that project by name."""
+    own = Settings(device="cpu", categories=["person", {"name": "mug", "coco": "cup"}, "door"])
+    tmp = run["tmp"]
+    collect = write_stage(tmp, "collect_own", "collect", {"frames": run["frames"]}, categories=["person", "mug", "door"])
+    sel = write_stage(tmp, "sel_own", "select", {"selections": _selection(run["frames"], 2)}, categories=["person", "mug", "door"])
+    summary, _ = run_stage_fn(tmp, "push_own", "annotate", _params(label_studio, "own categories"), [collect, sel], settings=own)
+    assert summary["new_tasks"] == 2
+    s = requests.Session()
+    s.headers["Authorization"] = f"Token {label_studio.token}"
+    config = s.get(f"{label_studio.url}/api/projects/{summary['project_id']}").json()["label_config"]
+    assert all(f'value="{name}"' in config for name in ("person", "mug", "door")) and 'value="chair"' not in config
+    with pytest.raises(StageFailed, match="lacks curator's categories: chair"):
+        run_stage_fn(tmp, "push_paper", "annotate", _params(label_studio, "own categories"), [run["collect"], run["sel4"]])

@@ -17,6 +17,7 @@ from typing import Any
 BENCHMARKS: dict[str, str] = {
     "detect": "curator.benchmarks.detect",
     "finetune": "curator.benchmarks.finetune",
+    "label_studio": "curator.benchmarks.label_studio",
     "map": "curator.benchmarks.map",
     "policy": "curator.benchmarks.policy",
     "rollout": "curator.benchmarks.rollout",

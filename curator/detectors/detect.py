@@ -83,7 +83,8 @@ def predict_frames(
 
 
 def detect_batch(detector: Detector, frames: pa.RecordBatch | pa.Table) -> pa.Table:
-    """Frames rows (at least FRAME_COLUMNS) -> detections table (curator.store.schemas.DETECTIONS)."""
+    """Frames rows (at least FRAME_COLUMNS) -> detections table (curator.store.schemas.DETECTIONS,
+    its distributions as long as the detector's: C + 1 of the categories it was loaded for)."""
     data = frames.select(FRAME_COLUMNS).to_pydict()
     rgbs = [decode_rgb(b) for b in data["rgb"]]
     depths = [decode_depth(b, rgb.shape[:2]) for b, rgb in zip(data["depth"], rgbs)]
@@ -96,4 +97,5 @@ def detect_batch(detector: Detector, frames: pa.RecordBatch | pa.Table) -> pa.Ta
     for i, det in enumerate(results):
         keys = {"scene_id": data["scene_id"][i], "episode_index": data["episode_index"][i], "frame_index": data["frame_index"][i]}
         rows.extend(detections_to_rows(keys, det, detector.model_id))
-    return pa.Table.from_pylist(rows, schema=DETECTIONS.schema)
+    classes = results[0].num_classes_with_bg if results else None
+    return pa.Table.from_pylist(rows, schema=DETECTIONS.sized(classes).schema)

@@ -4,8 +4,8 @@ Everything EITS measures comes from the detector's *distribution* over classes, 
 so the distribution is part of the result, never an afterthought:
 
 - every instance has a box, a boolean mask, a score and ``probs``: a distribution over the C + 1
-  entries of :mod:`curator.categories` (index 0 = background, index k = category id k) that sums
-  to 1. ``label`` is the argmax over the categories 1..C (never background) and ``score`` is
+  entries of the run's category set (:mod:`curator.categories`; index 0 = background, index k =
+  category id k) that sums to 1; C is the frame's ``dense_probs``' first axis less one. ``label`` is the argmax over the categories 1..C (never background) and ``score`` is
   ``probs[label]``;
 - every frame also has ``dense_probs``: a (C + 1, H, W) per-pixel distribution for the 3D
   semantic map (curator.mapping).
@@ -23,7 +23,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from curator.categories import CATEGORIES, NUM_CLASSES_WITH_BG
+from curator.categories import NUM_CLASSES_WITH_BG
 
 PROB_TOLERANCE = 1e-3
 """How far a distribution's sum may stray from 1 (float32 rounding of means and softmaxes)."""
@@ -64,24 +64,32 @@ class FrameDetections:
     def width(self) -> int:
         return int(self.dense_probs.shape[2])
 
+    @property
+    def num_classes_with_bg(self) -> int:
+        """C + 1 of the distributions (the categories the detector predicts, and background)."""
+        return int(self.dense_probs.shape[0])
+
     @classmethod
-    def empty(cls, height: int, width: int, dense_probs: np.ndarray | None = None) -> FrameDetections:
+    def empty(cls, height: int, width: int, dense_probs: np.ndarray | None = None,
+              num_classes_with_bg: int = NUM_CLASSES_WITH_BG) -> FrameDetections:
         """A frame with no instance; the dense distribution is all background unless given."""
         if dense_probs is None:
-            dense_probs = np.zeros((NUM_CLASSES_WITH_BG, height, width), np.float32)
+            dense_probs = np.zeros((num_classes_with_bg, height, width), np.float32)
             dense_probs[0] = 1.0
         return cls(
             boxes=np.zeros((0, 4), np.float32),
             masks=np.zeros((0, height, width), bool),
             scores=np.zeros((0,), np.float32),
             labels=np.zeros((0,), np.int32),
-            probs=np.zeros((0, NUM_CLASSES_WITH_BG), np.float32),
+            probs=np.zeros((0, dense_probs.shape[0]), np.float32),
             dense_probs=dense_probs.astype(np.float32, copy=False),
         )
 
-    def validate(self) -> FrameDetections:
-        """Check shapes, dtypes and distributions; raise DetectionError naming what is wrong."""
-        k, c1 = len(self), NUM_CLASSES_WITH_BG
+    def validate(self, num_classes_with_bg: int | None = None) -> FrameDetections:
+        """Check shapes, dtypes and distributions (C + 1 entries: ``num_classes_with_bg``, by default
+        the dense distribution's); raise DetectionError naming what is wrong."""
+        c1 = num_classes_with_bg or (self.dense_probs.shape[0] if self.dense_probs.ndim == 3 else NUM_CLASSES_WITH_BG)
+        k = len(self)
         if self.dense_probs.ndim != 3 or self.dense_probs.shape[0] != c1:
             raise DetectionError(f"dense_probs must be ({c1}, H, W), got {self.dense_probs.shape}")
         h, w = self.height, self.width
@@ -101,8 +109,8 @@ class FrameDetections:
             raise DetectionError("instance probs must sum to 1 over the C + 1 entries")
         if np.abs(self.dense_probs.sum(0) - 1.0).max() > PROB_TOLERANCE:
             raise DetectionError("dense_probs must sum to 1 over the class axis")
-        if k and (self.labels.min() < 1 or self.labels.max() > len(CATEGORIES)):
-            raise DetectionError(f"labels must be category ids 1..{len(CATEGORIES)}, got {self.labels.tolist()}")
+        if k and (self.labels.min() < 1 or self.labels.max() > c1 - 1):
+            raise DetectionError(f"labels must be category ids 1..{c1 - 1}, got {self.labels.tolist()}")
         if k and not np.array_equal(self.labels, self.probs[:, 1:].argmax(1).astype(np.int32) + 1):
             raise DetectionError("labels must be the argmax of probs over the categories 1..C")
         return self

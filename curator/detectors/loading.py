@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from curator.categories import CategorySet
 from curator.detectors.builtin.detector import WEIGHTS_FILE, BuiltinDetector, ModelLoadError
 from curator.detectors.interface import Detector
 
@@ -25,15 +26,21 @@ def is_builtin(path: str | Path) -> bool:
     return path.suffix == ".safetensors" or (path.is_dir() and (path / WEIGHTS_FILE).is_file())
 
 
-def load_detector(path: str | Path, device: torch.device | str = "cpu", precision: str = "auto", **options) -> Detector:
-    """Load the detector stored at ``path``; ``options`` go to the adapter (min_size, class_map, ...).
+def load_detector(path: str | Path, device: torch.device | str = "cpu", precision: str = "auto",
+                  categories: CategorySet | None = None, **options) -> Detector:
+    """Load the detector stored at ``path``, predicting ``categories`` (the run's; default the
+    paper's six); ``options`` go to the adapter (min_size, class_map, ...).
 
     ``precision`` (curator.device) applies to the built-in model; torchvision models run in fp32.
+    The built-in model knows the paper's six only: other categories are refused.
     """
     path = Path(path)
     if not path.exists():
         raise ModelLoadError(f"{path}: no such file or folder")
     if is_builtin(path):
+        if categories is not None and not categories.is_paper:
+            raise ModelLoadError(f"{path}: the built-in detector predicts the paper's six categories only, this run's are "
+                                 f"[{categories.describe()}]; use a torchvision checkpoint (data/README.md, 'Your own categories')")
         return BuiltinDetector.load(path, device=device, precision=precision, **_builtin_options(options))
     if path.is_dir():
         from curator.detectors.torchvision.adapter import TORCHVISION_WEIGHTS
@@ -47,7 +54,7 @@ def load_detector(path: str | Path, device: torch.device | str = "cpu", precisio
             )
     from curator.detectors.torchvision.adapter import load_torchvision_detector
 
-    return load_torchvision_detector(path, device=device, **options)
+    return load_torchvision_detector(path, device=device, categories=categories, **options)
 
 
 def _builtin_options(options: dict) -> dict:

@@ -1,7 +1,8 @@
 """AP50 for bbox and segm, per category and averaged, with pycocotools' COCOeval.
 
 Input is a list of ``EvalImage``: per image its size, its ground-truth objects and the predicted
-objects (each an ``EvalObject``: category id 1..C, box, mask RLE, score). Builders make them from
+objects (each an ``EvalObject``: category id 1..C, box, mask RLE, score); ``names`` are the run's
+categories in id order (default: the paper's six). Builders make them from
 masks, from a detector's ``FrameDetections`` or from ``labels`` / ``detections`` table rows.
 
 Rules (the paper's metric, AP at IoU 0.5, made robust):
@@ -140,11 +141,11 @@ def objects_from_rows(rows: Iterable[Mapping]) -> list[EvalObject]:
 # -- evaluation --------------------------------------------------------------------------------
 
 
-def _coco_dicts(images: Sequence[EvalImage]) -> tuple[dict, list[dict]]:
+def _coco_dicts(images: Sequence[EvalImage], names: Sequence[str] = CATEGORIES) -> tuple[dict, list[dict]]:
     """Ground truth as a COCO dataset dict and predictions as a COCO results list (ids from 1)."""
     gt = {
         "images": [{"id": i + 1, "height": im.height, "width": im.width} for i, im in enumerate(images)],
-        "categories": [{"id": k + 1, "name": name} for k, name in enumerate(CATEGORIES)],
+        "categories": [{"id": k + 1, "name": name} for k, name in enumerate(names)],
         "annotations": [],
     }
     results = []
@@ -199,14 +200,15 @@ def _per_category_ap50(coco_gt: COCO, results: list[dict], task: str, min_area: 
     return out
 
 
-def evaluate_ap50(images: Sequence[EvalImage], min_area: float = 0.0) -> AP50Result:
-    """AP50 (0-100) for bbox and segm per category and averaged over categories with ground truth.
+def evaluate_ap50(images: Sequence[EvalImage], min_area: float = 0.0, names: Sequence[str] = CATEGORIES) -> AP50Result:
+    """AP50 (0-100) for bbox and segm per category (``names``, in id order) and averaged over
+    categories with ground truth.
 
     ``min_area`` (pixels, default 0 = every object): COCO's area range. Ground-truth objects
     smaller than this are ignored (missing them costs nothing) and so are unmatched predictions
     smaller than this, like COCO's AP_small / AP_medium / AP_large split.
     """
-    gt, results = _coco_dicts(images)
+    gt, results = _coco_dicts(images, names)
     with contextlib.redirect_stdout(io.StringIO()):
         coco_gt = COCO()
         coco_gt.dataset = gt
@@ -214,11 +216,11 @@ def evaluate_ap50(images: Sequence[EvalImage], min_area: float = 0.0) -> AP50Res
     ap50: dict[str, dict[str, float]] = {}
     for task in TASKS:
         per_cat = _per_category_ap50(coco_gt, results, task, min_area)
-        table = {name: 100.0 * per_cat[k + 1] if k + 1 in per_cat else math.nan for k, name in enumerate(CATEGORIES)}
+        table = {name: 100.0 * per_cat[k + 1] if k + 1 in per_cat else math.nan for k, name in enumerate(names)}
         present = [v for v in table.values() if not math.isnan(v)]
         table[MEAN_KEY] = float(np.mean(present)) if present else math.nan
         ap50[task] = table
-    counts = {name: len(coco_gt.getAnnIds(catIds=[k + 1], areaRng=[min_area, 1e10])) for k, name in enumerate(CATEGORIES)}
+    counts = {name: len(coco_gt.getAnnIds(catIds=[k + 1], areaRng=[min_area, 1e10])) for k, name in enumerate(names)}
     return AP50Result(ap50=ap50, n_images=len(images), n_truth=counts)
 
 
@@ -238,10 +240,10 @@ def evaluate_detector(
 
 def format_table(results: Mapping[str, AP50Result], task: str = "bbox") -> str:
     """Plain-text table shaped like the paper's Table I: one row per model, one column per category."""
-    header = ["model", *CATEGORIES, MEAN_KEY]
-    lines = [" | ".join(f"{h:>12}" for h in header)]
+    columns = list(next(iter(results.values())).ap50[task]) if results else [*CATEGORIES, MEAN_KEY]
+    lines = [" | ".join(f"{h:>12}" for h in ["model", *columns])]
     for model, res in results.items():
-        vals = [res.ap50[task][c] for c in (*CATEGORIES, MEAN_KEY)]
+        vals = [res.ap50[task][c] for c in columns]
         lines.append(" | ".join([f"{model:>12}", *(f"{v:12.2f}" for v in vals)]))
     return "\n".join(lines)
 

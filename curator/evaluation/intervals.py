@@ -58,16 +58,18 @@ class CategoryMatches:
     """(I,) int: non-ignored ground-truth objects of this category per image."""
 
 
-def image_matches(images: Sequence[EvalImage], task: str, min_area: float = 0.0) -> dict[int, CategoryMatches]:
-    """Per category id: pycocotools' matches of ``images`` at IoU 0.5 (area range from ``min_area``)."""
-    gt, results = _coco_dicts(images)
+def image_matches(images: Sequence[EvalImage], task: str, min_area: float = 0.0,
+                  names: Sequence[str] = CATEGORIES) -> dict[int, CategoryMatches]:
+    """Per category id (of ``names``, in id order): pycocotools' matches of ``images`` at IoU 0.5
+    (area range from ``min_area``)."""
+    gt, results = _coco_dicts(images, names)
     n = len(images)
     with contextlib.redirect_stdout(io.StringIO()):
         coco_gt = COCO()
         coco_gt.dataset = gt
         coco_gt.createIndex()
         if not results:
-            return {k + 1: _no_detections(coco_gt, k + 1, n, min_area) for k in range(len(CATEGORIES))}
+            return {k + 1: _no_detections(coco_gt, k + 1, n, min_area) for k in range(len(names))}
         coco_dt = coco_gt.loadRes([dict(r) for r in results])
         ev = COCOeval(coco_gt, coco_dt, iouType=task)
         ev.params.iouThrs = np.array([0.5])
@@ -210,11 +212,13 @@ def bootstrap_ap50(
     resamples: int = 1000,
     seed: int = 0,
     min_area: float = 0.0,
+    category_names: Sequence[str] = CATEGORIES,
 ) -> BootstrapAP50:
     """AP50 intervals for every model and paired differences to ``reference`` (default: the first).
 
     ``predictions``: per model the same images (same truth, in the same order) with that model's
     predictions. ``groups``: each image's episode, to resample episodes instead of frames.
+    ``category_names``: the categories in id order.
     """
     names = list(predictions)
     if not names:
@@ -233,12 +237,12 @@ def bootstrap_ap50(
     draws: dict[str, dict[str, dict[str, np.ndarray]]] = {m: {} for m in names}
     for model in names:
         for task in TASKS:
-            matches = image_matches(predictions[model], task, min_area)
+            matches = image_matches(predictions[model], task, min_area, category_names)
             full = {c: ap50_from_weights(m, ones) for c, m in matches.items()}
             boot = {c: ap50_from_weights(m, weights) for c, m in matches.items()}
-            point[model][task] = {CATEGORIES[c - 1]: float(v[0]) for c, v in full.items()}
+            point[model][task] = {category_names[c - 1]: float(v[0]) for c, v in full.items()}
             point[model][task][MEAN_KEY] = float(mean_over_categories(full)[0])
-            draws[model][task] = {CATEGORIES[c - 1]: v for c, v in boot.items()}
+            draws[model][task] = {category_names[c - 1]: v for c, v in boot.items()}
             draws[model][task][MEAN_KEY] = mean_over_categories(boot)
     ap50 = {m: {t: {c: interval(point[m][t][c], draws[m][t][c]) for c in point[m][t]} for t in TASKS} for m in names}
     differences = {

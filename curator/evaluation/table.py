@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 
-from curator.categories import CATEGORIES
 from curator.evaluation.ap import MEAN_KEY
 
 SHORT = {"potted_plant": "plant", MEAN_KEY: "mean"}
@@ -37,27 +36,42 @@ def _wrapped(text: str, indent: str = "    ") -> list[str]:
     return textwrap.wrap(text, WIDTH, subsequent_indent=indent, break_on_hyphens=False) or [""]
 
 
+def _column_blocks(widths: list[int], room: int) -> list[list[int]]:
+    """Column indices in blocks of at most ``room`` characters (one block when they fit): a run
+    with many categories prints its table in several bands instead of wrapping every row."""
+    blocks, current, used = [], [], 0
+    for j, w in enumerate(widths):
+        if current and used + w > room:
+            blocks.append(current)
+            current, used = [], 0
+        current.append(j)
+        used += w
+    return [*blocks, current]
+
+
 def format_report(results: dict, n_images: int, n_truth: dict[str, int], notes: dict[str, str] | None = None,
                   boot=None) -> str:
     """Table I in 80 columns: a bbox and a segm block, one row per model, AP50 (0-100) per category
-    and their mean; with ``boot`` (curator.evaluation.intervals.BootstrapAP50) each mean's 95 %
-    interval, the paired differences to the reference (± the bootstrap standard error, brackets the
-    95 % percentile interval) and a verdict line per model, then the notes (model, training data)."""
-    cols = [*CATEGORIES, MEAN_KEY]
+    (the results', in id order; more than fit in 80 columns go in further bands) and their mean;
+    with ``boot`` (curator.evaluation.intervals.BootstrapAP50) each mean's 95 % interval, the
+    paired differences to the reference (± the bootstrap standard error, brackets the 95 %
+    percentile interval) and a verdict line per model, then the notes (model, training data)."""
+    names = [c for c in next(iter(results.values())).ap50["bbox"] if c != MEAN_KEY]
+    cols = [*names, MEAN_KEY]
     labels = [SHORT.get(c, c) for c in cols]
     widths = [max(len(label) + 1, 7) for label in labels]
     name_w = max([len("AP50 bbox") + 1, *(len(m) + 1 for m in results)])
-    rule = "-" * (name_w + sum(widths))
+    rule = "-" * min(name_w + sum(widths), max(WIDTH, name_w + max(widths)))
     unit = f" ({_count(boot.n_units, boot.unit)})" if boot is not None and boot.unit == "episode" else ""
     lines = [f"AP50 on {n_images} evaluation frames{unit}", *_wrapped(
-        "objects: " + ", ".join(f"{c} {n_truth.get(c, 0)}" for c in CATEGORIES))]
+        "objects: " + ", ".join(f"{c} {n_truth.get(c, 0)}" for c in names))]
     for task in ("bbox", "segm"):
-        lines += [rule, f"{'AP50 ' + task:<{name_w}}" + "".join(f"{c:>{w}}" for c, w in zip(labels, widths))]
-        for model, res in results.items():
-            cells = "".join(
-                f"{'-':>{w}}" if math.isnan(res.ap50[task][c]) else f"{res.ap50[task][c]:{w}.2f}" for c, w in zip(cols, widths)
-            )
-            lines.append(f"{model:<{name_w}}{cells}")
+        for block in _column_blocks(widths, WIDTH - name_w):
+            lines += [rule, f"{'AP50 ' + task:<{name_w}}" + "".join(f"{labels[j]:>{widths[j]}}" for j in block)]
+            for model, res in results.items():
+                cells = "".join(f"{'-':>{widths[j]}}" if math.isnan(v := res.ap50[task][cols[j]]) else f"{v:{widths[j]}.2f}"
+                                for j in block)
+                lines.append(f"{model:<{name_w}}{cells}")
     lines.append(rule)
     if boot is not None:
         lines.append(f"Mean AP50 with its 95 % interval ({boot.resamples} bootstrap resamples of the {_count(boot.n_units, boot.unit)}):")

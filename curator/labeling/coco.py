@@ -4,7 +4,8 @@ An export folder (see :func:`write_export`)::
 
     <export>/
         images/<scene_id>_e0003_f0042.png   the RGB frames, named after their frame keys
-        annotations.json                    COCO instances: info, licenses, categories (ids 1..6),
+        annotations.json                    COCO instances: info, licenses, categories (the run's,
+                                            ids 1..C; the paper's six by default),
                                             images (ids from 1; file_name relative to images/;
                                             scene_id, episode_index, frame_index as extra fields),
                                             annotations (ids from 1; bbox [x, y, w, h]; area =
@@ -34,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from curator import __version__
-from curator.categories import CATEGORIES, category_name
+from curator.categories import PAPER_CATEGORIES, CategorySet
 from curator.store.frames import FrameKey, frame_stem, key_of
 from curator.labeling.polygons import mask_to_polygons, outer_polygons
 from curator.detectors.rle import rle_to_mask, xyxy_to_xywh
@@ -52,9 +53,9 @@ EXPORT_FORMAT_VERSION = 1
 _EXTENSIONS = {"png": ".png", "jpeg": ".jpg", "jpg": ".jpg"}
 
 
-def coco_categories() -> list[dict[str, Any]]:
-    """The six curator categories with their curator ids (1..6)."""
-    return [{"id": i + 1, "name": name, "supercategory": "object"} for i, name in enumerate(CATEGORIES)]
+def coco_categories(categories: CategorySet = PAPER_CATEGORIES) -> list[dict[str, Any]]:
+    """The run's categories with their curator ids (1..C): what annotators label."""
+    return [{"id": i + 1, "name": name, "supercategory": "object"} for i, name in enumerate(categories.names)]
 
 
 @dataclass
@@ -122,7 +123,8 @@ def annotations_for_image(
     return out
 
 
-def coco_dataset(images: Sequence[ExportedImage], annotations: list[dict[str, Any]], description: str) -> dict[str, Any]:
+def coco_dataset(images: Sequence[ExportedImage], annotations: list[dict[str, Any]], description: str,
+                 categories: CategorySet = PAPER_CATEGORIES) -> dict[str, Any]:
     """The whole COCO instances file."""
     return {
         "info": {
@@ -132,7 +134,7 @@ def coco_dataset(images: Sequence[ExportedImage], annotations: list[dict[str, An
             "url": "",
         },
         "licenses": [{"id": 1, "name": "curator export (see the source's terms)", "url": ""}],
-        "categories": coco_categories(),
+        "categories": coco_categories(categories),
         "images": [im.coco() for im in images],
         "annotations": annotations,
     }
@@ -190,6 +192,7 @@ def label_studio_task(
     url_prefix: str,
     min_score: float = 0.0,
     tolerance: float = 0.75,
+    categories: CategorySet = PAPER_CATEGORIES,
 ) -> dict[str, Any]:
     """A Label Studio task: the image URL, the frame key, and the detector's predictions.
 
@@ -204,7 +207,7 @@ def label_studio_task(
         if score < min_score:
             continue
         model = d["model_id"]
-        name = category_name(int(d["label"]))
+        name = categories.name_of(int(d["label"]))
         x0, y0, x1, y1 = (float(v) for v in d["box"])
         common = {"to_name": "image", "original_width": w, "original_height": h,
                   "image_rotation": 0, "score": round(score, 6)}
@@ -234,9 +237,9 @@ def label_studio_task(
     return task
 
 
-def label_studio_config() -> str:
-    """Labeling config matching the tasks: boxes and polygons over the six categories."""
-    labels = "\n".join(f'    <Label value="{name}"/>' for name in CATEGORIES)
+def label_studio_config(categories: CategorySet = PAPER_CATEGORIES) -> str:
+    """Labeling config matching the tasks: boxes and polygons over the run's categories."""
+    labels = "\n".join(f'    <Label value="{name}"/>' for name in categories.names)
     return (
         "<View>\n"
         '  <Image name="image" value="$image" zoom="true"/>\n'
@@ -287,12 +290,13 @@ def write_export(
     detections: Mapping[FrameKey, Sequence[Mapping[str, Any]]] | None = None,
     options: ExportOptions = ExportOptions(),
     provenance: Mapping[str, Any] | None = None,
+    categories: CategorySet = PAPER_CATEGORIES,
 ) -> ExportSummary:
     """Write an export folder (layout in the module docstring) for ``frames``, in key order.
 
     ``frames`` are rows with the key columns, width, height, rgb and rgb_format. ``labels`` and
     ``detections`` map frame keys to their rows in the ``labels`` / ``detections`` tables (a frame
-    missing from ``detections`` simply has no prediction).
+    missing from ``detections`` simply has no prediction); their category ids are ``categories``'.
     """
     out = Path(out_dir)
     (out / IMAGES_DIR).mkdir(parents=True, exist_ok=True)
@@ -316,18 +320,19 @@ def write_export(
             dets = detections.get(key, ())
             results += prediction_results(image, dets, options.min_score)
             pre += preannotations_for_image(image, dets, len(pre) + 1, options.min_score)
-            tasks.append(label_studio_task(image, dets, options.label_studio_url_prefix, options.min_score))
+            tasks.append(label_studio_task(image, dets, options.label_studio_url_prefix, options.min_score,
+                                           categories=categories))
 
     def dump(name: str, obj: Any) -> None:
         (out / name).write_text(json.dumps(obj, separators=(",", ":")) + "\n")
         summary.files.append(name)
 
-    dump(ANNOTATIONS_FILE, coco_dataset(images, annotations, options.description))
+    dump(ANNOTATIONS_FILE, coco_dataset(images, annotations, options.description, categories))
     if detections is not None:
         dump(PREDICTIONS_FILE, results)
-        dump(PREANNOTATIONS_FILE, coco_dataset(images, pre, options.description + " (detector pre-annotations)"))
+        dump(PREANNOTATIONS_FILE, coco_dataset(images, pre, options.description + " (detector pre-annotations)", categories))
         dump(LABEL_STUDIO_TASKS_FILE, tasks)
-        (out / LABEL_STUDIO_CONFIG_FILE).write_text(label_studio_config())
+        (out / LABEL_STUDIO_CONFIG_FILE).write_text(label_studio_config(categories))
         summary.files.append(LABEL_STUDIO_CONFIG_FILE)
     info = {
         "format": "curator-coco-export",
@@ -336,6 +341,7 @@ def write_export(
         "annotations": len(annotations),
         "predictions": len(results),
         "has_labels": labels is not None,
+        "categories": list(categories.names),
         "options": options.__dict__,
         **dict(provenance or {}),
     }

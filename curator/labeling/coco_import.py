@@ -6,10 +6,11 @@ category id and what is wrong), so an annotator fixes the file in one pass and n
 half-imported. Checks:
 
 - the file: JSON with ``images``, ``annotations`` and ``categories`` lists;
-- categories: integer ids, unique; names are curator's (``potted plant`` with a space, the COCO
-  spelling, is accepted; case is ignored). A category curator does not know is an error only for
-  the annotations that use it (annotation tools often carry extra labels). Ids may differ from
-  curator's: annotations are mapped through the names;
+- categories: integer ids, unique; names are the run's categories' (settings.categories; the
+  COCO spelling of one with a COCO class, ``potted plant`` with a space, is accepted; case is
+  ignored). A category the run does not name is an error only for the annotations that use it
+  (annotation tools often carry extra labels). Ids may differ from curator's: annotations are
+  mapped through the names;
 - images: integer ids >= 0 (Label Studio's COCO export counts from 0; curator's exports from 1), unique; ``file_name`` (its base name without extension, so a tool may
   add folders or change .png to .jpg) matches exactly one frame of the input frames table and no
   two images match the same frame; width and height equal the frame's; the key fields, when
@@ -39,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from curator.categories import CATEGORIES, COCO_NAMES
+from curator.categories import PAPER_CATEGORIES, CategorySet
 from curator.store.frames import FrameKey
 from curator.labeling.oracle import label_rows
 from curator.labeling.polygons import segmentation_to_mask
@@ -78,14 +79,6 @@ class ImportResult:
     empty_images: int
 
 
-def _category_lookup() -> dict[str, int]:
-    names: dict[str, int] = {}
-    for i, name in enumerate(CATEGORIES):
-        names[name.lower()] = i + 1
-        names[COCO_NAMES[name].lower()] = i + 1
-    return names
-
-
 def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
@@ -121,8 +114,10 @@ def import_coco(
     images_dir: str | Path | None = None,
     box_only: str = "error",
     source: str = IMPORT_SOURCE,
+    categories: CategorySet = PAPER_CATEGORIES,
 ) -> ImportResult:
-    """Validate a COCO instances file against ``frames`` ({file stem: FrameInfo}) -> ``labels`` rows.
+    """Validate a COCO instances file against ``frames`` ({file stem: FrameInfo}) and the run's
+    ``categories`` -> ``labels`` rows.
 
     Raises CocoImportError listing every problem; returns rows only when there is none.
     ``box_only``: what to do with annotations that have no segmentation ('error', 'ignore', 'fill').
@@ -133,10 +128,10 @@ def import_coco(
     data = read_coco_file(coco) if isinstance(coco, (str, Path)) else coco
     _check_sections(data, where)
     problems: list[str] = []
-    categories = _read_categories(data["categories"], problems)
+    file_categories = _read_categories(data["categories"], categories, problems)
     image_frames = _match_images(data["images"], frames, Path(images_dir) if images_dir is not None else None, problems)
     known_images = {im.get("id") for im in data["images"] if isinstance(im, Mapping) and _is_int(im.get("id"))}
-    per_image = _read_annotations(data["annotations"], known_images, image_frames, categories, box_only, problems)
+    per_image = _read_annotations(data["annotations"], known_images, image_frames, file_categories, box_only, problems)
     if problems:
         raise CocoImportError(where, problems)
     return _result(image_frames, per_image, source)
@@ -157,16 +152,18 @@ def _check_sections(data: Any, where: str) -> None:
 
 @dataclass
 class _Categories:
-    """The file's categories: file id -> curator id (None: a category curator does not know), and names."""
+    """The file's categories: file id -> curator id (None: a category the run does not name), and
+    names; ``run``: the run's categories."""
 
     curator_id: dict[int, int | None]
     names: dict[int, str]
+    run: CategorySet = PAPER_CATEGORIES
 
 
-def _read_categories(categories: list[Any], problems: list[str]) -> _Categories:
-    """Map the file's category ids to curator's through the names (ids may differ)."""
-    lookup = _category_lookup()
-    out = _Categories({}, {})
+def _read_categories(categories: list[Any], run: CategorySet, problems: list[str]) -> _Categories:
+    """Map the file's category ids to the run's through the names (ids may differ)."""
+    lookup = run.lookup()
+    out = _Categories({}, {}, run)
     for i, cat in enumerate(categories):
         cid = cat.get("id") if isinstance(cat, Mapping) else None
         if not _is_int(cid):
@@ -289,7 +286,8 @@ def _annotation_category(label: str, cid: Any, categories: _Categories, problems
         problems.append(f"{label}: category_id {_fmt(cid)} is not a category of the file")
         return None
     if categories.curator_id[cid] is None:
-        problems.append(f"{label}: category {cid} ({categories.names[cid]!r}) is not a curator category ({', '.join(CATEGORIES)})")
+        problems.append(f"{label}: category {cid} ({categories.names[cid]!r}) is not a curator category of this run "
+                        f"({categories.run.describe()}: settings.categories); rename it in the file, or add it to settings.categories")
     return categories.curator_id[cid]
 
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 from urllib.parse import urlparse
 
-from curator.categories import CATEGORIES
+from curator.categories import PAPER_CATEGORIES, CategorySet
 from curator.labeling.coco import coco_categories, label_studio_config
 from curator.store.frames import FrameKey, frame_stem
 
@@ -126,8 +126,9 @@ class Client:
             page += 1
         return min(found, key=lambda p: p["id"]) if found else None
 
-    def create_project(self, title: str) -> dict[str, Any]:
-        return self._call("POST", "/api/projects", json={"title": title, "label_config": label_studio_config(),
+    def create_project(self, title: str, categories: CategorySet = PAPER_CATEGORIES) -> dict[str, Any]:
+        """A new project labeling ``categories`` (the run's) with curator's config."""
+        return self._call("POST", "/api/projects", json={"title": title, "label_config": label_studio_config(categories),
                                                          "show_skip_button": True})
 
     def project_url(self, project_id: int) -> str:
@@ -178,8 +179,8 @@ LABEL_CONTROLS = {"polygon": "PolygonLabels", "bbox": "RectangleLabels"}
 """The controls of curator's config (curator.labeling.coco.label_studio_config) by name."""
 
 
-def check_project_config(project: Mapping[str, Any], url: str) -> None:
-    """Raise unless the project labels curator's six categories with curator's polygon and box controls."""
+def check_project_config(project: Mapping[str, Any], url: str, categories: CategorySet = PAPER_CATEGORIES) -> None:
+    """Raise unless the project labels the run's ``categories`` with curator's polygon and box controls."""
     where = f"Label Studio project {project.get('title')!r} (id {project.get('id')}) at {url}"
     try:
         root = ET.fromstring(project.get("label_config") or "<View/>")
@@ -193,12 +194,12 @@ def check_project_config(project: Mapping[str, Any], url: str) -> None:
             problems.append(f"no <{tag} name=\"{name}\"> control")
             continue
         labels = {lab.get("value") for lab in el.iter("Label")}
-        if unknown := sorted(labels - set(CATEGORIES)):
+        if unknown := sorted(labels - set(categories.names)):
             problems.append(f"{name}: labels curator does not know: {', '.join(unknown)}")
-        if missing := [c for c in CATEGORIES if c not in labels]:
+        if missing := [c for c in categories.names if c not in labels]:
             problems.append(f"{name}: lacks curator's categories: {', '.join(missing)}")
     if problems:
-        raise LabelStudioError(f"{where} does not match curator's categories ({', '.join(CATEGORIES)}): "
+        raise LabelStudioError(f"{where} does not match curator's categories ({categories.describe()}): "
                                + "; ".join(problems) + ". Name another project (a new one gets curator's config), "
                                "or paste curator's config (label_studio_config.xml of an export) into its Labeling Interface")
 
@@ -254,12 +255,13 @@ class CocoPull:
     """Regions of a kind curator cannot import (brushes, keypoints: not in curator's config)."""
 
 
-def annotations_coco(done: Sequence[tuple[int, FrameKey, int, int, Mapping[str, Any]]]) -> CocoPull:
+def annotations_coco(done: Sequence[tuple[int, FrameKey, int, int, Mapping[str, Any]]],
+                     run: CategorySet = PAPER_CATEGORIES) -> CocoPull:
     """A COCO instances dict of finished tasks ``(task id, frame key, width, height, annotation)``,
     for curator.labeling.coco_import: image ids are task ids; each object's polygons become one
-    annotation, a rectangle a box-only one; labels curator does not know get categories of
-    their own, so the import reports them by name."""
-    categories = coco_categories()
+    annotation, a rectangle a box-only one; labels the run's categories do not name get categories
+    of their own, so the import reports them by name."""
+    categories = coco_categories(run)
     ids = {c["name"]: c["id"] for c in categories}
     images, annotations = [], []
     lone, problems = 0, []

@@ -56,13 +56,16 @@ def drop_unconfident(labels: Sequence[Mapping[str, Any]], map_objects: Sequence[
     return kept
 
 
-def label_counts(labels: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+def label_counts(labels: Sequence[Mapping[str, Any]], names: Sequence[str] | None = None) -> dict[str, Any]:
     """What a fine-tune's labels hold: objects per category (every category, 0 included), the
     frames labeled empty (only the "labeled, empty" marker row, category 0), and the frames each
-    label source labeled (people or the simulator, propagation, the map: what each step added)."""
+    label source labeled (people or the simulator, propagation, the map: what each step added).
+    ``names``: the run's categories in id order (default: the paper's six)."""
     from collections import Counter
 
     from curator.categories import CATEGORIES
+
+    names = CATEGORIES if names is None else names
 
     per_frame: dict[tuple, int] = {}
     counts: Counter = Counter()
@@ -74,6 +77,6 @@ def label_counts(labels: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         per_frame[key] = per_frame.get(key, 0) + objects
         if objects:
             counts[int(r["category_id"])] += 1
-    return {"objects_per_class": {name: counts.get(i + 1, 0) for i, name in enumerate(CATEGORIES)},
+    return {"objects_per_class": {name: counts.get(i + 1, 0) for i, name in enumerate(names)},
             "empty_frames": sum(n == 0 for n in per_frame.values()),
             "frames_by_source": dict(sorted(Counter(source_of.values()).items()))}

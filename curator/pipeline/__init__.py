@@ -2,7 +2,7 @@
 
 from curator.pipeline.config import Pipeline, PipelineError, Settings, load_pipeline, validate_pipeline
 from curator.pipeline.context import StageContext, StageInputError
-from curator.pipeline.registry import StageParams, StageType, load_stages, stage
+from curator.pipeline.registry import StageParams, StageType, follows_categories, load_stages, stage
 
 __all__ = [
     "Pipeline",
@@ -12,6 +12,7 @@ __all__ = [
     "StageInputError",
     "StageParams",
     "StageType",
+    "follows_categories",
     "load_pipeline",
     "load_stages",
     "stage",

@@ -13,13 +13,14 @@ import types
 import typing
 from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
 
-from curator.categories import CATEGORIES
+from curator.categories import CATEGORIES, CategoryError, CategorySet, category_set
 from curator.device import Precision
 from curator.pipeline.executor import ExecutorName, RaySettings
 from curator.pipeline.registry import StageParams, StageType, load_stages, producers_of
@@ -28,12 +29,24 @@ from curator.strict_model import StrictModel
 STAGE_NAME = r"^[A-Za-z][A-Za-z0-9_-]*$"
 
 
+class CategoryEntry(StrictModel):
+    """A category with its COCO class spelled out (a plain name is enough when it is a COCO class
+    or a new one)."""
+
+    name: str = Field(description="The category's name (letters, digits, '_', '.', '-'), as tables, exports and reports write it.")
+    coco: int | str | None = Field(
+        None, description="Its COCO 2017 class, by id (1..90) or name ('cup', 'potted plant'), for torchvision COCO models; "
+        "default: the COCO class the name spells, if any (else none: a head fine-tuned for it predicts it).")
+
+
 class Settings(StrictModel):
     """Settings shared by every stage."""
 
-    categories: list[str] = Field(
+    categories: list[str | CategoryEntry] = Field(
         default_factory=lambda: list(CATEGORIES),
-        description="Target categories; curator's models and tables use the six built-in ones.",
+        description="Target categories, ids 1..C in this order (0 is background): names, or {name, coco} with the COCO "
+                    "class a torchvision COCO model predicts it as. Default: the paper's six, which the built-in simulator "
+                    "and detector know (data/README.md, 'Your own categories').",
     )
     device: str = Field("auto", description="Torch device: 'auto' (cuda when present, else cpu), 'cpu', 'cuda'.")
     precision: Precision = Field(
@@ -53,12 +66,25 @@ class Settings(StrictModel):
 
     @field_validator("categories")
     @classmethod
-    def _builtin_categories(cls, v: list[str]) -> list[str]:
-        if list(v) != list(CATEGORIES):
-            raise ValueError(
-                f"custom category lists are not supported yet; use the built-in {list(CATEGORIES)} (or omit the key)"
-            )
-        return v
+    def _a_category_set(cls, v: list[str | CategoryEntry]) -> list[str | CategoryEntry]:
+        """Checked as a whole (names unique, COCO classes real); an entry without ``coco`` is kept as
+        its plain name, so both spellings give one cache key (the default's stays the six names)."""
+        entries = [e if isinstance(e, str) else e.model_dump() for e in v]
+        try:
+            category_set(entries)
+        except CategoryError as e:
+            raise ValueError(str(e)) from None
+        return [e if isinstance(e, str) or e.coco is not None else e.name for e in v]
+
+    @property
+    def category_set(self) -> CategorySet:
+        """The run's categories (curator.categories), what stages see as ``ctx.categories``."""
+        return _category_set(tuple(e if isinstance(e, str) else (e.name, e.coco) for e in self.categories))
+
+
+@lru_cache(maxsize=32)
+def _category_set(entries: tuple) -> CategorySet:
+    return category_set([e if isinstance(e, str) else {"name": e[0], "coco": e[1]} for e in entries])
 
 
 class StageSpec(StrictModel):
@@ -394,6 +420,23 @@ def _path_problems(i: int, stage: Stage, lines: dict[tuple, int]) -> list[str]:
     return problems
 
 
+def _category_problems(settings: Settings, stages: Sequence[tuple[int, Stage]], lines: dict[tuple, int]) -> list[str]:
+    """Stages that know only the paper's six categories (the simulator's ground truth, the built-in
+    detector) in a pipeline whose settings.categories names others, each at its line."""
+    categories = settings.category_set
+    if categories.is_paper:
+        return []
+    problems = []
+    for i, st in stages:
+        why = st.type.categories(st.params)
+        if why:
+            problems.append(f"{_place(('stages', i, 'type'), lines)}: stage {st.name!r} ({st.type.name}) works with the "
+                            f"paper's six categories only ({why}), but {_place(('settings', 'categories'), lines)} names "
+                            f"[{categories.describe()}]; use a recording and a torchvision detector for these categories "
+                            "(data/README.md, 'Your own categories'), or drop settings.categories")
+    return problems
+
+
 def _parsed_specs(raw_stages: Any) -> list[tuple[int, StageSpec]]:
     """The stages whose own keys parse, with their index (the others' problems are reported already)."""
     out = []
@@ -487,6 +530,8 @@ def validate_pipeline(raw: Any, source: str = "<pipeline>", lines: dict[tuple, i
     cycle = _topological([s for _, s in indexed])
     if cycle and isinstance(cycle[0], str):
         problems.append(_cycle_problem(cycle, indexed, lines))
+    if top is not None:
+        problems.extend(_category_problems(top.settings, stages, lines))
     if check_paths:
         needed = _upstream_names(specs, to) if to else set(by_name)
         for i, st in stages:

@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 import pyarrow as pa
 import torch
 
+from curator.categories import CategorySet
 from curator.device import resolve_device, resolve_precision
 from curator.pipeline.config import Settings
 from curator.pipeline.executor import (
@@ -49,7 +50,7 @@ class InputStage:
     def table(self, table: str) -> TableReader:
         if table not in self.manifest.tables:
             raise StageInputError(f"input stage {self.name!r} has no table {table!r} (it has {sorted(self.manifest.tables)})")
-        return TableReader(self.dir, get_table(table), self.manifest.shard_files(table))
+        return TableReader(self.dir, self.manifest.table_schema(table), self.manifest.shard_files(table))
 
     def artifact(self, name: str) -> Path:
         """The file this stage declared as output ``name`` (``model``, ``policy``) in its manifest.
@@ -94,6 +95,12 @@ class StageContext:
         if self._device is None:
             self._device = resolve_device(self.settings.device)
         return self._device
+
+    @property
+    def categories(self) -> CategorySet:
+        """The run's categories (settings.categories; curator.categories): what every class
+        distribution, map channel, export and model head of this stage follows."""
+        return self.settings.category_set
 
     @property
     def precision(self) -> str:
@@ -203,7 +210,8 @@ class StageContext:
             pos = self._positions[unit]
         else:  # ad-hoc units (ctx.write) come after the ordered ones
             pos = 90000 + sum(1 for u in self.done_units if u not in self._positions)
-        return UnitSpec(self.stage_name, self.stage_dir, self.outputs, unit, pos, self.shard_bytes)
+        return UnitSpec(self.stage_name, self.stage_dir, self.outputs, unit, pos, self.shard_bytes,
+                        self.categories.num_classes_with_bg)
 
     def _record(self, spec: UnitSpec, shards: dict[str, list[dict[str, Any]]]) -> None:
         """A finished unit: one fsynced line in the progress file, so a resumed run skips it."""
@@ -251,7 +259,7 @@ class StageContext:
     def unit_table(self, unit: str, table: str) -> pa.Table:
         """The rows a finished unit wrote to ``table`` (for driver-side logging after a remote unit)."""
         files = [s["file"] for s in self.done_units[unit]["shards"].get(table, [])]
-        return TableReader(self.stage_dir, get_table(table), files).read()
+        return TableReader(self.stage_dir, get_table(table, self.categories.num_classes_with_bg), files).read()
 
     def write(self, table: str, rows: pa.Table | pa.RecordBatch | Sequence[dict[str, Any]]) -> None:
         """Write a whole table in one go (a stage with a single unit of work per table).

@@ -90,6 +90,7 @@ class UnitSpec:
     unit: str
     pos: int  # fixes the unit's shard names, so a resumed or distributed run names its shards alike
     shard_bytes: int
+    classes: int | None = None  # C + 1 of the run's categories: the size of class distributions it writes (None: the paper's)
 
 
 class UnitOutput:
@@ -105,7 +106,8 @@ class UnitOutput:
             raise ValueError(f"stage {self.spec.stage_name!r} does not declare output table {table!r} (declared: {self.spec.outputs})")
         w = self._writers.get(table)
         if w is None:
-            w = self._writers[table] = ShardWriter(self.spec.stage_dir, get_table(table), self.pos, self.spec.shard_bytes)
+            w = self._writers[table] = ShardWriter(self.spec.stage_dir, get_table(table, self.spec.classes), self.pos,
+                                                         self.spec.shard_bytes)
         w.write(rows)
 
     def commit(self) -> dict[str, list[dict[str, Any]]]:

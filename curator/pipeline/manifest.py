@@ -22,7 +22,7 @@ from typing import Any
 from curator import __version__
 from curator.pipeline.config import Pipeline, Stage
 from curator.store.digests import file_digest
-from curator.store.schemas import get_table
+from curator.store.schemas import TableSchema, get_table
 from curator.store.tables import atomic_write_bytes
 
 MANIFEST = "manifest.json"
@@ -93,9 +93,16 @@ def keyed_params_json(stage: Stage) -> dict[str, Any]:
     return params
 
 
-def external_fingerprint(stage: Stage) -> str:
-    """The content of files outside the workdir the stage reads ('' when there are none)."""
-    return stage.type.fingerprint(stage.params) if stage.type.fingerprint is not None else ""
+def external_fingerprint(stage: Stage, workdir: Path | None = None) -> str:
+    """The content of files outside the workdir the stage reads ('' when there are none). A
+    fingerprint marked ``reads_inputs`` also gets its input stages' folders in ``workdir``
+    ({name: folder}): what a Label Studio pull reads is the tasks its push input recorded."""
+    fingerprint = stage.type.fingerprint
+    if fingerprint is None:
+        return ""
+    if getattr(fingerprint, "reads_inputs", False):
+        return fingerprint(stage.params, {name: Path(workdir) / name for name in stage.inputs} if workdir is not None else {})
+    return fingerprint(stage.params)
 
 
 def cache_key(stage: Stage, input_digests: dict[str, str], pipeline: Pipeline, external: str | None = None) -> str:
@@ -119,7 +126,7 @@ def cache_key(stage: Stage, input_digests: dict[str, str], pipeline: Pipeline, e
         "seed": stage.seed(pipeline.seed),
         "settings": settings,
     }
-    external = external_fingerprint(stage) if external is None else external
+    external = external_fingerprint(stage, pipeline.workdir) if external is None else external
     if external:
         payload["external"] = external
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:16]
@@ -149,12 +156,24 @@ class Manifest:
     external: str = ""  # content fingerprint of the outside files the stage read
     output_digest: str = ""  # one hash over every output file's digest
     commit: str = ""  # the checkout's commit that ran the stage (curator.provenance.code_commit; -dirty: uncommitted code)
+    categories: list[str] | None = None  # settings.categories' names it ran with (None: before they were recorded, the paper's six)
 
     def rows(self, table: str) -> int:
         return int(self.tables.get(table, {}).get("rows", 0))
 
     def shard_files(self, table: str) -> list[str]:
         return [s["file"] for s in self.tables.get(table, {}).get("shards", [])]
+
+    @property
+    def classes(self) -> int:
+        """C + 1 of the class distributions in its tables (the paper's six when unrecorded)."""
+        from curator.categories import NUM_CLASSES_WITH_BG
+
+        return NUM_CLASSES_WITH_BG if self.categories is None else len(self.categories) + 1
+
+    def table_schema(self, table: str) -> TableSchema:
+        """The schema of one of its tables, sized for the categories it ran with."""
+        return get_table(table, self.classes)
 
     def total_bytes(self) -> int:
         return sum(s["bytes"] for t in self.tables.values() for s in t.get("shards", []))

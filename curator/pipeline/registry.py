@@ -24,6 +24,20 @@ class StageParams(StrictModel):
     (curator.strict_model), documented per field."""
 
 
+PAPER_ONLY = "its code knows only the paper's six categories"
+"""Why a stage type that does not declare ``categories`` runs with the paper's six only."""
+
+
+def follows_categories(params: Any) -> str | None:
+    """``categories`` of a stage type that uses whatever settings.categories names."""
+    return None
+
+
+def paper_only(params: Any) -> str:
+    """``categories`` of a stage type that knows only the paper's six (the default)."""
+    return PAPER_ONLY
+
+
 @dataclass(frozen=True)
 class StageType:
     name: str
@@ -37,6 +51,8 @@ class StageType:
     distributed: bool = False  # its units go through ctx.map_units, so executor: ray can run them
     # dotted params naming files or folders outside the workdir (a recording, a checkpoint), checked before anything runs
     paths: tuple[str, ...] = field(default=())
+    # why these params need the paper's six categories (None: the stage follows settings.categories)
+    categories: Callable[[Any], str | None] = paper_only
 
     @property
     def doc(self) -> str:
@@ -61,6 +77,7 @@ def stage(
     fingerprint: Callable[[Any], str] | None = None,
     distributed: bool = False,
     paths: tuple[str, ...] | None = None,
+    categories: Callable[[Any], str | None] | None = None,
 ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register ``fn(ctx, params) -> summary dict`` as stage type ``name``.
 
@@ -68,11 +85,16 @@ def stage(
     so cached results are recomputed. ``needs`` lists tables the stage reads from its inputs, so a
     pipeline that lacks them is rejected before anything runs. ``fingerprint(params)`` returns a
     string describing files outside the workdir that the stage reads (a recording, a checkpoint),
-    so replacing such a file at the same path invalidates the cache. ``distributed`` says the
+    so replacing such a file at the same path invalidates the cache; a fingerprint with the
+    attribute ``reads_inputs = True`` is called ``fingerprint(params, {input name: its folder})``
+    (curator.pipeline.manifest.external_fingerprint). ``distributed`` says the
     stage runs its units through ``ctx.map_units``, so ``executor: ray`` applies to it. ``paths``
     names the params (dotted for a nested block: ``rosbag.path``) that hold such outside files or
     folders, so a missing one is refused with its YAML line before anything runs; by default the
-    params a ``path_params_fingerprint`` hashes.
+    params a ``path_params_fingerprint`` hashes. ``categories(params)`` says why the stage, with
+    these params, works with the paper's six categories only (the simulator's ground truth, the
+    built-in detector), or None when it follows settings.categories (``follows_categories``); a
+    type that does not say is taken to know only the six, so another set is refused before anything runs.
     """
 
     def register(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -80,7 +102,8 @@ def stage(
             raise ValueError(f"stage type {name!r} registered twice")
         _REGISTRY[name] = StageType(name=name, params=params, outputs=tuple(outputs), version=version, fn=fn,
                                    needs=tuple(needs), fingerprint=fingerprint, distributed=distributed,
-                                   paths=tuple(getattr(fingerprint, "path_params", ()) if paths is None else paths))
+                                   paths=tuple(getattr(fingerprint, "path_params", ()) if paths is None else paths),
+                                   **({} if categories is None else {"categories": categories}))
         return fn
 
     return register

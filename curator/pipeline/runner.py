@@ -191,7 +191,7 @@ def plan(
         for st in pipeline.stages:
             input_keys = {i: keys[i] for i in st.inputs}
             input_digests = {i: outputs.get(i) or f"{PENDING}{keys[i]}" for i in st.inputs}
-            external = external_fingerprint(st)
+            external = external_fingerprint(st, pipeline.workdir)
             key = keys[st.name] = cache_key(st, input_digests, pipeline, external)
             stage_dir = pipeline.workdir / st.name
             manifest = read_manifest(stage_dir)
@@ -248,6 +248,10 @@ def _stage_files(stage_dir: Path, tables: Iterable[str]) -> list[str]:
     return out
 
 
+class CategoryMismatch(ValueError):
+    """An input stage ran with other categories than the stage that reads it."""
+
+
 def _load_inputs(st: Stage, pipeline: Pipeline) -> dict[str, InputStage]:
     inputs: dict[str, InputStage] = {}
     for name in st.inputs:
@@ -256,6 +260,11 @@ def _load_inputs(st: Stage, pipeline: Pipeline) -> dict[str, InputStage]:
             raise StageFailed(st.name, st.type.name, RuntimeError(
                 f"input stage {name!r} has no finished output in {pipeline.workdir}; run it first (drop --to)"
             ))
+        if (why := pipeline.settings.category_set.mismatch(m.categories)) is not None:
+            raise StageFailed(st.name, st.type.name, CategoryMismatch(
+                f"input stage {name!r} was made with categories {why} (this pipeline's settings.categories): its class "
+                f"ids and distributions mean other things here; rerun it with these categories (curator run ... --force "
+                f"{name}) or set settings.categories back to what it was made with"))
         inputs[name] = InputStage(name=name, dir=pipeline.workdir / name, manifest=m)
     return inputs
 
@@ -311,7 +320,7 @@ def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> S
     final = pipeline.workdir / st.name
     inputs = _load_inputs(st, pipeline)
     with digest_cache(pipeline.workdir):
-        external = external_fingerprint(st)
+        external = external_fingerprint(st, pipeline.workdir)
     input_digests = {n: i.manifest.output_digest for n, i in inputs.items()}
     key = cache_key(st, input_digests, pipeline, external)
     finish_interrupted_swap(final)
@@ -346,6 +355,7 @@ def run_stage(item: PlanItem, pipeline: Pipeline, progress_bar: Any = None) -> S
             finished_at=_now(), seconds=round(seconds, 3), extra=_relocated(extra, build, final),
             input_digests=input_digests, file_digests=file_digests, artifacts=dict(ctx.declared), external=external,
             output_digest=combined_digest({**shard_digests, **file_digests}), commit=code_commit(mark_dirty=True),
+            categories=list(pipeline.settings.category_set.names),
         )
         write_manifest(build, manifest)
         (build / PROGRESS).unlink(missing_ok=True)

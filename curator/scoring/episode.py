@@ -17,6 +17,7 @@ import pyarrow as pa
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from curator.categories import NUM_CLASSES
 from curator.geometry import frame_intrinsics, frame_pose
 from curator.mapping import DEFAULT_LAMBDA, MAP_SIZE_M, VOXEL_M, SemanticVoxelMap, StepMeasures, decode_masks, dense_from_instances
 from curator.measures import (
@@ -112,10 +113,11 @@ def frame_row(
     }
 
 
-def make_map(settings: ScoreSettings, device: torch.device | str = "cpu") -> SemanticVoxelMap:
-    """A single-environment map for replaying episodes (reset per episode)."""
+def make_map(settings: ScoreSettings, device: torch.device | str = "cpu", num_classes: int = NUM_CLASSES) -> SemanticVoxelMap:
+    """A single-environment map for replaying episodes (reset per episode), one channel per category."""
     return SemanticVoxelMap(
         1,
+        num_classes=num_classes,
         size_m=settings.map_size_m,
         height_m=settings.map_height_m,
         voxel_m=settings.voxel_m,

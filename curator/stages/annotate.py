@@ -20,7 +20,7 @@ from typing import Any
 
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline import StageContext, StageParams, follows_categories, stage
 from curator.stages.export import choose_frames
 
 
@@ -41,7 +41,8 @@ class AnnotateParams(LabelStudioParams):
     batch: int = Field(50, ge=1, le=1000, description="Images per upload request.", json_schema_extra={"cache": False})
 
 
-@stage("annotate", params=AnnotateParams, outputs=("annotation_tasks",), version="1", needs=("frames",))
+@stage("annotate", params=AnnotateParams, outputs=("annotation_tasks",), version="1", needs=("frames",),
+       categories=follows_categories)
 def annotate(ctx: StageContext, params: AnnotateParams) -> dict:
     """Push the chosen frames, with pre-annotations as predictions, to a Label Studio project (no frame twice)."""
     from curator.labeling.coco import ExportedImage, _image_bytes, label_studio_task
@@ -51,8 +52,8 @@ def annotate(ctx: StageContext, params: AnnotateParams) -> dict:
     t0 = time.perf_counter()
     chosen = choose_frames(ctx)
     client = Client(params.url, params.token_env)
-    project = client.find_project(params.project) or client.create_project(params.project)
-    check_project_config(project, client.url)
+    project = client.find_project(params.project) or client.create_project(params.project, ctx.categories)
+    check_project_config(project, client.url, ctx.categories)
     pid = int(project["id"])
     existing = {task_key(t): int(t["id"]) for t in client.tasks(pid) if task_key(t) is not None}
     todo = sorted(chosen.keys - set(existing))
@@ -73,7 +74,7 @@ def annotate(ctx: StageContext, params: AnnotateParams) -> dict:
             tasks = []
             for im, _ in images:
                 task = label_studio_task(im, (chosen.preannotations or {}).get(im.key, ()), "",
-                                         params.preannotation_min_score, params.polygon_tolerance)
+                                         params.preannotation_min_score, params.polygon_tolerance, ctx.categories)
                 del task["id"]  # the server numbers tasks
                 task["data"]["image"] = urls[im.file_name]
                 regions += sum(len(p["result"]) for p in task["predictions"])

@@ -189,8 +189,14 @@ def _recording_fingerprint(params: CollectParams) -> str:
     return file_fingerprint(paths)
 
 
+def _simulator_categories(params: CollectParams) -> str | None:
+    """Recordings carry no categories; the simulator's houses hold the paper's six."""
+    return None if params.source in RECORDED_SOURCES else "source 'sim': the simulator's houses hold the paper's six"
+
+
 @stage("collect", params=CollectParams, outputs=("frames", "instances"), version="2",
-       fingerprint=_recording_fingerprint, distributed=True, paths=tuple(f"{s}.path" for s in RECORDED_SOURCES))
+       fingerprint=_recording_fingerprint, distributed=True, paths=tuple(f"{s}.path" for s in RECORDED_SOURCES),
+       categories=_simulator_categories)
 def collect(ctx: StageContext, params: CollectParams) -> dict:
     """Run an agent in the simulator, or read recorded robot data, and write the frames (and instances) tables."""
     if params.source == "sim":

@@ -11,9 +11,10 @@ Annotations go through the same validated import as a COCO file (curator.labelin
 with ``label_source: label_studio``: every problem (an unknown label, a polygon outside the image,
 a task whose frame is not in the frames input) is reported at once and nothing is half-imported.
 
-Cache key: the content of the project's annotations (ids, states, results), read from the server
-when the pipeline is planned, and again after the pull (the runner takes the stage's
-``_external``). A re-run after more annotation pulls again; with nothing new it is cached.
+Cache key: the content of the annotations of the tasks it reads (ids, states, results), read
+from the server when the pipeline is planned, and again after the pull (the runner takes the
+stage's ``_external``). A re-run after more annotation of them pulls again; with nothing new it is
+cached, also when a later round added and annotated tasks of its own in the same project.
 
 Stage folder: ``labels``, and ``tasks.json`` (each task's frame, state and annotation id).
 """
@@ -24,11 +25,12 @@ import json
 import logging
 import math
 import time
+from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
-from curator.pipeline import StageContext, stage
+from curator.pipeline import StageContext, follows_categories, stage
 from curator.stages.annotate import LabelStudioParams
 
 TASKS_FILE = "tasks.json"
@@ -57,17 +59,46 @@ class CollectAnnotationsParams(LabelStudioParams):
         return v
 
 
-def pull_fingerprint(params: CollectAnnotationsParams) -> str:
-    """The content of the project's annotations now; when the server cannot tell, a value that
-    makes the stage run, so the run reports why (the previous pull is kept)."""
+def pushed_task_ids(inputs: dict[str, Path]) -> set[int] | None:
+    """The task ids the annotate inputs recorded (their ``annotation_tasks`` tables), read from
+    their folders; None without such an input (the pull then reads every curator task)."""
+    from curator.pipeline.context import InputStage
+    from curator.pipeline.manifest import read_manifest
+
+    ids: set[int] | None = None
+    for name, folder in inputs.items():
+        m = read_manifest(folder)
+        if m is not None and "annotation_tasks" in m.tables:
+            table = InputStage(name=name, dir=folder, manifest=m).table("annotation_tasks").read(["task_id"])
+            ids = (ids or set()) | {int(t) for t in table.column("task_id").to_pylist()}
+    return ids
+
+
+def tasks_of_pull(every: list[dict[str, Any]], pushed: set[int] | None) -> dict[int, dict[str, Any]]:
+    """The tasks a pull reads: those its annotate inputs pushed, else every curator task of the
+    project. Only these enter its cache key, so a later round's tasks in the same project leave
+    an earlier round's pull (and what depends on it) cached."""
+    from curator.labeling.label_studio import task_key
+
+    return {int(t["id"]): t for t in every if (int(t["id"]) in pushed if pushed is not None else task_key(t) is not None)}
+
+
+def pull_fingerprint(params: CollectAnnotationsParams, inputs: dict[str, Path]) -> str:
+    """The content of the annotations of the tasks the pull reads, now; when the server cannot
+    tell, a value that makes the stage run, so the run reports why (the previous pull is kept)."""
     from curator.labeling.label_studio import Client, LabelStudioError, content_digest
 
     try:
         client = Client(params.url, params.token_env, timeout=10)
         project = client.find_project(params.project)
-        return content_digest(client.tasks(int(project["id"]))) if project else "no such project"
+        if project is None:
+            return "no such project"
+        return content_digest(tasks_of_pull(client.tasks(int(project["id"])), pushed_task_ids(inputs)).values())
     except LabelStudioError:
         return f"unavailable at {time.time()}"
+
+
+pull_fingerprint.reads_inputs = True  # type: ignore[attr-defined]  # given its inputs' folders (manifest.external_fingerprint)
 
 
 def _needed(min_completed: float, tasks: int) -> int:
@@ -76,7 +107,7 @@ def _needed(min_completed: float, tasks: int) -> int:
 
 
 @stage("collect_annotations", params=CollectAnnotationsParams, outputs=("labels",), version="1", needs=("frames",),
-       fingerprint=pull_fingerprint)
+       fingerprint=pull_fingerprint, categories=follows_categories)
 def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> dict:
     """Pull a Label Studio project's finished annotations as labels (through the validated COCO import); waits for min_completed."""
     from curator.labeling.coco_import import CocoImportError, FrameInfo, import_coco
@@ -96,7 +127,7 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
     if project is None:
         raise LabelStudioError(f"Label Studio at {client.url} has no project titled {params.project!r}: "
                                "run the annotate stage first (it creates the project), or fix `project`")
-    check_project_config(project, client.url)
+    check_project_config(project, client.url, ctx.categories)
     pid, project_url = int(project["id"]), client.project_url(int(project["id"]))
     pushed: dict[int, FrameKey] = {}
     for t in ctx.input_tables("annotation_tasks"):
@@ -106,12 +137,12 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
                                  f"{client.url} is project {pid}; give both stages the same url and project")
             pushed[int(r["task_id"])] = key_of(r)
 
-    def fetch() -> tuple[list[dict[str, Any]], dict[int, dict[str, Any]]]:
-        every = client.tasks(pid)
-        mine = {int(t["id"]): t for t in every if (int(t["id"]) in pushed if pushed else task_key(t) is not None)}
-        return every, mine
+    reads = set(pushed) if ctx.input_tables("annotation_tasks") else None  # as pull_fingerprint reads them
 
-    every, mine = fetch()
+    def fetch() -> dict[int, dict[str, Any]]:
+        return tasks_of_pull(client.tasks(pid), reads)
+
+    mine = fetch()
     total = len(mine)  # tasks deleted on the server are reported, not waited for
     need = _needed(params.min_completed, total)
     deadline = time.monotonic() + params.wait_s
@@ -124,7 +155,7 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
         advance(shown)
         while finished(mine) < need and time.monotonic() < deadline:
             time.sleep(max(0.0, min(params.poll_s, deadline - time.monotonic())))
-            every, mine = fetch()
+            mine = fetch()
             now = min(finished(mine), need)
             advance(now - shown)
             shown = now
@@ -157,12 +188,13 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
                             "the frames stage that the annotate stage pushed")
             continue
         done.append((tid, key, info.width, info.height, ann))
-    pulled = annotations_coco(done)
+    pulled = annotations_coco(done, ctx.categories)
     where = f"Label Studio project {params.project!r} (id {pid}) at {client.url} (image id = task id)"
     try:
         if problems or pulled.problems:
             raise CocoImportError(where, problems + pulled.problems)
-        result = import_coco(pulled.coco, {frame_stem(f.key): f for f in frames.values()}, None, params.box_only, params.label_source)
+        result = import_coco(pulled.coco, {frame_stem(f.key): f for f in frames.values()}, None, params.box_only, params.label_source,
+                             ctx.categories)
     except CocoImportError as e:
         raise CocoImportError(where, e.problems) from None
     ctx.write("labels", result.rows)
@@ -183,8 +215,8 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
         "objects": result.annotations,
         "empty_frames": result.empty_images,
         "lone_boxes": pulled.lone_boxes,
-        "content_sha256": content_digest(every),
-        "_external": content_digest(every),
+        "content_sha256": content_digest(mine.values()),
+        "_external": content_digest(mine.values()),  # what pull_fingerprint computes from the same tasks
         "report": f"Label Studio: {counts['done']} task(s) done ({result.annotations} objects), {counts['skipped']} skipped, "
                   f"{counts['open']} still open" + (f", {len(deleted)} deleted on the server" if deleted else "") + lone
                   + f"  ({project_url})",

@@ -17,7 +17,7 @@ from pydantic import Field
 from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.executor import UnitOutput
 from curator.pipeline.manifest import path_params_fingerprint
-from curator.stages.models import model_path
+from curator.stages.models import builtin_model_params, model_path, unpredicted_categories
 from curator.store.tables import RowSlice
 
 
@@ -39,31 +39,46 @@ def _episode_key(scene_id: str, episode_index: int) -> str:
 
 
 @stage("detect", params=DetectParams, outputs=("detections",), version="3", needs=("frames",),
-       fingerprint=path_params_fingerprint("checkpoint"), distributed=True)
+       fingerprint=path_params_fingerprint("checkpoint"), distributed=True, categories=builtin_model_params("checkpoint"))
 def detect(ctx: StageContext, params: DetectParams) -> dict:
     """Run the detector over every frame: boxes, masks (RLE), scores and full class distributions."""
     options = {"batch_size": params.batch_size}
     if params.min_size is not None:
         options["min_size"] = params.min_size
-    model = partial(load_model, str(model_path(ctx, params.checkpoint)), ctx.settings.device, ctx.settings.precision, options,
-                    params.score_threshold)
+    path = str(model_path(ctx, params.checkpoint))
+    model = partial(load_model, path, ctx.settings.device, ctx.settings.precision, options, params.score_threshold, ctx.categories)
+    # loaded here first, so a model that does not fit the categories fails before any episode; a local run reuses it
+    remote = ctx.executor == "ray"
+    loaded = load_model(path, "cpu", "fp32", options, params.score_threshold, ctx.categories) if remote else model()
+    unpredicted = unpredicted_categories(loaded)
+    setup = model if remote else partial(_loaded, loaded)
     frames = ctx.input_table("frames")
     episodes = {_episode_key(*key): rows for key, rows in frames.slices_by(["scene_id", "episode_index"]).items()}
     work = partial(detect_episode, batch_size=params.batch_size)
-    list(ctx.map_units(list(episodes), work, episodes, setup=model, label="episodes"))  # each pending episode, once
+    list(ctx.map_units(list(episodes), work, episodes, setup=setup, label="episodes"))  # each pending episode, once
     detections = [s for rec in ctx.done_units.values() for s in rec["shards"].get("detections", [])]
-    return {"model_id": _model_id(ctx, detections) or model().model_id, "episodes": len(episodes),
-            "frames": frames.num_rows, "detections": sum(s["rows"] for s in detections)}
+    summary = {"model_id": _model_id(ctx, detections) or loaded.model_id, "episodes": len(episodes),
+               "frames": frames.num_rows, "detections": sum(s["rows"] for s in detections)}
+    if unpredicted:
+        summary["warning"] = (f"the model has no output for {', '.join(unpredicted)} (not in its head, e.g. not a COCO "
+                              "class): it never predicts them, so their probability is 0 here; label them and fine-tune "
+                              "(finetune gives a torchvision model a head for them)")
+    return summary
 
 
-def load_model(path: str, device: str, precision: str, options: dict, score_threshold: float | None):
-    """A worker's detector (its setup): device and precision resolve where it runs."""
+def load_model(path: str, device: str, precision: str, options: dict, score_threshold: float | None, categories=None):
+    """A worker's detector (its setup): device and precision resolve where it runs; its outputs
+    map onto the run's ``categories``."""
     from curator.detectors.loading import load_detector
     from curator.device import resolve_device
 
-    detector = load_detector(path, device=resolve_device(device), precision=precision, **options)
+    detector = load_detector(path, device=resolve_device(device), precision=precision, categories=categories, **options)
     if score_threshold is not None:
         _set_score_threshold(detector, score_threshold)
+    return detector
+
+
+def _loaded(detector):
     return detector
 
 

@@ -11,7 +11,7 @@ curator.evaluation.ap (pycocotools COCOeval at IoU 0.5).
 
 Writes the ``metrics`` table and ``report.txt`` (opening with its stamp: date, commit, config
 hash, CPU, the commits of the runs it scored); the summary's ``report`` (printed by
-``curator run``) is the text table: rows = models, columns = the six categories and the average,
+``curator run``) is the text table: rows = models, columns = the run's categories and the average,
 one block for bbox and one for segm, each AP50 with its 95 % bootstrap interval, then the paired
 difference of every model to the ``reference`` (default: the first model) with its standard
 error and interval (curator.evaluation.intervals). The intervals resample whole episodes by
@@ -27,7 +27,7 @@ from pydantic import Field
 
 from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
-from curator.stages.models import MODEL_STAGE_TYPES
+from curator.stages.models import MODEL_STAGE_TYPES, builtin_model_params, detector_for
 from curator.store.reports import stamp
 
 
@@ -80,11 +80,11 @@ def finetune_note(summary: dict, model_path) -> str:
 
 
 @stage("evaluate", params=EvaluateParams, outputs=("metrics", "ap50_differences"), version="6", needs=("frames", "labels"),
-       fingerprint=path_params_fingerprint("checkpoints"))
+       fingerprint=path_params_fingerprint("checkpoints"), categories=builtin_model_params("checkpoints"))
 def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     """AP50 bbox/segm per category and averaged on a labeled evaluation set, for each input model (Table I)."""
     from curator.detectors.detect import predict_frames
-    from curator.detectors.loading import is_builtin, load_detector
+    from curator.detectors.loading import is_builtin
     from curator.evaluation.ap import EvalImage, evaluate_ap50, evaluation_set, objects_from_detections
     from curator.evaluation.intervals import bootstrap_ap50
     from curator.evaluation.table import difference_rows, format_report, metric_rows, reference_name, rounded
@@ -112,15 +112,15 @@ def evaluate(ctx: StageContext, params: EvaluateParams) -> dict:
     results, scored = {}, {}
     for name, (_, path) in models.items():
         options = {"min_size": params.min_size} if params.min_size is not None and not is_builtin(path) else {}
-        detector = load_detector(path, device=ctx.device, precision=ctx.precision, **options)
+        detector = detector_for(ctx, path, **options)
         predictions = predict_frames(detector, rgbs, depths, params.batch_size, heights)
         scored[name] = [EvalImage(rgb.shape[0], rgb.shape[1], gt, objects_from_detections(p)) for rgb, gt, p in zip(rgbs, gts, predictions)]
-        results[name] = evaluate_ap50(scored[name], min_area=params.min_area)
+        results[name] = evaluate_ap50(scored[name], min_area=params.min_area, names=ctx.categories.names)
         notes[name] = "; ".join(filter(None, [detector.model_id, notes.get(name)]))
     boot = None
     if params.resamples > 0:
         groups = [(k.scene_id, k.episode_index) for k in keys] if params.resample == "episode" else None
-        boot = bootstrap_ap50(scored, reference, groups, params.resamples, ctx.seed, params.min_area)
+        boot = bootstrap_ap50(scored, reference, groups, params.resamples, ctx.seed, params.min_area, ctx.categories.names)
     ctx.write("metrics", metric_rows(results, boot))
     ctx.write("ap50_differences", difference_rows(boot))
     any_res = next(iter(results.values()))

@@ -22,7 +22,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline import StageContext, StageParams, follows_categories, stage
 from curator.store.frames import FrameKey
 
 EXPORT_DIR = "coco"
@@ -30,7 +30,7 @@ MACHINE_LABEL_STAGES = ("pseudo_label", "propagate")
 """Stages whose labels an annotator should check: exported as pre-annotations, never as annotations."""
 
 
-def as_preannotation(label: dict, stage_type: str) -> dict:
+def as_preannotation(label: dict) -> dict:
     """A labels row of the map (pseudo_label) or of propagation as a pre-annotation row (the
     detections columns the export reads); its model id names where it came from."""
     return {**{k: label[k] for k in ("scene_id", "episode_index", "frame_index", "box", "mask_rle")},
@@ -54,7 +54,9 @@ class ChosenFrames:
 
 def choose_frames(ctx: StageContext) -> ChosenFrames:
     """The labeled frames when an input has ``labels``, else the selected ones, else every frame;
-    and their pre-annotations (shared by ``export`` and ``annotate``)."""
+    and their pre-annotations (shared by ``export`` and ``annotate``). Beside a labels input, the
+    frames a ``propagate`` or ``pseudo_label`` input labeled join too, their machine labels as
+    pre-annotations: an annotator checks what propagation drew instead of drawing it."""
     from curator.labeling.coco import group_by_key
     from curator.store.frames import frame_keys, keys_of_table
 
@@ -64,9 +66,13 @@ def choose_frames(ctx: StageContext) -> ChosenFrames:
     selections = ctx.input_tables("selections")
     detections_tables = ctx.input_tables("detections")
     labels = None
+    machine_rows = [r for inp in machine for r in inp.table("labels").read().to_pylist()]
     if labels_tables:
         labels = group_by_key(r for t in labels_tables for r in t.read().to_pylist())
         keys, chosen_by = set(labels), "labels"
+        if machine:  # the frames only the map or propagation labeled join, for a person to check
+            keys |= {(r["scene_id"], r["episode_index"], r["frame_index"]) for r in machine_rows}
+            chosen_by = "labels + " + " + ".join(sorted({inp.manifest.type for inp in machine}))
     elif selections:
         keys = {k for t in selections for k in keys_of_table(t.read(["scene_id", "episode_index", "frame_index"]))}
         chosen_by = "selections"
@@ -75,8 +81,9 @@ def choose_frames(ctx: StageContext) -> ChosenFrames:
     detections = None
     if machine:  # the map's labels are better pre-annotations than single-frame detections
         detections = group_by_key(
-            as_preannotation(r, inp.manifest.type) for inp in machine for r in inp.table("labels").read().to_pylist()
+            as_preannotation(r) for r in machine_rows
             if (r["scene_id"], r["episode_index"], r["frame_index"]) in keys and int(r["category_id"]) != 0  # not the "empty" marker
+            and (labels is None or (r["scene_id"], r["episode_index"], r["frame_index"]) not in labels)  # a person's labels stand
         )
     elif detections_tables:
         detections = group_by_key(
@@ -105,7 +112,7 @@ class ExportParams(StageParams):
     )
 
 
-@stage("export", params=ExportParams, outputs=(), version="2", needs=("frames",))
+@stage("export", params=ExportParams, outputs=(), version="2", needs=("frames",), categories=follows_categories)
 def export(ctx: StageContext, params: ExportParams) -> dict:
     """COCO export (images/ + annotations.json) of the chosen frames, plus COCO-results and Label Studio pre-annotations."""
     from curator.labeling.coco import ExportOptions, write_export
@@ -128,7 +135,8 @@ def export(ctx: StageContext, params: ExportParams) -> dict:
     )
     out_dir = ctx.stage_dir / EXPORT_DIR
     summary = write_export(out_dir, rows, labels, detections, options,
-                           provenance={"stage": ctx.stage_name, "inputs": sorted(ctx.inputs), "chosen_by": chosen_by})
+                           provenance={"stage": ctx.stage_name, "inputs": sorted(ctx.inputs), "chosen_by": chosen_by},
+                           categories=ctx.categories)
     what = "labels as annotations" if labels is not None else "no annotations (to be drawn)"
     pre = f", {summary.predictions} pre-annotations (COCO results + Label Studio tasks)" if detections is not None else ""
     report = (f"COCO export: {summary.images} images, {summary.annotations} annotations ({what}){pre}\n"

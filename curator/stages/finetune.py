@@ -8,7 +8,10 @@ curator.detectors.builtin.finetune: fixed or cosine lr, seeded order and augment
 ``epochs`` (unset: by the number of labeled frames), the labeled frames mixed with as many of the
 model's pre-training images (``replay``), optionally an episode tail held out for early stopping.
 A torchvision Faster / Mask R-CNN trains with torchvision's recipe
-(curator.detectors.torchvision.finetune; params under ``torchvision:``) and writes ``model.pt``.
+(curator.detectors.torchvision.finetune; params under ``torchvision:``) and writes ``model.pt``;
+when some of settings.categories have no output in its head (a COCO model and a class COCO
+lacks), it first gets a head of the run's C + 1 classes, each category starting from the class
+that predicted it (curator.detectors.torchvision.adapter.new_category_head).
 
 Stage folder (declared output ``model``: the weights detect, evaluate and finetune load)::
 
@@ -30,7 +33,16 @@ from curator.detectors.torchvision.configuration import TorchvisionRecipe
 from curator.labeling.rounds import label_counts
 from curator.pipeline import StageContext, StageInputError, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
-from curator.stages.models import check_second_round, loss_curve_rows, model_path, train_epochs, training_labels, with_epochs
+from curator.stages.models import (
+    builtin_model_params,
+    check_second_round,
+    detector_for,
+    loss_curve_rows,
+    model_path,
+    train_epochs,
+    training_labels,
+    with_epochs,
+)
 
 
 class FinetuneParams(StageParams, TargetSettings):
@@ -92,14 +104,12 @@ class FinetuneParams(StageParams, TargetSettings):
 
 
 @stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="3", needs=("frames", "labels"),
-       fingerprint=path_params_fingerprint("checkpoint"))
+       fingerprint=path_params_fingerprint("checkpoint"), categories=builtin_model_params("checkpoint"))
 def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     """Fine-tune the detector on labeled frames (fixed or cosine lr, seeded, held-out early stopping, resumable)."""
     from curator.detectors.builtin.detector import BuiltinDetector
-    from curator.detectors.loading import load_detector
 
-    start = load_detector(model_path(ctx, params.checkpoint, "a starting model"), device=ctx.device, precision=ctx.precision,
-                          **params.torchvision.load_options())
+    start = detector_for(ctx, model_path(ctx, params.checkpoint, "a starting model"), **params.torchvision.load_options())
     check_second_round(ctx, params.checkpoint)
     labels = training_labels(ctx, params.min_confidence, params.stack)
     if isinstance(start, BuiltinDetector):
@@ -145,7 +155,7 @@ def _finetune_builtin(ctx: StageContext, params: FinetuneParams, start, labels: 
     )
     ctx.declare_output("model", WEIGHTS_FILE)
     return {"model_id": detector.model_id, "parent_model_id": parent_id, "labeled_frames": len(data.labeled.keys), **metrics,
-            **label_counts(labels)}
+            **label_counts(labels, ctx.categories.names)}
 
 
 TORCHVISION_UNUSED = ("replay", "holdout_fraction", "patience", "boundary_radius", "small_instance_weight", "lr", "weight_decay")
@@ -160,7 +170,12 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
 
     from curator.detectors.curves import plot_loss_curve
     from curator.detectors.labeled import labeled_frames
-    from curator.detectors.torchvision.adapter import TORCHVISION_WEIGHTS, save_torchvision_detector
+    from curator.detectors.torchvision.adapter import (
+        TORCHVISION_WEIGHTS,
+        needs_new_head,
+        new_category_head,
+        save_torchvision_detector,
+    )
     from curator.detectors.torchvision.finetune import (
         TorchvisionFinetune,
         check_settings,
@@ -177,6 +192,10 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
     frames = training_frames(labeled_frames(ctx.input_table("frames"), labels, columns=("rgb",)))
     params = with_epochs(params, len(frames))
     torch.manual_seed(ctx.seed)
+    head = {}
+    if needs_new_head(start):  # seeded, so a resumed run rebuilds the head its checkpoint.pt holds
+        head = {"new_head": {"from_classes": start.class_map.num_model_classes, "classes": ctx.categories.num_classes_with_bg,
+                             "started_from_scratch": new_category_head(start)}}
     run = TorchvisionFinetune(start, frames, finetune_config(params, ctx.seed), ctx.stage_dir / "checkpoint.pt")
     started, resumed_from = time.perf_counter(), run.step
     train_epochs(ctx, run, params.epochs)
@@ -191,10 +210,13 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
         training={**params.model_dump(exclude=set(TORCHVISION_UNUSED)), "device": str(ctx.device), "precision": "fp32"},
         seed=ctx.seed,
         metrics=metrics,
+        **head,
     )
     ctx.declare_output("model", TORCHVISION_WEIGHTS)
+    new_head = (f"; a new head of {ctx.categories.num_classes_with_bg} classes (background, {ctx.categories.describe()}), "
+                f"{', '.join(head['new_head']['started_from_scratch'])} from scratch") if head else ""
     return {"model_id": model_id, "parent_model_id": parent_id, "architecture": start.architecture, "labeled_frames": len(frames),
-            **metrics, **label_counts(labels),
+            **metrics, **label_counts(labels, ctx.categories.names), **head,
             "report": f"{ctx.stage_name}: {start.architecture} fine-tuned on {len(frames)} labeled frames, {run.step} steps, "
                       f"loss {metrics['first_epoch_loss']:.3f} -> {metrics['final_train_loss']:.3f}"
-                      + (f", {metrics['frames_per_s']:.2f} frames/s" if metrics["frames_per_s"] else "")}
+                      + (f", {metrics['frames_per_s']:.2f} frames/s" if metrics["frames_per_s"] else "") + new_head}

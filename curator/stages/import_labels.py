@@ -18,7 +18,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline import StageContext, StageParams, follows_categories, stage
 from curator.pipeline.manifest import path_params_fingerprint
 
 
@@ -36,7 +36,7 @@ class ImportParams(StageParams):
 
 
 @stage("import", params=ImportParams, outputs=("labels",), version="1", needs=("frames",),
-       fingerprint=path_params_fingerprint("annotations"))
+       fingerprint=path_params_fingerprint("annotations"), categories=follows_categories)
 def import_labels(ctx: StageContext, params: ImportParams) -> dict:
     """Import a COCO file from annotators as labels, matched to frames by file name; every problem reported at once."""
     from curator.labeling.coco_import import FrameInfo, import_coco
@@ -53,7 +53,7 @@ def import_labels(ctx: StageContext, params: ImportParams) -> dict:
     for row in iter_frames(ctx.input_table("frames"), columns=("width", "height")):
         key = key_of(row)
         frames[frame_stem(key)] = FrameInfo(key, int(row["width"]), int(row["height"]))
-    result = import_coco(path, frames, images_dir, params.box_only, params.label_source)
+    result = import_coco(path, frames, images_dir, params.box_only, params.label_source, ctx.categories)
     ctx.write("labels", result.rows)
     return {
         "file": str(path.resolve()),

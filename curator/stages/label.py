@@ -84,7 +84,8 @@ def _balanced_keys(ctx: StageContext, params: LabelParams, all_keys: list) -> tu
     return [all_keys[i] for i in idx], f"sample of {len(idx)} with >= {params.min_instances_per_class} objects per class"
 
 
-@stage("label", params=LabelParams, outputs=("labels",), version="1", needs=("frames", "instances"))
+@stage("label", params=LabelParams, outputs=("labels",), version="1", needs=("frames", "instances"),
+       categories=lambda params: "oracle labels are the simulator's ground truth, which holds the paper's six")
 def label(ctx: StageContext, params: LabelParams) -> dict:
     """Oracle labels (masks, boxes, categories) for the selected frames, from the simulator's ground truth."""
     from curator.store.frames import frame_keys, iter_frames

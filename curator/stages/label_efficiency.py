@@ -30,7 +30,7 @@ from curator.evaluation.curves_report import (
     plot,
     points_table,
 )
-from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline import StageContext, StageInputError, StageParams, follows_categories, stage
 from curator.pipeline.manifest import path_params_fingerprint
 from curator.store.reports import notes_section, publish, read_notes, save_figure, stamp
 
@@ -113,7 +113,7 @@ def regime_sections(ctx: StageContext, params: LabelEfficiencyParams, spec: Curv
 
 
 @stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="3", needs=("metrics",),
-       fingerprint=path_params_fingerprint("run_notes"))
+       fingerprint=path_params_fingerprint("run_notes"), categories=follows_categories)
 def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     """AP50-versus-labels curves per selection rule, paired with random: tables, targets, a plot."""
     missing = [e for e in params.evaluations if e not in ctx.inputs]

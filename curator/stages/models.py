@@ -4,10 +4,45 @@ and train_policy), the labels a fine-tune trains on, and its resumable loop of e
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from curator.pipeline import StageContext, StageInputError
 
 MODEL_STAGE_TYPES = ("pretrain", "finetune")
 """Stage types whose output ``model`` is a detector."""
+
+
+def builtin_model_params(*names: str) -> Callable[[Any], str | None]:
+    """A stage type's ``categories`` (curator.pipeline.registry): the stage follows settings.categories
+    unless one of params ``names`` (a path, or a {name: path} dict) holds the built-in model, which
+    knows the paper's six only. (A pretrain input is refused on its own.)"""
+
+    def categories(params: Any) -> str | None:
+        from curator.detectors.loading import is_builtin
+
+        for name in names:
+            value = getattr(params, name, None)
+            for path in (value.values() if isinstance(value, dict) else [value] if value else []):
+                if is_builtin(path):
+                    return f"params.{name} {path} is the built-in detector"
+        return None
+
+    return categories
+
+
+def detector_for(ctx: StageContext, path, **options):
+    """The detector at ``path`` for this stage's device, precision and categories."""
+    from curator.detectors.loading import load_detector
+
+    return load_detector(path, device=ctx.device, precision=ctx.precision, categories=ctx.categories, **options)
+
+
+def unpredicted_categories(detector) -> list[str]:
+    """The run's categories the detector has no output for (a COCO head and a category COCO lacks):
+    it never predicts them until a fine-tune gives it a head for them."""
+    class_map = getattr(detector, "class_map", None)
+    return [] if class_map is None else [detector.categories.name_of(c) for c in class_map.unmapped()]
 
 
 def model_path(ctx: StageContext, checkpoint: str | None, what: str = "a model"):

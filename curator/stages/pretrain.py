@@ -108,7 +108,8 @@ def _bundle_fingerprint(params: PretrainParams) -> str:
     return f"bundle:{bundle_digest()}" if params.bundled else ""
 
 
-@stage("pretrain", params=PretrainParams, outputs=(), version=VERSION, fingerprint=_bundle_fingerprint)
+@stage("pretrain", params=PretrainParams, outputs=(), version=VERSION, fingerprint=_bundle_fingerprint,
+       categories=lambda params: "the built-in detector's head and catalog images are the paper's six")
 def pretrain(ctx: StageContext, params: PretrainParams) -> dict:
     """Pre-train the built-in detector on simulator catalog images (source-domain stand-in),
     or reuse the shipped pre-trained one where it was made with these params."""

@@ -21,7 +21,7 @@ from collections import defaultdict
 import torch
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline import StageContext, StageInputError, StageParams, follows_categories, stage
 
 
 class PropagateParams(StageParams):
@@ -30,10 +30,10 @@ class PropagateParams(StageParams):
     min_area: int = Field(25, ge=1, description="A propagated mask needs this many pixels (as the oracle's).")
 
 
-@stage("propagate", params=PropagateParams, outputs=("labels",), version="1", needs=("frames", "labels"))
+@stage("propagate", params=PropagateParams, outputs=("labels",), version="1", needs=("frames", "labels"),
+       categories=follows_categories)
 def propagate(ctx: StageContext, params: PropagateParams) -> dict:
     """Spread every labeled object to the other frames of its episode that see it."""
-    from curator.categories import CATEGORIES
     from curator.geometry import frame_pose
     from curator.store.frames import key_of
     from curator.labeling.map_labels import frame_label_rows, object_of_rows, pixel_objects, propagation_grid
@@ -53,7 +53,7 @@ def propagate(ctx: StageContext, params: PropagateParams) -> dict:
         if missing.any():
             raise StageInputError(f"stage {ctx.stage_name!r}: {int(missing.sum())} of {len(missing)} frames have no {column}; "
                                   "propagating labels needs depth and pose in every frame")
-    vmap = make_map(ScoreSettings(), ctx.device)
+    vmap = make_map(ScoreSettings(), ctx.device, ctx.categories.num_classes)
     slices = frames.slices_by(["scene_id", "episode_index"])
     units = {f"{s}/episode-{e:05d}": (s, e) for (s, e) in slices if (s, e) in by_episode}
     for unit in ctx.pending_units(list(units), label="episodes"):
@@ -71,7 +71,7 @@ def propagate(ctx: StageContext, params: PropagateParams) -> dict:
             mask = rle_to_mask(lab["mask_rle"], frame["height"], frame["width"]).ravel()
             pixel_rows = voxel_rows[lab["frame_index"]][mask]
             lifted.append((pixel_rows[pixel_rows < vmap.grid.num_voxels], int(lab["category_id"])))
-        grid, objects = propagation_grid((vmap.grid.length, vmap.grid.width, vmap.grid.layers), lifted, len(CATEGORIES),
+        grid, objects = propagation_grid((vmap.grid.length, vmap.grid.width, vmap.grid.layers), lifted, ctx.categories.num_classes,
                                          params.min_share)
         by_id = {o.object_id: o for o in objects if o.voxels}
         lookup = object_of_rows(grid)
@@ -91,7 +91,7 @@ def propagate(ctx: StageContext, params: PropagateParams) -> dict:
                "labels": len(labels), "frames_labeled": frames_labeled,
                "report": f"{ctx.stage_name}: labels of {human_frames} frames spread to {frames_labeled} more ({len(labels)} labels)"}
     if any("instances" in inp.manifest.tables for inp in ctx.inputs.values()) and _has_instance_ids(frames):
-        summary["quality"] = label_quality(ctx, frames, labels, params.min_area, only_labeled=True).table(CATEGORIES)
+        summary["quality"] = label_quality(ctx, frames, labels, params.min_area, only_labeled=True).table(ctx.categories.names)
         q = summary["quality"]["all"]
         summary["report"] += f"; against ground truth (IoU 0.5) precision {q['precision']}, recall {q['recall']}"
     return summary

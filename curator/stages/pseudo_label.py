@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline import StageContext, StageInputError, StageParams, follows_categories, stage
 
 
 class PseudoLabelParams(StageParams):
@@ -71,10 +71,10 @@ def frame_voxel_rows(row: dict, vmap) -> np.ndarray:
     return rows.cpu().numpy()
 
 
-@stage("pseudo_label", params=PseudoLabelParams, outputs=("labels", "map_objects"), version="1", needs=("frames", "detections"))
+@stage("pseudo_label", params=PseudoLabelParams, outputs=("labels", "map_objects"), version="1", needs=("frames", "detections"),
+       categories=follows_categories)
 def pseudo_label(ctx: StageContext, params: PseudoLabelParams) -> dict:
     """Labels from the 3D map: confident voxels -> 3D objects -> a mask in every frame that sees each."""
-    from curator.categories import CATEGORIES
     from curator.labeling.map_labels import frame_label_rows, map_objects, object_of_rows, pixel_objects
     from curator.scoring.episode import DETECTION_COLUMNS, FRAME_COLUMNS, ScoreSettings, make_map, map_input_flags
     from curator.stages.score import ScoreParams
@@ -91,7 +91,7 @@ def pseudo_label(ctx: StageContext, params: PseudoLabelParams) -> dict:
     has_truth = any("instances" in inp.manifest.tables for inp in ctx.inputs.values()) and _has_instance_ids(frames)
     keys = ["scene_id", "episode_index"]
     frame_slices, detection_slices = frames.slices_by(keys), detections.slices_by(keys)
-    vmap = make_map(settings, ctx.device)
+    vmap = make_map(settings, ctx.device, ctx.categories.num_classes)
     units = {f"{s}/episode-{e:05d}": (s, e) for s, e in frame_slices}
     for unit in ctx.pending_units(list(units), label="episodes"):
         key = units[unit]
@@ -127,7 +127,7 @@ def pseudo_label(ctx: StageContext, params: PseudoLabelParams) -> dict:
     summary["report"] = (f"{ctx.stage_name}: {summary['objects']} 3D objects, {summary['labels']} labels in "
                          f"{summary['frames_labeled']} frames")
     if has_truth:
-        summary["quality"] = label_quality(ctx, frames, labels, params.min_area).table(CATEGORIES)
+        summary["quality"] = label_quality(ctx, frames, labels, params.min_area).table(ctx.categories.names)
         q = summary["quality"]["all"]
         summary["report"] += f"; against ground truth (IoU 0.5) precision {q['precision']}, recall {q['recall']}"
     if empty:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from curator.pipeline import StageContext, StageParams, stage
+from curator.pipeline import StageContext, StageParams, follows_categories, stage
 from curator.pipeline.executor import UnitOutput
 from curator.store.tables import RowSlice, TableReader
 from curator.scoring.episode import DETECTION_COLUMNS, FRAME_COLUMNS, ScoreSettings, make_map, missing_map_inputs, score_episode
@@ -47,7 +47,8 @@ def episode_unit(scene_id: str, episode_index: int) -> str:
     return f"{scene_id}/episode-{episode_index:05d}"
 
 
-@stage("score", params=ScoreParams, outputs=("scores",), version="3", needs=("frames", "detections"), distributed=True)
+@stage("score", params=ScoreParams, outputs=("scores",), version="3", needs=("frames", "detections"), distributed=True,
+       categories=follows_categories)
 def score(ctx: StageContext, params: ScoreParams) -> dict:
     """Score every frame: uncertainty u / entropy / margin, 3D-map disagreement, coverage, inconsistency."""
     from curator.viz.live import live_recorder
@@ -61,8 +62,8 @@ def score(ctx: StageContext, params: ScoreParams) -> dict:
     settings = params.settings()
     work = partial(score_one_episode, settings=settings, save_maps=params.save_maps, return_map=params.rerun_live)
     live = live_recorder(ctx, params.rerun_live)
-    for unit, sparse_map in ctx.map_units(list(episodes), work, episodes, setup=partial(worker_map, settings, ctx.settings.device),
-                                          label="episodes"):
+    setup = partial(worker_map, settings, ctx.settings.device, ctx.categories.num_classes)
+    for unit, sparse_map in ctx.map_units(list(episodes), work, episodes, setup=setup, label="episodes"):
         live.log_scores(ctx.unit_table(unit, "scores"))
         if sparse_map is not None:
             scene_id, episode_index = episodes[unit][0].values
@@ -102,11 +103,12 @@ def episodes_without_map(frames: TableReader) -> dict[str, str]:
     return {unit: gap for unit, gap in gaps.items() if gap is not None}
 
 
-def worker_map(settings: ScoreSettings, device: str):
-    """A worker's voxel map (its setup), reset at each episode; ``device`` resolves where it runs."""
+def worker_map(settings: ScoreSettings, device: str, num_classes: int):
+    """A worker's voxel map (its setup), one channel per category, reset at each episode; ``device``
+    resolves where it runs."""
     from curator.device import resolve_device
 
-    return make_map(settings, resolve_device(device))
+    return make_map(settings, resolve_device(device), num_classes)
 
 
 def score_one_episode(vmap, out: UnitOutput, rows: tuple[RowSlice, RowSlice], settings: ScoreSettings, save_maps: bool,

@@ -17,7 +17,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline import StageContext, StageInputError, StageParams, follows_categories, stage
 from curator.pipeline.context import InputStage
 from curator.pipeline.manifest import read_manifest
 from curator.selection.rules import (
@@ -133,7 +133,7 @@ def earlier_rounds(ctx: StageContext) -> dict[str, set[tuple[str, int, int]]]:
     return rounds
 
 
-@stage("select", params=SelectParams, outputs=("selections",), version="1", needs=("scores",))
+@stage("select", params=SelectParams, outputs=("selections",), version="1", needs=("scores",), categories=follows_categories)
 def select(ctx: StageContext, params: SelectParams) -> dict:
     """Choose frames to label: u > delta / entropy / disagreement rules, optional budget and frame gap."""
     scores = ctx.input_table("scores").read().to_pandas()
@@ -175,10 +175,8 @@ def select(ctx: StageContext, params: SelectParams) -> dict:
         summary["earlier_rounds"] = {name: len(keys) for name, keys in rounds.items()}
         summary["excluded"] = chosen.excluded
     if params.max_class_share is not None:
-        from curator.categories import CATEGORIES
-
         summary["class_cap"] = class_cap(params.max_class_share, params.budget)
-        summary["capped"] = {CATEGORIES[c - 1]: n for c, n in sorted(chosen.capped.items())}
+        summary["capped"] = {ctx.categories.name_of(c): n for c, n in sorted(chosen.capped.items())}
         if table.num_rows < params.budget and chosen.capped:
             summary["warning"] = (f"the class cap left the budget unfilled ({table.num_rows} of {params.budget}): "
                                   f"frames passed over {summary['capped']}; raise max_class_share to fill it")

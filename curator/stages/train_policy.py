@@ -87,7 +87,8 @@ class TrainPolicyParams(StageParams, RewardWeights, PPOSettings, LoopSettings):
         return self
 
 
-@stage("train_policy", params=TrainPolicyParams, outputs=("policy_curves",), version="3")
+@stage("train_policy", params=TrainPolicyParams, outputs=("policy_curves",), version="3",
+       categories=lambda params: "it walks the simulator's houses with the built-in detector")
 def train_policy(ctx: StageContext, params: TrainPolicyParams) -> dict:
     """Train the exploration policy with PPO (eits, ablations, coverage, semantic_curiosity) or write 'random'."""
     import torch

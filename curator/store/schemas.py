@@ -7,12 +7,14 @@ against these schemas and name the table, shard and column on a mismatch.
 Frames are addressed by (episode_index, frame_index). Boxes are pixel [x0, y0, x1, y1]
 (x1, y1 exclusive); masks are COCO RLE (pycocotools, compressed ``counts`` as a string) at the
 frame's full resolution. Class distributions have C + 1 entries: index 0 is background, index k
-is category id k (see curator.categories).
+is category id k (see curator.categories). C is the run's category set's: the schemas here (and
+``schemas/*.schema.json``) show the paper's six (7 entries); ``get_table(name, classes)`` gives a
+table sized for another set, with the same name and version.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import pyarrow as pa
 
@@ -36,12 +38,28 @@ class TableSchema:
     version: int
     schema: pa.Schema
     doc: str
+    class_fields: tuple[str, ...] = ()
+    """Columns holding a class distribution (a fixed-size list of C + 1 floats)."""
+
+    @property
+    def classes(self) -> int | None:
+        """C + 1 of the class distributions (None: the table has none)."""
+        return self.schema.field(self.class_fields[0]).type.list_size if self.class_fields else None
+
+    def sized(self, classes: int | None) -> TableSchema:
+        """This table for distributions of ``classes`` (C + 1) entries; itself when it has none or
+        they already have that size (None: as declared). Name and version stay: C is data, not format."""
+        if classes is None or self.classes in (None, classes):
+            return self
+        fields = [pa.field(f.name, pa.list_(pa.float32(), classes), nullable=f.nullable) if f.name in self.class_fields else f
+                  for f in self.schema]
+        return replace(self, schema=pa.schema(fields, metadata=self.schema.metadata))
 
 
-def table_schema(name: str, version: int, doc: str, fields: list[pa.Field]) -> TableSchema:
+def table_schema(name: str, version: int, doc: str, fields: list[pa.Field], class_fields: tuple[str, ...] = ()) -> TableSchema:
     """A versioned table schema; the name and version also go into the Arrow metadata of every shard."""
     schema = pa.schema(fields, metadata={"curator.table": name, "curator.version": str(version)})
-    return TableSchema(name=name, version=version, schema=schema, doc=doc)
+    return TableSchema(name=name, version=version, schema=schema, doc=doc, class_fields=class_fields)
 
 
 FRAMES = table_schema(
@@ -103,6 +121,7 @@ DETECTIONS = table_schema(
         pa.field("probs", _PROBS, nullable=False),
         pa.field("model_id", pa.string(), nullable=False),
     ],
+    class_fields=("probs",),
 )
 
 SCORES = table_schema(
@@ -300,8 +319,10 @@ def register_table(table: TableSchema) -> TableSchema:
     return table
 
 
-def get_table(name: str) -> TableSchema:
+def get_table(name: str, classes: int | None = None) -> TableSchema:
+    """The registered table ``name``; with ``classes`` (C + 1), sized for that many class entries."""
     try:
-        return TABLES[name]
+        table = TABLES[name]
     except KeyError:
         raise KeyError(f"unknown table {name!r}; known: {', '.join(sorted(TABLES))}") from None
+    return table.sized(classes)

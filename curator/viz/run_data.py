@@ -17,8 +17,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from curator.categories import PAPER_CATEGORIES
 from curator.pipeline.manifest import Manifest, read_manifest
-from curator.store.schemas import get_table
 from curator.store.tables import TableReader
 
 log = logging.getLogger("curator")
@@ -40,7 +40,7 @@ class StageRef:
     def reader(self, table: str) -> TableReader | None:
         if table not in self.manifest.tables:
             return None
-        return TableReader(self.dir, get_table(table), self.manifest.shard_files(table))
+        return TableReader(self.dir, self.manifest.table_schema(table), self.manifest.shard_files(table))
 
 
 @dataclass
@@ -104,6 +104,10 @@ def find_stages(workdir: Path, collect: str | None = None) -> RunStages:
     if frames is None:
         raise InspectError(f"{workdir} has no finished stage with a frames table (run `curator run` first; "
                            f"found: {', '.join(r.name for r in refs) or 'no finished stage'})")
+    other = [r for r in refs if PAPER_CATEGORIES.mismatch(r.manifest.categories) is not None]
+    if other:
+        raise InspectError(f"{workdir}: stage {other[0].name!r} ran with categories {other[0].manifest.categories}; inspect "
+                           f"draws the paper's six ({PAPER_CATEGORIES.describe()}) only so far")
     return RunStages(
         workdir=workdir,
         frames=frames,

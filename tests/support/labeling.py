@@ -113,19 +113,20 @@ def synthetic_frames(episodes: int = 2, frames: int = 6, scene_id: str = "test-0
 
 
 def write_stage(workdir: Path, name: str, stage_type: str, tables: Mapping[str, Sequence[dict] | pa.Table] = {},
-                summary: Mapping[str, Any] | None = None) -> InputStage:
-    """A finished stage folder (shards + manifest) holding ``tables``; returns it as an input."""
+                summary: Mapping[str, Any] | None = None, categories: Sequence[str] | None = None) -> InputStage:
+    """A finished stage folder (shards + manifest) holding ``tables``, made with ``categories``
+    (None: unrecorded, the paper's six); returns it as an input."""
     stage_dir = Path(workdir) / name
     stage_dir.mkdir(parents=True, exist_ok=True)
     info = {}
     for i, (table, rows) in enumerate(tables.items()):
-        w = ShardWriter(stage_dir, get_table(table), i)
+        w = ShardWriter(stage_dir, get_table(table, None if categories is None else len(categories) + 1), i)
         w.write(rows)
         w.flush()
         info[table] = {"rows": sum(s.rows for s in w.shards), "shards": [s.__dict__ for s in w.shards]}
     m = Manifest(stage=name, type=stage_type, params={}, cache_key=name, input_keys={}, code_version="test",
                  curator_version="test", schema_versions={}, tables=info, files=[], summary=dict(summary or {}),
-                 started_at="", finished_at="", seconds=0.0)
+                 started_at="", finished_at="", seconds=0.0, categories=None if categories is None else list(categories))
     from dataclasses import asdict
 
     (stage_dir / MANIFEST).write_text(json.dumps(asdict(m)))

@@ -11,7 +11,7 @@ import yaml
 from curator.pipeline.config import Pipeline, load_pipeline
 from curator.pipeline.manifest import Manifest, read_manifest, write_manifest
 from curator.pipeline.runner import StageResult, plan, run_pipeline as _run
-from curator.store.schemas import TableSchema, get_table
+from curator.store.schemas import TableSchema
 from curator.store.tables import ShardWriter, TableReader
 
 
@@ -42,7 +42,7 @@ def read_table(workdir: Path, stage: str, table: str) -> pa.Table:
     m = read_manifest(Path(workdir) / stage)
     if m is None:
         raise FileNotFoundError(f"stage {stage!r} has no manifest in {workdir}")
-    return TableReader(Path(workdir) / stage, get_table(table), m.shard_files(table)).read()
+    return TableReader(Path(workdir) / stage, m.table_schema(table), m.shard_files(table)).read()
 
 
 def write_table_stage(workdir: Path, name: str, stage_type: str, table: TableSchema, rows: list[dict[str, Any]]) -> Path:

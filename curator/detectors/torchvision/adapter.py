@@ -7,13 +7,18 @@ architecture is recognised from the state dict's keys:
     maskrcnn_resnet50_fpn / _v2, fasterrcnn_resnet50_fpn / _v2, fasterrcnn_mobilenet_v3_large_fpn
 
 Class mapping. A COCO-trained torchvision model has 91 outputs indexed by COCO's *original*
-category ids (0 = background, gaps marked "N/A"; torchvision.models._meta._COCO_CATEGORIES).
-curator's six categories are, in that numbering:
+category ids (0 = background, gaps marked "N/A"; curator.categories.COCO_2017, which is
+torchvision.models._meta._COCO_CATEGORIES).
+Each of the run's categories (curator.categories.CategorySet) with a COCO class takes that output;
+the paper's six are, in that numbering:
 
     chair = 62, couch = 63, potted plant = 64, bed = 65, toilet = 70, tv = 72
 
-A model with 7 outputs is taken to be in curator's own order (0 = background, 1..6 = curator ids),
-e.g. one fine-tuned by curator; any other head needs an explicit ``class_map``.
+A category without a COCO class gets no output (its probability is 0) until a fine-tune gives the
+model a head for it (:func:`new_category_head`). A model with C + 1 outputs is taken to be in the
+run's own order (0 = background, 1..C = category ids), e.g. one fine-tuned by curator, whose card
+names its categories (a card's classes are matched to the run's by name); any other head needs an
+explicit ``class_map``.
 
 Full distributions. torchvision's ``RoIHeads.postprocess_detections`` turns each proposal's
 softmax into per-class boxes and keeps only the score of the kept class; EITS needs the whole
@@ -44,65 +49,91 @@ import torch
 import torch.nn.functional as F
 import torchvision
 from torch import nn
-from torchvision.models._meta import _COCO_CATEGORIES
 from torchvision.models.detection.roi_heads import maskrcnn_inference
 from torchvision.ops import boxes as box_ops
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-from curator.categories import CATEGORIES, COCO_NAMES, NUM_CLASSES_WITH_BG, category_id
+from curator.categories import COCO_2017, PAPER_CATEGORIES, PAPER_NAMES, CategorySet
 from curator.detectors.builtin.detector import ModelLoadError
 from curator.detectors.interface import FrameDetections, check_frames
 
-
-def _coco91_ids() -> dict[int, int]:
-    """torchvision's COCO output index of each curator category -> curator category id."""
-    index = {name: i for i, name in enumerate(_COCO_CATEGORIES)}
-    return {index[COCO_NAMES[name]]: category_id(name) for name in CATEGORIES}
+COCO_OUTPUTS = len(COCO_2017)
+"""91: the outputs of a torchvision COCO head (background, 80 classes, 10 unused ids)."""
 
 
-COCO91_TO_CURATOR: dict[int, int] = _coco91_ids()
+def coco_outputs(categories: CategorySet) -> dict[int, int]:
+    """torchvision's COCO output index of each category with a COCO class -> its category id."""
+    return {coco: i + 1 for i, coco in enumerate(categories.coco_ids) if coco is not None}
+
+
+COCO91_TO_CURATOR: dict[int, int] = coco_outputs(PAPER_CATEGORIES)
 """{62: 1 chair, 63: 2 couch, 64: 3 potted_plant, 65: 4 bed, 70: 5 toilet, 72: 6 tv}."""
 
 
 @dataclass(frozen=True)
 class ClassMap:
-    """How a model's output classes map onto curator's (unmapped classes fold into background)."""
+    """How a model's output classes map onto the run's categories (unmapped classes fold into
+    background; a category no class maps to has probability 0)."""
 
     num_model_classes: int
     to_curator: Mapping[int, int]
-    """Model class index -> curator category id 1..C."""
+    """Model class index -> category id 1..C."""
+    num_categories: int = PAPER_CATEGORIES.num_classes
+    """C of the run's categories."""
 
     @classmethod
-    def for_model(cls, num_model_classes: int, class_map: Mapping[int, int | str] | str | None = None) -> ClassMap:
-        """'coco' (91 outputs), 'curator' (7 outputs), an explicit {index: id or name}, or auto."""
+    def for_model(cls, num_model_classes: int, class_map: Mapping[int, int | str] | str | None = None,
+                  categories: CategorySet = PAPER_CATEGORIES) -> ClassMap:
+        """'coco' (91 outputs), 'curator' (C + 1 outputs in the categories' order), an explicit
+        {index: category id or name}, or auto (by the head's size)."""
+        own = categories.num_classes_with_bg
         if class_map is None:
-            class_map = {91: "coco", NUM_CLASSES_WITH_BG: "curator"}.get(num_model_classes)
+            class_map = {COCO_OUTPUTS: "coco", own: "curator"}.get(num_model_classes)
             if class_map is None:
                 raise ModelLoadError(
-                    f"the box head has {num_model_classes} classes; pass class_map "
-                    "({model index: curator category}) for heads that are neither COCO (91) nor curator (7)"
+                    f"the box head has {num_model_classes} classes; pass class_map ({{model index: category}}) for heads "
+                    f"that are neither COCO ({COCO_OUTPUTS}) nor this run's categories ({own}: background, {categories.describe()})"
                 )
         if class_map == "coco":
-            mapping = dict(COCO91_TO_CURATOR)
+            mapping = coco_outputs(categories)
         elif class_map == "curator":
-            mapping = {k: k for k in range(1, NUM_CLASSES_WITH_BG)}
+            if num_model_classes != own:
+                raise ModelLoadError(f"class_map 'curator' needs a head of {own} classes (background, {categories.describe()}), "
+                                     f"the model has {num_model_classes}")
+            mapping = {k: k for k in range(1, own)}
         elif isinstance(class_map, Mapping):
-            mapping = {int(k): category_id(v) if isinstance(v, str) else int(v) for k, v in class_map.items()}
+            mapping = {int(k): _category_of(v, categories) for k, v in class_map.items()}
         else:
             raise ValueError(f"class_map must be 'coco', 'curator' or a mapping, got {class_map!r}")
         bad = [k for k in mapping if not 0 < k < num_model_classes]
         if bad:
             raise ModelLoadError(f"class_map indices {bad} are outside the model's classes 1..{num_model_classes - 1}")
-        return cls(num_model_classes, mapping)
+        return cls(num_model_classes, mapping, categories.num_classes)
+
+    def unmapped(self) -> list[int]:
+        """Category ids no model class maps to: the model never predicts them."""
+        return [c for c in range(1, self.num_categories + 1) if c not in set(self.to_curator.values())]
 
     def matrix(self, device: torch.device | str = "cpu") -> torch.Tensor:
         """(M, C+1) 0/1 matrix: model softmax @ matrix = curator distribution."""
-        m = torch.zeros(self.num_model_classes, NUM_CLASSES_WITH_BG)
+        m = torch.zeros(self.num_model_classes, self.num_categories + 1)
         m[:, 0] = 1.0  # every class folds into background ...
         for k, c in self.to_curator.items():  # ... except the mapped ones
             m[k, 0] = 0.0
             m[k, c] = 1.0
         return m.to(device)
+
+
+def _category_of(value: int | str, categories: CategorySet) -> int:
+    """A class map's target: a category id 1..C or a category name."""
+    if isinstance(value, str):
+        try:
+            return categories.id_of(value)
+        except KeyError as e:
+            raise ModelLoadError(f"class_map: {e.args[0]}") from None
+    if not 0 < int(value) <= categories.num_classes:
+        raise ModelLoadError(f"class_map: category id {value} is not one of 1..{categories.num_classes} ({categories.describe()})")
+    return int(value)
 
 
 @dataclass
@@ -116,6 +147,13 @@ class KeptDetections:
     probs: torch.Tensor  # (K, C+1)
 
 
+def _nothing_kept(classes: int, device: torch.device) -> KeptDetections:
+    """No detection in an image (C + 1 = ``classes`` distribution entries)."""
+    empty = torch.zeros((0,), dtype=torch.int64, device=device)
+    return KeptDetections(torch.zeros((0, 4), device=device), torch.zeros((0,), device=device), empty, empty,
+                          torch.zeros((0, classes), device=device))
+
+
 def postprocess_with_distributions(
     roi_heads,
     class_logits: torch.Tensor,
@@ -126,6 +164,8 @@ def postprocess_with_distributions(
 ) -> list[KeptDetections]:
     """torchvision's ``postprocess_detections``, keeping each kept box's full class distribution."""
     collapse = class_map.matrix(class_logits.device)
+    if not class_map.to_curator:  # no output of the model is one of the run's categories: nothing to detect
+        return [_nothing_kept(class_map.num_categories + 1, class_logits.device) for _ in proposals]
     mapped = torch.tensor(sorted(class_map.to_curator), device=class_logits.device)
     mapped_ids = torch.tensor([class_map.to_curator[int(k)] for k in mapped], device=class_logits.device)
 
@@ -207,6 +247,7 @@ class TorchvisionDetector:
         class_map: ClassMap | Mapping | str | None = None,
         device: torch.device | str = "cpu",
         batch_size: int = 4,
+        categories: CategorySet = PAPER_CATEGORIES,
         model_id: str | None = None,
         min_size: int | None = None,
         max_size: int | None = None,
@@ -220,7 +261,8 @@ class TorchvisionDetector:
         """The model card beside the checkpoint (written by curator's finetune), else empty."""
         self.model = model.to(self.device).eval()
         num = model.roi_heads.box_predictor.cls_score.out_features
-        self.class_map = class_map if isinstance(class_map, ClassMap) else ClassMap.for_model(num, class_map)
+        self.categories = categories
+        self.class_map = class_map if isinstance(class_map, ClassMap) else ClassMap.for_model(num, class_map, categories)
         self.batch_size = batch_size
         if min_size is not None:  # resize so the shorter side is min_size (torchvision default: 800)
             self.model.transform.min_size = (int(min_size),)
@@ -276,7 +318,7 @@ def _to_frame_detections(result: dict, kept: KeptDetections, size: tuple[int, in
     labels = kept.labels.cpu().numpy().astype(np.int32)
     scores = probs[np.arange(len(labels)), labels].astype(np.float32)
     # dense distribution painted from the instances, lowest score first so the best ends on top
-    dense = np.zeros((NUM_CLASSES_WITH_BG, h, w), np.float32)
+    dense = np.zeros((probs.shape[1], h, w), np.float32)
     dense[0] = 1.0
     for i in np.argsort(scores, kind="stable"):
         dense[:, masks[i]] = probs[i][:, None]
@@ -305,22 +347,26 @@ def load_torchvision_detector(
     architecture: str = "auto",
     class_map: Mapping | str | None = None,
     device: torch.device | str = "cpu",
+    categories: CategorySet | None = None,
     **kwargs,
 ) -> TorchvisionDetector:
-    """Build the architecture with random weights (no download) and load the checkpoint into it.
+    """Build the architecture with random weights (no download) and load the checkpoint into it,
+    its outputs mapped onto ``categories`` (default: the paper's six).
 
     Batch norm becomes FrozenBatchNorm2d first (the same outputs in eval mode), so checkpoints
     with or without ``num_batches_tracked`` load, fine-tuned ones included. A model card beside
     the file (curator's finetune writes one) supplies the architecture, class map and input size
-    unless they are given here.
+    unless they are given here; its class map is matched to ``categories`` by name (classes of
+    categories the run does not name fold into background).
     """
     path = Path(path)
+    categories = categories or PAPER_CATEGORIES
     state = _read_state_dict(path)
     card = read_card(path)
     if architecture == "auto":
         architecture = card.get("architecture") or recognise_architecture(state)
     if class_map is None and card.get("class_map") is not None:
-        class_map = {int(k): int(v) for k, v in card["class_map"].items()}
+        class_map = card_class_map(card, categories)
     for key in ("min_size", "max_size"):
         if kwargs.get(key) is None and card.get("input", {}).get(key) is not None:
             kwargs[key] = card["input"][key]
@@ -335,7 +381,21 @@ def load_torchvision_detector(
         raise ModelLoadError(f"{path}: does not fit {arch}: {str(exc)[:500]}") from None
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     return TorchvisionDetector(model, class_map, device=device, model_id=f"torchvision-{arch}-{digest}",
-                               architecture=arch, card=card, **kwargs)
+                               architecture=arch, card=card, categories=categories, **kwargs)
+
+
+def card_class_map(card: Mapping, categories: CategorySet) -> dict[int, str]:
+    """A model card's {model index: category id} as {model index: name} for the run's ``categories``:
+    ids are the card's own categories' (``categories`` in the card; none: the paper's six), so a
+    model fine-tuned for one set serves another by name."""
+    names = card.get("categories") or PAPER_NAMES
+    out = {}
+    for k, v in card["class_map"].items():
+        if not 0 < int(v) <= len(names):
+            raise ModelLoadError(f"model card: class_map {k}: {v} names no category of the card's {list(names)}")
+        if names[int(v) - 1] in categories.ids:
+            out[int(k)] = names[int(v) - 1]
+    return out
 
 
 def save_torchvision_detector(detector: TorchvisionDetector, folder: str | Path, **card: object) -> str:
@@ -358,6 +418,7 @@ def save_torchvision_detector(detector: TorchvisionDetector, folder: str | Path,
         "weights": {"file": TORCHVISION_WEIGHTS, "sha256": digest},
         "num_classes": int(detector.class_map.num_model_classes),
         "class_map": {str(k): int(v) for k, v in sorted(detector.class_map.to_curator.items())},
+        "categories": list(detector.categories.names),
         "input": {"min_size": int(transform.min_size[0]), "max_size": int(transform.max_size)},
         **card,
     }
@@ -383,6 +444,46 @@ def freeze_batch_norm(module: nn.Module) -> nn.Module:
 
 
 # -- fine-tuning -------------------------------------------------------------------------------
+
+
+def needs_new_head(detector: TorchvisionDetector) -> bool:
+    """Whether some of the run's categories have no output in the model's head (a COCO head and a
+    category COCO lacks): training them needs :func:`new_category_head`."""
+    return bool(detector.class_map.unmapped())
+
+
+def new_category_head(detector: TorchvisionDetector) -> list[str]:
+    """Give the model a box (and mask) predictor of C + 1 classes, the run's categories in order, in
+    place: each category starts from the weights of the model class that predicted it (background
+    from background), the others from torchvision's random initialisation (seed torch first).
+    The model's other classes are dropped. Returns the names that start from scratch."""
+    from torchvision.models.detection.faster_rcnn import FastRCNNPredictor
+
+    rh = detector.model.roi_heads
+    own = detector.categories.num_classes_with_bg
+    source = {0: 0, **{c: k for k, c in sorted(detector.class_map.to_curator.items(), reverse=True)}}  # category -> model class
+    old = rh.box_predictor
+    new = FastRCNNPredictor(old.cls_score.in_features, own).to(old.cls_score.weight.device)
+    with torch.no_grad():
+        for c, k in source.items():
+            new.cls_score.weight[c] = old.cls_score.weight[k]
+            new.cls_score.bias[c] = old.cls_score.bias[k]
+            new.bbox_pred.weight[4 * c : 4 * c + 4] = old.bbox_pred.weight[4 * k : 4 * k + 4]
+            new.bbox_pred.bias[4 * c : 4 * c + 4] = old.bbox_pred.bias[4 * k : 4 * k + 4]
+    rh.box_predictor = new
+    if rh.has_mask():
+        logits = rh.mask_predictor.mask_fcn_logits
+        fresh = nn.Conv2d(logits.in_channels, own, 1).to(logits.weight.device)
+        nn.init.kaiming_normal_(fresh.weight, mode="fan_out", nonlinearity="relu")  # torchvision's MaskRCNNPredictor init
+        with torch.no_grad():
+            for c, k in source.items():
+                fresh.weight[c] = logits.weight[k]
+                fresh.bias[c] = logits.bias[k]
+        rh.mask_predictor.mask_fcn_logits = fresh
+    fresh_names = [detector.categories.name_of(c) for c in detector.class_map.unmapped()]
+    detector.class_map = ClassMap.for_model(own, "curator", detector.categories)
+    return fresh_names
+
 
 
 def torchvision_targets(masks: np.ndarray, category_ids, class_map: ClassMap) -> dict[str, torch.Tensor]:

@@ -32,8 +32,8 @@ class TorchvisionRecipe(StrictModel):
                                  "model (default: the model's, torchvision's 800 or the card's).")
     max_size: int | None = Field(None, ge=16, description="Cap on the longer side after resizing (default: the model's).")
     class_map: dict[int, int | str] | Literal["coco", "curator"] | None = Field(
-        None, description="Model class index -> curator category, for heads that are neither COCO (91) nor curator (7); "
-        "default: the card's or the head size's.")
+        None, description="Model class index -> category (id or name of settings.categories), for heads that are neither "
+        "COCO (91) nor the categories' own (C + 1); default: the card's or the head size's.")
 
     def load_options(self) -> dict:
         """The loader options set here (curator.detectors.loading.load_detector's keywords)."""
