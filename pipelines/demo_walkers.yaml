@@ -5,7 +5,7 @@
 #
 #   curator run pipelines/demo_walkers.yaml
 #
-# About 9 minutes on two CPU cores (two fine-tunes of 2.5 min, the EITS walks run the detector).
+# About 12 minutes on two CPU cores (two fine-tunes of about 3.5 min, the EITS walks run the detector).
 workdir: runs/demo
 seed: 0
 settings: {device: auto, image_width: 160, image_height: 120}
@@ -31,10 +31,13 @@ stages:
     type: label
     params: {source: simulator, min_area: 25}
     inputs: [collect, select]
+  - name: propagate
+    type: propagate
+    inputs: [collect, label]
   - name: finetune
     type: finetune
-    params: {epochs: 40, batch_size: 16, lr: 0.0001}
-    inputs: [pretrain, collect, label]
+    params: {epochs: 10, batch_size: 16, lr: 0.0001, stack: true}
+    inputs: [pretrain, collect, label, propagate]
 
   # the same with the shipped EITS policy walking
   - name: collect_eits
@@ -54,10 +57,13 @@ stages:
     type: label
     params: {source: simulator, min_area: 25}
     inputs: [collect_eits, select_eits]
+  - name: propagate_eits
+    type: propagate
+    inputs: [collect_eits, label_eits]
   - name: finetune_eits
     type: finetune
-    params: {epochs: 40, batch_size: 16, lr: 0.0001}
-    inputs: [pretrain, collect_eits, label_eits]
+    params: {epochs: 10, batch_size: 16, lr: 0.0001, stack: true}
+    inputs: [pretrain, collect_eits, label_eits, propagate_eits]
 
   # the demo's evaluation set; both fine-tunes paired on it
   - name: collect_test
