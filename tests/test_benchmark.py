@@ -220,15 +220,14 @@ def test_indomain_epochs_default_override_and_bad_value(monkeypatch):
             indomain_epochs(20)
 
 
-def test_detector_bench_fine_tunes_as_the_demo_does():
-    """`bench detect`'s "what 150 labels buy" must measure the demo's own recipe."""
-    from pathlib import Path
+def test_detector_bench_fine_tunes_as_the_finetune_stage_does_at_150_frames():
+    """`bench detect`'s "what 150 labels buy" must measure the finetune stage's own recipe for 150 frames."""
+    from curator.benchmarks.detect import FINETUNE_150
+    from curator.detectors.builtin.finetune import default_epochs
+    from curator.stages.finetune import FinetuneParams
 
-    from curator.benchmarks.detect import DEMO_FINETUNE
-
-    demo = load_pipeline(Path(__file__).resolve().parents[1] / "pipelines" / "demo.yaml")
-    params = next(s for s in demo.stages if s.name == "finetune").params
-    assert {k: getattr(params, k) for k in DEMO_FINETUNE} == DEMO_FINETUNE
+    params = FinetuneParams().model_copy(update={"epochs": default_epochs(150)})
+    assert {k: getattr(params, k) for k in FINETUNE_150} == FINETUNE_150
 
 
 def test_report_pairs_each_method_with_the_reference_over_seeds():

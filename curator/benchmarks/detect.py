@@ -13,8 +13,9 @@ One run prints every figure the detector is judged by, on one machine:
   there, and before the loss weighed small objects 20, 40, 60 and 80 epochs scored 30.6, 37.7,
   41.5 and 42.0 (benchmarks/results/detector/detector_diagnosis.md section 0.4): what the network can
   learn from house frames levels off after about 60;
-- ``finetune_gain_*``: the pre-trained model fine-tuned as the demo does (``DEMO_FINETUNE``: 40
-  epochs, batch 16, lr 1e-4 fixed, as many replayed catalog images) on 150 frames drawn at random from those 2,000, for
+- ``finetune_gain_*``: the pre-trained model fine-tuned as the finetune stage does on 150 labeled
+  frames (``FINETUNE_150``: its default 40 epochs, batch 16, lr 1e-4 fixed, as many replayed
+  catalog images) on 150 frames drawn at random from those 2,000, for
   3 seeds (which frames, data order, augmentation): AP50 gain on the 640 frames;
 - the diagnosis on the 640 frames: ground-truth semantics through the post-processing, with and
   without ground-truth boundaries (the grouping's ceiling); ground-truth instance masks with the
@@ -218,13 +219,14 @@ def train_in_domain(data, params, precision: str, seed: int = 0):
     return BuiltinDetector(net, precision=precision)
 
 
-DEMO_FINETUNE = {"epochs": 40, "batch_size": 16, "lr": 1e-4, "schedule": "constant", "warmup_steps": 10, "replay": 0.5}
-"""The demo's finetune params (pipelines/demo.yaml; a test keeps the two equal)."""
+FINETUNE_150 = {"epochs": 40, "batch_size": 16, "lr": 1e-4, "schedule": "constant", "warmup_steps": 10, "replay": 0.5}
+"""The finetune stage's params for 150 labeled frames: its defaults, epochs by default_epochs (a
+test keeps them equal)."""
 
 
 def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precision: str, work: Path,
                     epochs: int | None = None):
-    """The demo's fine-tuning (DEMO_FINETUNE) on ``count`` frames drawn at random (oracle labels);
+    """The finetune stage's recipe for 150 frames (FINETUNE_150) on ``count`` frames drawn at random (oracle labels);
     ``epochs`` shortens it (quick mode)."""
     import json
 
@@ -233,7 +235,7 @@ def finetune_random(model_dir: Path, frames: list, count: int, seed: int, precis
     from curator.stages.finetune import FinetuneParams
     from curator.detectors.builtin.finetune import FinetuneRun, concat, finetune_config, replay_count, replay_set
 
-    params = FinetuneParams(**{**DEMO_FINETUNE, **({"epochs": epochs} if epochs else {})})
+    params = FinetuneParams(**{**FINETUNE_150, **({"epochs": epochs} if epochs else {})})
     pick = np.random.default_rng([seed, 150]).choice(len(frames), size=min(count, len(frames)), replace=False)
     data = TrainingSet.from_samples([frames[i] for i in sorted(pick)])
     card = json.loads((model_dir / "model_card.json").read_text())
@@ -322,7 +324,7 @@ def run(quick: bool = False) -> dict:
             tuned = finetune_random(model_dir, train, 20 if quick else 150, seed, precision, tmp, epochs=2 if quick else None)
             ap = _ap(tuned, test, "tuned")["tuned_ap50_bbox"]
             gains.append(round(ap - out["houses_test_ap50_bbox"], 2))
-        out.update(finetune_labeled_frames=20 if quick else 150, finetune_epochs=2 if quick else DEMO_FINETUNE["epochs"],
+        out.update(finetune_labeled_frames=20 if quick else 150, finetune_epochs=2 if quick else FINETUNE_150["epochs"],
                    finetune_gain_bbox_per_seed=gains,
                    finetune_gain_bbox_mean=round(float(np.mean(gains)), 2))
 
