@@ -85,6 +85,6 @@ stages:
   - name: evaluate
     type: evaluate
     params:
-      names: {pretrain: Pre-trained, finetune: Fine-tuned (spread + propagated)}
+      names: {pretrain: Pre-trained, finetune: Fine-tuned (+ propagation)}
       reference: pretrain
     inputs: [pretrain, finetune, collect_test, label_test]

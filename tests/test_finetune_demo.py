@@ -68,7 +68,7 @@ def test_demo_end_to_end_on_a_tiny_budget_then_cached(tmp_path):
     assert by["export"].summary["chosen_by"] == "labels + propagate"
     report = by["evaluate"].summary["report"]
     assert "Pre-trained" in report and "Fine-tuned" in report and "AP50 bbox" in report and "AP50 segm" in report
-    assert max(len(line) for line in report.splitlines()) <= 80 and "Fine-tuned (spread + propagated) − Pre-trained: bbox" in report
+    assert max(len(line) for line in report.splitlines()) <= 80 and "Fine-tuned (+ propagation) − Pre-trained: bbox" in report
     assert str(work / "export" / "coco") in by["export"].summary["report"]
     assert "frames chosen" in by["select"].summary["report"] and "Paired difference to Pre-trained" in report
     metrics = read_table(work, "evaluate", "metrics")
