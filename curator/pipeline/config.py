@@ -103,7 +103,7 @@ class StageSpec(StrictModel):
 class PipelineFile(StrictModel):
     """The top level of a pipeline YAML file."""
 
-    workdir: str = Field(description="Folder for all stage outputs (relative paths are relative to the file).")
+    workdir: str = Field(description="Folder for all stage outputs (a relative path is relative to the current directory, where `curator run` runs, as in runs/demo).")
     seed: int = Field(0, description="Seed of the whole run; the same config and seed give the same tables.")
     settings: Settings = Field(default_factory=Settings)
     stages: list[StageSpec] = Field(min_length=1)
