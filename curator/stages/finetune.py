@@ -103,7 +103,9 @@ class FinetuneParams(StageParams, TargetSettings):
     )
 
 
-@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="3", needs=("frames", "labels"),
+# version 4: unset epochs follow default_epochs' 3/4-power rule; a cache key holds the params as
+# written (epochs unset), so the version carries the rule and a fine-tune of the old length reruns
+@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="4", needs=("frames", "labels"),
        fingerprint=path_params_fingerprint("checkpoint"), categories=builtin_model_params("checkpoint"))
 def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     """Fine-tune the detector on labeled frames (fixed or cosine lr, seeded, held-out early stopping, resumable)."""
