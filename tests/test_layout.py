@@ -33,6 +33,11 @@ ALLOWED_UPWARD = {("curator.pipeline.registry", "curator.stages")}
 the stage modules on first lookup, and they register themselves with it."""
 
 
+STAGE_MAX_LINES = 200
+"""A stage file is thin glue (load the inputs, call its concept's functions, save): the logic
+lives in the concept folders, where the floors above keep it importable without the pipeline."""
+
+
 def _modules() -> dict[str, Path]:
     found = {}
     for path in PACKAGE.rglob("*.py"):
@@ -128,3 +133,12 @@ def test_the_checks_read_real_imports(graph):
     pass on an empty graph."""
     assert any(b.startswith("curator.pipeline") for b in graph["curator.stages.select"])
     assert _floor("curator.stages.select") > _floor("curator.pipeline.context")
+
+
+def test_stage_files_stay_thin():
+    """Every curator/stages/*.py has at most STAGE_MAX_LINES lines; a longer one moves its helpers
+    to the module of their concept (curator/labeling/, curator/detectors/, curator/sources/, ...)."""
+    lines = {path: len(path.read_text().splitlines()) for path in sorted((PACKAGE / "stages").glob("*.py"))}
+    assert lines, "no stage files found: the check would pass on nothing"
+    long = [f"{path.relative_to(PACKAGE.parent)}: {n} lines" for path, n in lines.items() if n > STAGE_MAX_LINES]
+    assert long == [], f"stage files over {STAGE_MAX_LINES} lines (move pure helpers to their concept's module): {long}"

@@ -49,3 +49,10 @@ def labeled_frames(frames: TableReader, labels: Iterable[Mapping[str, Any]],
         masks = np.stack([rle_to_mask(r["mask_rle"], h, w) for r in objs]) if objs else np.zeros((0, h, w), bool)
         out.append(LabeledFrame(k, rows[k], masks, [int(r["category_id"]) for r in objs]))
     return out
+
+
+def training_data(labels: Iterable[Mapping[str, Any]], frames: int, objects: int, inputs: Iterable[str]) -> dict[str, Any]:
+    """A fine-tuned model card's ``training_data``: where its labels came from, how many frames and
+    objects it trained on, and the stage's inputs (any detector family's card)."""
+    return {"labels_sources": sorted({r["label_source"] for r in labels}), "frames": frames, "objects": objects,
+            "inputs": sorted(inputs)}

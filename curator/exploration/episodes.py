@@ -90,3 +90,15 @@ def instance_rows(scene_id: str) -> list[dict[str, Any]]:
         }
         for i in house.instances
     ]
+
+
+def collect_episode(state: None, out: Any, episode: tuple[EpisodeSpec, bool]) -> int:
+    """One unit of ``collect``: run an episode, write its frames (and, for a house's first episode,
+    the house's instances) through ``out`` (the unit's writer); the number of frames. Runs
+    in-process or on a Ray worker."""
+    spec, first_of_scene = episode
+    rows = run_episode(spec)
+    out.write("frames", rows)
+    if first_of_scene:  # each house's instances go with its first episode
+        out.write("instances", instance_rows(spec.scene_id))
+    return len(rows)

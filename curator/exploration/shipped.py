@@ -121,6 +121,22 @@ def load_shipped(name: str):
     return LoadedPolicy(net.eval(), network, loop, RewardConfig(**card["reward"]), "learned")
 
 
+def check_shipped(name: str) -> str | None:
+    """Load shipped policy ``name`` as ``collect`` would, so a file, class set or map that does not
+    hold up raises PolicyLoadError before any episode runs; a warning when the bundled detector is
+    not the one it was trained with (it still walks, on other inputs), else None."""
+    from curator.detectors.builtin.bundle import bundle_digest
+    from curator.exploration.rewards import SEMANTIC_REWARDS
+
+    card = read_card(name)
+    load_shipped(name)
+    trained_with = (card.get("detector") or {}).get("sha256")
+    if card["reward"]["name"] in SEMANTIC_REWARDS and trained_with != bundle_digest():
+        return (f"shipped policy {name!r} was trained with detector {str(trained_with)[:16]}, the bundled one is "
+                f"{bundle_digest()[:16]}: its walks may differ from its card's figures")
+    return None
+
+
 def check_fits(card: dict[str, Any], name: str, network: dict[str, Any], loop: dict[str, Any]) -> None:
     """A shipped policy may start a training run only with that run's map and network settings."""
     check_class_set(card, name)

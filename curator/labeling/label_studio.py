@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Mapping, Sequence
@@ -29,6 +30,7 @@ from urllib.parse import urlparse
 
 from curator.categories import PAPER_CATEGORIES, CategorySet
 from curator.labeling.coco import coco_categories, label_studio_config
+from curator.labeling.coco_import import FrameInfo
 from curator.store.frames import FrameKey, frame_stem
 
 log = logging.getLogger("curator")
@@ -235,6 +237,62 @@ def content_digest(tasks: Iterable[Mapping[str, Any]]) -> str:
         state, ann = task_state(t)
         content.append([t["id"], task_key(t), state, ann and ann["id"], ann and ann.get("result")])
     return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def tasks_of_pull(every: list[dict[str, Any]], pushed: set[int] | None) -> dict[int, dict[str, Any]]:
+    """The tasks a pull reads: those its annotate inputs pushed, else every curator task of the
+    project. Only these enter its cache key, so a later round's tasks in the same project leave
+    an earlier round's pull (and what depends on it) cached."""
+    return {int(t["id"]): t for t in every if (int(t["id"]) in pushed if pushed is not None else task_key(t) is not None)}
+
+
+def tasks_needed(min_completed: float, tasks: int) -> int:
+    """The tasks a pull waits for: a count as it is; a share of the tasks, rounded up."""
+    return math.ceil(min_completed * tasks) if isinstance(min_completed, float) else int(min_completed)
+
+
+def finished_count(tasks: Iterable[Mapping[str, Any]]) -> int:
+    """Tasks done or skipped: an annotator has finished with them."""
+    return sum(task_state(t)[0] != "open" for t in tasks)
+
+
+def state_counts(tasks: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    """How many tasks are done, skipped and open (task_state)."""
+    states = [task_state(t)[0] for t in tasks]
+    return {s: states.count(s) for s in ("done", "skipped", "open")}
+
+
+@dataclass
+class SortedPull:
+    """A pull's tasks sorted for the import; every list in task id order."""
+
+    report: list[dict[str, Any]]
+    """Each task's frame, state and annotation (the stage's tasks.json)."""
+    done: list[tuple[int, FrameKey, int, int, Mapping[str, Any]]]
+    """Done tasks of frames the frames input has, as annotations_coco takes them."""
+    problems: list[str]
+    """Done tasks whose frame the frames input lacks (reported with the import's problems)."""
+
+
+def sort_pull(tasks: Mapping[int, Mapping[str, Any]], pushed: Mapping[int, FrameKey],
+              frames: Mapping[FrameKey, FrameInfo]) -> SortedPull:
+    """Report every task and keep the done ones whose frame is in ``frames``. A task's frame is
+    the one its annotate input pushed it for, else the frame key in its data."""
+    out = SortedPull([], [], [])
+    for tid in sorted(tasks):
+        state, ann = task_state(tasks[tid])
+        key = pushed.get(tid) or task_key(tasks[tid])
+        out.report.append({"task_id": tid, "frame": frame_stem(key), "state": state, "annotation_id": ann and ann["id"],
+                           "completed_by": ann and ann.get("completed_by")})
+        if state != "done":
+            continue
+        info = frames.get(key)
+        if info is None:
+            out.problems.append(f"task {tid} ({frame_stem(key)}): not a frame of the frames input; give collect_annotations "
+                                "the frames stage that the annotate stage pushed")
+            continue
+        out.done.append((tid, key, info.width, info.height, ann))
+    return out
 
 
 def _object_of(region_id: str) -> str:

@@ -138,6 +138,12 @@ def scene_name(path: Path) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", stem) or "recording"
 
 
+def recording_files(paths: list[str]) -> list[str]:
+    """``paths`` with their glob patterns expanded (sorted), for a recorded source's content
+    fingerprint; a pattern that matches nothing stays as written."""
+    return [m for p in paths for m in (sorted(glob.glob(p)) or [p])]
+
+
 def discover(paths: list[str], is_recording, find_in_folder, kind: str) -> list[Path]:
     """Expand globs and folders into recordings, in the given order (globs and folders sorted)."""
     found: list[Path] = []

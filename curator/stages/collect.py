@@ -12,7 +12,6 @@ from typing import Literal
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from curator.pipeline import StageContext, StageParams, stage
-from curator.pipeline.executor import UnitOutput
 from curator.sources import RosbagSourceParams, TumSourceParams
 from curator.sources.lerobot import LerobotSourceParams
 
@@ -78,6 +77,7 @@ class CollectParams(StageParams):
 def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
     from curator.sim.house import scene_ids
     from curator.exploration import SHIPPED_NAMES
+    from curator.exploration.episodes import collect_episode
     from curator.exploration.walkers import POLICIES
     from curator.viz.live import live_recorder
 
@@ -124,23 +124,15 @@ def _collect_sim(ctx: StageContext, params: CollectParams) -> dict:
 
 def _check_shipped(ctx: StageContext, name: str) -> str | None:
     """Refuse a shipped policy whose file, class set or map does not hold up, naming both values;
-    warn when the bundled detector is not the one it was trained with (it still walks, on other inputs)."""
-    from curator.detectors.builtin.bundle import bundle_digest
-    from curator.pipeline import StageInputError
-    from curator.exploration.rewards import SEMANTIC_REWARDS
-    from curator.exploration.shipped import load_shipped, read_card
+    warn when the bundled detector is not the one it was trained with (curator.exploration.shipped)."""
+    from curator.exploration.shipped import check_shipped
     from curator.exploration.train import PolicyLoadError
+    from curator.pipeline import StageInputError
 
     try:
-        card = read_card(name)
-        load_shipped(name)
+        return check_shipped(name)
     except PolicyLoadError as e:
         raise StageInputError(f"stage {ctx.stage_name!r} params.policy {name!r}: {e}") from e
-    trained_with = (card.get("detector") or {}).get("sha256")
-    if card["reward"]["name"] in SEMANTIC_REWARDS and trained_with != bundle_digest():
-        return (f"shipped policy {name!r} was trained with detector {str(trained_with)[:16]}, the bundled one is "
-                f"{bundle_digest()[:16]}: its walks may differ from its card's figures")
-    return None
 
 
 def _episode_spec(ctx: StageContext, params: CollectParams, unit: str, k: int, sid: str, e: int, width: int, height: int,
@@ -162,31 +154,16 @@ def _episode_spec(ctx: StageContext, params: CollectParams, unit: str, k: int, s
     )
 
 
-def collect_episode(state: None, out: UnitOutput, episode: tuple) -> int:
-    """One unit: run an episode, write its frames (and, for a house's first episode, the house's
-    instances); the number of frames. Runs in-process or on a Ray worker."""
-    from curator.exploration.episodes import instance_rows, run_episode
-
-    spec, first_of_scene = episode
-    rows = run_episode(spec)
-    out.write("frames", rows)
-    if first_of_scene:  # each house's instances go with its first episode
-        out.write("instances", instance_rows(spec.scene_id))
-    return len(rows)
-
-
 def _recording_fingerprint(params: CollectParams) -> str:
     """Recorded sources read files outside the workdir: their content (SHA-256) enters the cache
     key, so replacing a recording at the same path reruns collect (globs are expanded first)."""
-    import glob
-
     from curator.pipeline.manifest import file_fingerprint
+    from curator.sources.common import recording_files
 
     block = getattr(params, params.source, None) if params.source in RECORDED_SOURCES else None
     if block is None:
         return ""
-    paths = [m for p in block.paths() for m in (sorted(glob.glob(p)) or [p])]
-    return file_fingerprint(paths)
+    return file_fingerprint(recording_files(block.paths()))
 
 
 def _simulator_categories(params: CollectParams) -> str | None:

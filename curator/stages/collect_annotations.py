@@ -74,19 +74,10 @@ def pushed_task_ids(inputs: dict[str, Path]) -> set[int] | None:
     return ids
 
 
-def tasks_of_pull(every: list[dict[str, Any]], pushed: set[int] | None) -> dict[int, dict[str, Any]]:
-    """The tasks a pull reads: those its annotate inputs pushed, else every curator task of the
-    project. Only these enter its cache key, so a later round's tasks in the same project leave
-    an earlier round's pull (and what depends on it) cached."""
-    from curator.labeling.label_studio import task_key
-
-    return {int(t["id"]): t for t in every if (int(t["id"]) in pushed if pushed is not None else task_key(t) is not None)}
-
-
 def pull_fingerprint(params: CollectAnnotationsParams, inputs: dict[str, Path]) -> str:
     """The content of the annotations of the tasks the pull reads, now; when the server cannot
     tell, a value that makes the stage run, so the run reports why (the previous pull is kept)."""
-    from curator.labeling.label_studio import Client, LabelStudioError, content_digest
+    from curator.labeling.label_studio import Client, LabelStudioError, content_digest, tasks_of_pull
 
     try:
         client = Client(params.url, params.token_env, timeout=10)
@@ -101,11 +92,6 @@ def pull_fingerprint(params: CollectAnnotationsParams, inputs: dict[str, Path]) 
 pull_fingerprint.reads_inputs = True  # type: ignore[attr-defined]  # given its inputs' folders (manifest.external_fingerprint)
 
 
-def _needed(min_completed: float, tasks: int) -> int:
-    """A count as it is; a share of the tasks, rounded up."""
-    return math.ceil(min_completed * tasks) if isinstance(min_completed, float) else int(min_completed)
-
-
 @stage("collect_annotations", params=CollectAnnotationsParams, outputs=("labels",), version="1", needs=("frames",),
        fingerprint=pull_fingerprint, categories=follows_categories)
 def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> dict:
@@ -117,8 +103,11 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
         annotations_coco,
         check_project_config,
         content_digest,
-        task_key,
-        task_state,
+        finished_count,
+        sort_pull,
+        state_counts,
+        tasks_needed,
+        tasks_of_pull,
     )
     from curator.store.frames import FrameKey, frame_stem, iter_frames, key_of
 
@@ -144,24 +133,20 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
 
     mine = fetch()
     total = len(mine)  # tasks deleted on the server are reported, not waited for
-    need = _needed(params.min_completed, total)
+    need = tasks_needed(params.min_completed, total)
     deadline = time.monotonic() + params.wait_s
 
-    def finished(tasks: dict[int, dict[str, Any]]) -> int:
-        return sum(task_state(t)[0] != "open" for t in tasks.values())
-
     with ctx.progress_task(f"waiting for annotators ({need} of {total} tasks)", total=need) as advance:
-        shown = min(finished(mine), need)
+        shown = min(finished_count(mine.values()), need)
         advance(shown)
-        while finished(mine) < need and time.monotonic() < deadline:
+        while finished_count(mine.values()) < need and time.monotonic() < deadline:
             time.sleep(max(0.0, min(params.poll_s, deadline - time.monotonic())))
             mine = fetch()
-            now = min(finished(mine), need)
+            now = min(finished_count(mine.values()), need)
             advance(now - shown)
             shown = now
 
-    states = {tid: task_state(t) for tid, t in mine.items()}
-    counts = {s: sum(v[0] == s for v in states.values()) for s in ("done", "skipped", "open")}
+    counts = state_counts(mine.values())
     deleted = sorted(set(pushed) - set(mine))
     if deleted:
         log.warning("%s: %d pushed task(s) are no longer in project %r (deleted on the server), e.g. task %d",
@@ -174,32 +159,19 @@ def collect_annotations(ctx: StageContext, params: CollectAnnotationsParams) -> 
 
     frames = {key_of(r): FrameInfo(key_of(r), int(r["width"]), int(r["height"]))
               for r in iter_frames(ctx.input_table("frames"), columns=("width", "height"))}
-    problems, done, report = [], [], []
-    for tid in sorted(mine):
-        state, ann = states[tid]
-        key = pushed.get(tid) or task_key(mine[tid])
-        report.append({"task_id": tid, "frame": frame_stem(key), "state": state, "annotation_id": ann and ann["id"],
-                       "completed_by": ann and ann.get("completed_by")})
-        if state != "done":
-            continue
-        info = frames.get(key)
-        if info is None:
-            problems.append(f"task {tid} ({frame_stem(key)}): not a frame of the frames input; give collect_annotations "
-                            "the frames stage that the annotate stage pushed")
-            continue
-        done.append((tid, key, info.width, info.height, ann))
-    pulled = annotations_coco(done, ctx.categories)
+    sorted_pull = sort_pull(mine, pushed, frames)
+    pulled = annotations_coco(sorted_pull.done, ctx.categories)
     where = f"Label Studio project {params.project!r} (id {pid}) at {client.url} (image id = task id)"
     try:
-        if problems or pulled.problems:
-            raise CocoImportError(where, problems + pulled.problems)
+        if sorted_pull.problems or pulled.problems:
+            raise CocoImportError(where, sorted_pull.problems + pulled.problems)
         result = import_coco(pulled.coco, {frame_stem(f.key): f for f in frames.values()}, None, params.box_only, params.label_source,
                              ctx.categories)
     except CocoImportError as e:
         raise CocoImportError(where, e.problems) from None
     ctx.write("labels", result.rows)
-    (ctx.stage_dir / TASKS_FILE).write_text(json.dumps(report, indent=1) + "\n")
-    skipped = [r["frame"] for r in report if r["state"] == "skipped"]
+    (ctx.stage_dir / TASKS_FILE).write_text(json.dumps(sorted_pull.report, indent=1) + "\n")
+    skipped = [r["frame"] for r in sorted_pull.report if r["state"] == "skipped"]
     lone = f"; {pulled.lone_boxes} rectangle(s) without a polygon ignored (box_only: ignore)" if pulled.lone_boxes and \
         params.box_only == "ignore" else ""
     return {

@@ -31,12 +31,13 @@ from pydantic import Field
 from curator.detectors.builtin.configuration import TargetSettings
 from curator.detectors.torchvision.configuration import TorchvisionRecipe
 from curator.labeling.rounds import label_counts
-from curator.pipeline import StageContext, StageInputError, StageParams, stage
+from curator.pipeline import StageContext, StageParams, stage
 from curator.pipeline.manifest import path_params_fingerprint
 from curator.stages.models import (
     builtin_model_params,
     check_second_round,
     detector_for,
+    input_errors,
     loss_curve_rows,
     model_path,
     train_epochs,
@@ -123,15 +124,14 @@ def _finetune_builtin(ctx: StageContext, params: FinetuneParams, start, labels: 
     """The built-in model: labeled frames (+ replayed pre-training images), curator's own recipe."""
     import torch
 
-    from curator.detectors.builtin.detector import WEIGHTS_FILE, BuiltinDetector
-    from curator.detectors.builtin.finetune import FinetuneRun, finetune_config, finetune_data, finetune_metrics
+    from curator.detectors.builtin.detector import WEIGHTS_FILE
+    from curator.detectors.builtin.finetune import FinetuneRun, finetune_config, finetune_data, finetune_metrics, save_finetuned
     from curator.detectors.curves import plot_loss_curve
+    from curator.detectors.labeled import training_data
 
     parent_id = start.model_id  # before training changes the weights in place
-    try:
+    with input_errors():
         data = finetune_data(ctx.input_table("frames"), labels, params, start.card, ctx.seed, ctx.stage_name)
-    except ValueError as e:
-        raise StageInputError(str(e)) from None
     params = with_epochs(params, data.train_frames)
     torch.manual_seed(ctx.seed)
     units = [f"epoch-{e:03d}" for e in range(params.epochs)]
@@ -143,25 +143,13 @@ def _finetune_builtin(ctx: StageContext, params: FinetuneParams, start, labels: 
     plot_loss_curve(loss_curve_rows(ctx), ctx.stage_dir / "loss_curve.png",
                     f"{ctx.stage_name}: {data.train_frames} labeled frames{replayed}", best.epoch if best else None)
     metrics = finetune_metrics(data, run, best, params.epochs)
-    detector = BuiltinDetector(start.net, start.postprocess, device=ctx.device, precision=ctx.precision)
-    detector.save(
-        ctx.stage_dir,
-        input_size={"width": int(data.train.images.shape[2]), "height": int(data.train.images.shape[1])},
-        training_data={"labels_sources": sorted({r["label_source"] for r in labels}), "frames": len(data.labeled.keys),
-                       "objects": data.labeled.objects, "inputs": sorted(ctx.inputs)},
-        training={**params.model_dump(), "optimizer": "AdamW", "precision": ctx.precision},
-        parent_model_id=parent_id,
-        pretraining_data=data.pretraining,
-        seed=ctx.seed,
-        metrics=metrics,
-    )
+    detector = save_finetuned(start, data, ctx.stage_dir, parent_model_id=parent_id, seed=ctx.seed, metrics=metrics,
+                              training_data=training_data(labels, len(data.labeled.keys), data.labeled.objects, ctx.inputs),
+                              training={**params.model_dump(), "optimizer": "AdamW", "precision": ctx.precision},
+                              device=ctx.device, precision=ctx.precision)
     ctx.declare_output("model", WEIGHTS_FILE)
     return {"model_id": detector.model_id, "parent_model_id": parent_id, "labeled_frames": len(data.labeled.keys), **metrics,
             **label_counts(labels, ctx.categories.names)}
-
-
-TORCHVISION_UNUSED = ("replay", "holdout_fraction", "patience", "boundary_radius", "small_instance_weight", "lr", "weight_decay")
-# params of the built-in model's recipe that a torchvision model card leaves out
 
 
 def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labels: list[dict]) -> dict:
@@ -171,54 +159,36 @@ def _finetune_torchvision(ctx: StageContext, params: FinetuneParams, start, labe
     import torch
 
     from curator.detectors.curves import plot_loss_curve
-    from curator.detectors.labeled import labeled_frames
-    from curator.detectors.torchvision.adapter import (
-        TORCHVISION_WEIGHTS,
-        needs_new_head,
-        new_category_head,
-        save_torchvision_detector,
-    )
+    from curator.detectors.labeled import labeled_frames, training_data
+    from curator.detectors.torchvision.adapter import TORCHVISION_WEIGHTS
     from curator.detectors.torchvision.finetune import (
         TorchvisionFinetune,
         check_settings,
         finetune_config,
         finetune_metrics,
+        finetune_report,
+        fit_category_head,
+        save_finetuned,
         training_frames,
     )
 
-    try:
+    with input_errors():
         check_settings(params, ctx.stage_name)
-    except ValueError as e:
-        raise StageInputError(str(e)) from None
     parent_id = start.model_id
     frames = training_frames(labeled_frames(ctx.input_table("frames"), labels, columns=("rgb",)))
     params = with_epochs(params, len(frames))
     torch.manual_seed(ctx.seed)
-    head = {}
-    if needs_new_head(start):  # seeded, so a resumed run rebuilds the head its checkpoint.pt holds
-        head = {"new_head": {"from_classes": start.class_map.num_model_classes, "classes": ctx.categories.num_classes_with_bg,
-                             "started_from_scratch": new_category_head(start)}}
+    head = fit_category_head(start, ctx.categories)  # seeded, so a resumed run rebuilds the head its checkpoint.pt holds
     run = TorchvisionFinetune(start, frames, finetune_config(params, ctx.seed), ctx.stage_dir / "checkpoint.pt")
     started, resumed_from = time.perf_counter(), run.step
     train_epochs(ctx, run, params.epochs)
     curve = loss_curve_rows(ctx)
     plot_loss_curve(curve, ctx.stage_dir / "loss_curve.png", f"{ctx.stage_name}: {len(frames)} labeled frames ({start.architecture})")
     metrics = finetune_metrics(curve, frames, run, params.epochs, run.step - resumed_from, time.perf_counter() - started)
-    model_id = save_torchvision_detector(
-        start, ctx.stage_dir,
-        parent_model_id=parent_id,
-        training_data={"labels_sources": sorted({r["label_source"] for r in labels}), "frames": len(frames),
-                       "objects": metrics["objects"], "inputs": sorted(ctx.inputs)},
-        training={**params.model_dump(exclude=set(TORCHVISION_UNUSED)), "device": str(ctx.device), "precision": "fp32"},
-        seed=ctx.seed,
-        metrics=metrics,
-        **head,
-    )
+    model_id = save_finetuned(start, ctx.stage_dir, params, parent_model_id=parent_id, device=ctx.device, seed=ctx.seed,
+                              metrics=metrics, head=head,
+                              training_data=training_data(labels, len(frames), metrics["objects"], ctx.inputs))
     ctx.declare_output("model", TORCHVISION_WEIGHTS)
-    new_head = (f"; a new head of {ctx.categories.num_classes_with_bg} classes (background, {ctx.categories.describe()}), "
-                f"{', '.join(head['new_head']['started_from_scratch'])} from scratch") if head else ""
     return {"model_id": model_id, "parent_model_id": parent_id, "architecture": start.architecture, "labeled_frames": len(frames),
             **metrics, **label_counts(labels, ctx.categories.names), **head,
-            "report": f"{ctx.stage_name}: {start.architecture} fine-tuned on {len(frames)} labeled frames, {run.step} steps, "
-                      f"loss {metrics['first_epoch_loss']:.3f} -> {metrics['final_train_loss']:.3f}"
-                      + (f", {metrics['frames_per_s']:.2f} frames/s" if metrics["frames_per_s"] else "") + new_head}
+            "report": finetune_report(ctx.stage_name, start, len(frames), run.step, metrics, head, ctx.categories)}

@@ -4,7 +4,8 @@ and train_policy), the labels a fine-tune trains on, and its resumable loop of e
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from curator.pipeline import StageContext, StageInputError
@@ -57,6 +58,16 @@ def model_path(ctx: StageContext, checkpoint: str | None, what: str = "a model")
     return source.artifact("model")
 
 
+@contextmanager
+def input_errors() -> Iterator[None]:
+    """A ValueError about the inputs' content (labels, frames, settings for them) raised as a
+    StageInputError, its message as it is, without the traceback of the helper that found it."""
+    try:
+        yield
+    except ValueError as e:
+        raise StageInputError(str(e)) from None
+
+
 def training_labels(ctx: StageContext, min_confidence: float | None, stacked: bool = False) -> list[dict]:
     """Every labels input's rows (rounds train together; ``stacked``: human, then propagated, then
     map labels, each on the frames the ones before left), less the map labels of unsure objects."""
@@ -65,10 +76,8 @@ def training_labels(ctx: StageContext, min_confidence: float | None, stacked: bo
     by_input = {name: s.table("labels").read().to_pylist() for name, s in ctx.inputs.items() if "labels" in s.manifest.tables}
     maps = [s for s in ctx.inputs.values() if "map_objects" in s.manifest.tables]
     map_objects = [r for s in maps for r in s.table("map_objects").read().to_pylist()] if maps else None
-    try:
+    with input_errors():
         return drop_unconfident(merge_rounds(by_input, ctx.stage_name, stacked), map_objects, min_confidence, ctx.stage_name)
-    except ValueError as e:
-        raise StageInputError(str(e)) from None
 
 
 def train_epochs(ctx: StageContext, run, epochs: int) -> None:

@@ -72,6 +72,7 @@ import torch
 
 from curator.detectors.builtin.configuration import AugmentConfig, LossConfig, TrainConfig, augment_config
 from curator.detectors.builtin.data import TRAINING_ARRAYS, TrainingSet
+from curator.detectors.builtin.detector import BuiltinDetector
 from curator.detectors.builtin.model import DenseDetectorNet
 from curator.detectors.builtin.train import Trainer, evaluate_loss, ignore_far_background
 from curator.detectors.detect import POSE_COLUMNS, frame_height
@@ -324,6 +325,26 @@ def finetune_metrics(data: FinetuneData, run: FinetuneRun, best: EpochRecord | N
         "best_holdout_loss": best.holdout_loss if best else None,
         "stopped_early": epochs_run < epochs,
     }
+
+
+def save_finetuned(start: BuiltinDetector, data: FinetuneData, folder: Path, *, training_data: dict[str, Any],
+                   training: dict[str, Any], parent_model_id: str, seed: int, metrics: dict[str, Any],
+                   device: torch.device | str, precision: str) -> BuiltinDetector:
+    """The fine-tuned model (``start``'s network, trained in place) saved in ``folder``; its card
+    holds the input size it trained at and the starting model's pre-training images, which a
+    later fine-tune replays."""
+    detector = BuiltinDetector(start.net, start.postprocess, device=device, precision=precision)
+    detector.save(
+        folder,
+        input_size={"width": int(data.train.images.shape[2]), "height": int(data.train.images.shape[1])},
+        training_data=training_data,
+        training=training,
+        parent_model_id=parent_model_id,
+        pretraining_data=data.pretraining,
+        seed=seed,
+        metrics=metrics,
+    )
+    return detector
 
 
 # -- the run -----------------------------------------------------------------------------------

@@ -32,7 +32,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from curator.detectors.torchvision.adapter import TorchvisionDetector, freeze_batch_norm, torchvision_targets
+from curator.categories import CategorySet
+from curator.detectors.torchvision.adapter import (
+    TorchvisionDetector,
+    freeze_batch_norm,
+    needs_new_head,
+    new_category_head,
+    save_torchvision_detector,
+    torchvision_targets,
+)
 from curator.detectors.torchvision.configuration import TorchvisionFinetuneConfig
 from curator.store.codecs import decode_rgb
 from curator.store.tables import atomic_path
@@ -224,3 +232,43 @@ def finetune_metrics(curve: Sequence[Mapping[str, Any]], frames: Sequence[Traini
         "final_train_loss": sum(last) / len(last) if last else None,
         "frames_per_s": round(trained_steps * run.batch_size / seconds, 3) if trained_steps and seconds > 0 else None,
     }
+
+
+TORCHVISION_UNUSED = ("replay", "holdout_fraction", "patience", "boundary_radius", "small_instance_weight", "lr", "weight_decay")
+"""Params of the built-in model's recipe that a torchvision model card leaves out."""
+
+
+def fit_category_head(detector: TorchvisionDetector, categories: CategorySet) -> dict[str, Any]:
+    """Give the model a head of the run's C + 1 classes when some categories have no output in its
+    own (new_category_head): the ``new_head`` record of its card and summary, {} when it keeps its
+    head. Seed torch first, so a resumed run rebuilds the head its checkpoint.pt holds."""
+    if not needs_new_head(detector):
+        return {}
+    return {"new_head": {"from_classes": detector.class_map.num_model_classes, "classes": categories.num_classes_with_bg,
+                         "started_from_scratch": new_category_head(detector)}}
+
+
+def save_finetuned(detector: TorchvisionDetector, folder: Path, settings: Any, *, parent_model_id: str,
+                   training_data: dict[str, Any], device: torch.device | str, seed: int, metrics: dict[str, Any],
+                   head: Mapping[str, Any]) -> str:
+    """Save the fine-tuned model and its card in ``folder`` (its training settings less the built-in
+    model's own, TORCHVISION_UNUSED; ``head``: fit_category_head's record); its model id."""
+    return save_torchvision_detector(
+        detector, folder,
+        parent_model_id=parent_model_id,
+        training_data=training_data,
+        training={**settings.model_dump(exclude=set(TORCHVISION_UNUSED)), "device": str(device), "precision": "fp32"},
+        seed=seed,
+        metrics=metrics,
+        **head,
+    )
+
+
+def finetune_report(stage_name: str, detector: TorchvisionDetector, frames: int, steps: int, metrics: Mapping[str, Any],
+                    head: Mapping[str, Any], categories: CategorySet) -> str:
+    """The summary's one-line report of a finished torchvision fine-tune (``head``: fit_category_head's record)."""
+    new_head = (f"; a new head of {categories.num_classes_with_bg} classes (background, {categories.describe()}), "
+                f"{', '.join(head['new_head']['started_from_scratch'])} from scratch") if head else ""
+    return (f"{stage_name}: {detector.architecture} fine-tuned on {frames} labeled frames, {steps} steps, "
+            f"loss {metrics['first_epoch_loss']:.3f} -> {metrics['final_train_loss']:.3f}"
+            + (f", {metrics['frames_per_s']:.2f} frames/s" if metrics["frames_per_s"] else "") + new_head)
