@@ -131,4 +131,5 @@ stages:
       checkpoints: {pretrained: data/models/my_maskrcnn.pt}
       min_size: 480                              # the fine-tuned models' cards say 480 too
       names: {pretrained: Your model, finetune_r1: Round 1, finetune_r2: Round 2}
+      reference: pretrained                      # each round paired with your model (default: the first model input's)
     inputs: [collect_eval, import_eval, finetune_r1, finetune_r2]

@@ -102,3 +102,4 @@ def test_two_rounds_from_a_lerobot_dataset_to_a_fine_tuned_torchvision_model(tmp
     assert results["detect_r2"].summary["model_id"] == ft1["model_id"]
     ev = results["evaluate"].summary
     assert set(ev["ap50"]) == {"Your model", "Round 1", "Round 2"} and ev["frames"] == 16
+    assert "Paired difference to Your model" in ev["report"]  # each round against the model it started from
