@@ -106,9 +106,9 @@ def default_epochs(labeled_frames: int) -> int:
     two-thirds of its steps (benchmarks/results/regime/regime.md, AP50 bbox, seed 0): at 150
     frames 27 epochs scored +0.54 ± 1.01 against 40 (converged); at 2,400 frames a square-root
     rule's 10 epochs were still gaining (7 epochs −2.54 ± 1.20 against 10), hence the 3/4 power.
-    Its 20 epochs are still short at 2,400 frames (13 epochs −4.44 ± 1.55 against 20; AP50 27.7,
-    30.2, 31.6, 36.0 at 7, 10, 13, 20 epochs; benchmarks/results/regime/finetune_convergence.md):
-    set ``epochs`` higher for large budgets where the time allows.
+    At 2,400 frames AP50 bbox is 27.7, 30.2, 31.6, 36.0 and 37.2 at 7, 10, 13, 20 and 40 epochs
+    (seed 0, benchmarks/results/regime/finetune_convergence.md): this rule's 20 epochs sit at the
+    knee, 40 add +1.17 ± 1.79 (within one SE) for twice the time.
     """
     if labeled_frames < 1:
         raise ValueError(f"default_epochs: {labeled_frames} labeled frames; a fine-tune needs at least one")
