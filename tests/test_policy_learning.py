@@ -10,7 +10,7 @@ env steps), learning rate 1e-2 so that the policy visibly sharpens within them (
 Whether a coverage-trained policy explores *more* than random goals is a full-size experiment,
 not a test: ``pipelines/policies.yaml`` trains the shipped coverage policy (300k env steps) and
 ``pipelines/shipped_exploration.yaml`` walks it beside Random on 12 held-out ``test`` houses
-(3 walk seeds x 4 episodes); ``benchmarks/results/shipped_exploration/exploration.md`` reports
+(3 walk seeds x 4 episodes); ``benchmarks/results/archive/2026-12-24_shipped_exploration.md`` reports
 +2.83 ± 0.95 m² explored per episode over 144 paired episodes. (This test once trained 12
 updates of 8 envs for that claim: 69-70 vs 63 m² on 8 ``val`` houses, 95 s on two idle cores.)
 PPO's own learning is checked on a toy in tests/test_ppo.py (a spatial bandit it must learn).

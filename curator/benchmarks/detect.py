@@ -11,7 +11,7 @@ One run prints every figure the detector is judged by, on one machine:
   stretched to ``INDOMAIN_EPOCHS`` (60) epochs: 47.5 AP50 bbox, 29-36 minutes (fp32, 2-core AMD
   EPYC Zen 4). The schedule's length binds it: the pre-training's own 20 epochs score 30.8
   there, and before the loss weighed small objects 20, 40, 60 and 80 epochs scored 30.6, 37.7,
-  41.5 and 42.0 (benchmarks/results/detector/detector_diagnosis.md section 0.4): what the network can
+  41.5 and 42.0 (benchmarks/results/archive/2026-12-21_detector_diagnosis.md section 0.4): what the network can
   learn from house frames levels off after about 60;
 - ``finetune_gain_*``: the pre-trained model fine-tuned as the finetune stage does on 150 labeled
   frames (``FINETUNE_150``: its default 40 epochs, batch 16, lr 1e-4 fixed, as many replayed

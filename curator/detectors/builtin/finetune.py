@@ -38,7 +38,7 @@ Why a fixed 1e-4 (AdamW) for the built-in model: about where pre-training's cosi
 (5 % of its 3e-3 peak), so a hundred frames adapt the features without wrecking them, and the
 gain does not hang on which frames were drawn. On 150 random `train`-house frames with replay,
 AP50 bbox on 640 `test`-house frames (2-core AMD EPYC Zen 4, fp32; section 0.5 of
-benchmarks/results/detector/detector_diagnosis.md), from a pre-trained model at 18.75: 40 epochs +4.05,
+benchmarks/results/archive/2026-12-21_detector_diagnosis.md), from a pre-trained model at 18.75: 40 epochs +4.05,
 +3.91, +3.77 over three seeds (80 epochs +4.6; 2e-4: +4.6, +4.2, +1.3). A cosine schedule from
 1e-3 without replay (``schedule: cosine``) gains more on average but swings with the draw: 80
 epochs +9.1, +4.4, +0.5 (seed 2 lost the TVs it knew: 9.4 -> 3.1 AP50). With 2,000 labeled

@@ -30,7 +30,7 @@ What the design rests on (AP50 bbox on 640 frames at random poses in 8 `test` ho
 - **Depth** gives shape directly: the same small network with a depth channel scored 10.8 against
   3.9 from RGB alone, same 6 epochs (chair IoU 46 vs 10, bed 27 vs 1); 20 epochs in curator's
   trainer: 21.4 in-domain (on ground-truth masks: 49.4), 14.3 pre-trained on the catalog
-  (benchmarks/results/detector/detector_diagnosis.md). The agent always has
+  (benchmarks/results/archive/2026-12-21_detector_diagnosis.md). The agent always has
   depth (the simulator, ROS bags, TUM), so the built-in model reads it; it is trained with 10 %
   of its images without depth, so an RGB-only input still works (a lower figure).
 - **Height above the floor** (the H of the HHA encoding for RGB-D segmentation): each pixel's
