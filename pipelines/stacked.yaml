@@ -1313,6 +1313,18 @@ stages:
   type: label_efficiency
   params:
     title: curator's levers at 150 human labels, alone and stacked
+    map_labels:
+      pseudo_pool_s0: 0
+      pseudo_pool_s0_r2: 0
+      pseudo_pool_s1: 1
+      pseudo_pool_s1_r2: 1
+      pseudo_pool_s2: 2
+      pseudo_pool_s2_r2: 2
+      pseudo_pool_s3: 3
+      pseudo_pool_s3_r2: 3
+      pseudo_pool_s4: 4
+      pseudo_pool_s4_r2: 4
+    map_min_confidence: 0.8
     evaluations:
     - evaluate_stacked_s0
     - evaluate_stacked_s1
@@ -1437,3 +1449,13 @@ stages:
   - select_cover_150_s2
   - select_cover_150_s3
   - select_cover_150_s4
+  - pseudo_pool_s0
+  - pseudo_pool_s0_r2
+  - pseudo_pool_s1
+  - pseudo_pool_s1_r2
+  - pseudo_pool_s2
+  - pseudo_pool_s2_r2
+  - pseudo_pool_s3
+  - pseudo_pool_s3_r2
+  - pseudo_pool_s4
+  - pseudo_pool_s4_r2

@@ -17,6 +17,7 @@ from curator.pipeline.manifest import read_manifest
 from curator.stages import label_efficiency as le
 from curator.store.schemas import METRICS, SELECTIONS
 from curator.evaluation.curves import labels_needed, paired_differences, standard_error
+from curator.evaluation.curves_report import map_labels_table
 from support.images import assert_figure
 from support.labeling import write_stage
 from support.pipelines import run_pipeline, write_table_stage
@@ -141,6 +142,37 @@ def test_run_notes_enter_the_report_and_its_cache_key_and_the_stamp_names_the_me
     missing = {**params, "run_notes": str(tmp_path / "absent.md")}
     with pytest.raises(FileNotFoundError, match="run_notes: no notes file at"):
         le.label_efficiency(_fresh(work, names), le.LabelEfficiencyParams(**missing))
+
+
+def _quality(floors_pr: dict[float, tuple[float | None, float, int]]) -> list[dict]:
+    return [{"min_confidence": f, "labels": n, "truth": 100, "precision": p, "recall": r} for f, (p, r, n) in floors_pr.items()]
+
+
+def test_the_map_labels_table_reads_each_pseudo_label_stage_and_judges_the_kept_floor(tmp_path):
+    from curator.pipeline.manifest import write_manifest
+    from curator.store.schemas import LABELS
+
+    work = tmp_path / "work"
+    evaluations, frames = _toy_curves(work)
+    good = {0.7: (0.7, 0.5, 900), 0.8: (0.85, 0.45, 600), 0.9: (0.95, 0.2, 100)}
+    poor = {0.7: (0.6, 0.4, 800), 0.8: (0.81, 0.3, 300), 0.9: (None, 0.0, 0)}
+    for name, quality in (("pseudo_s0", good), ("pseudo_s1", poor)):
+        d = write_table_stage(work, name, "pseudo_label", LABELS, [])
+        manifest = read_manifest(d)
+        manifest.summary = {"quality_by_confidence": _quality(quality)}
+        write_manifest(d, manifest)
+    names = [*evaluations, *[s for sels in frames.values() for s in sels], "pseudo_s0", "pseudo_s1"]
+    params = {"evaluations": evaluations, "budgets": [10, 20, 40], "frames": frames,
+              "rules": {"random": "Random frames", "u": "u > 0.1", "spread": "Spread"},
+              "map_labels": {"pseudo_s0": 0, "pseudo_s1": 1}, "map_min_confidence": 0.8}
+    le.label_efficiency(_curves_ctx(work, names), le.LabelEfficiencyParams(**params))
+    text = (work / "curves" / "label_efficiency.md").read_text()
+    assert "| stage | seed | ≥ 0.7 | ≥ 0.8 | ≥ 0.9 |" in text
+    assert "| pseudo_s0 | 0 | 0.7 / 0.5 (900) | 0.85 / 0.45 (600) | 0.95 / 0.2 (100) |" in text
+    assert "| pseudo_s1 | 1 | 0.6 / 0.4 (800) | 0.81 / 0.3 (300) | - / 0.0 (0) |" in text
+    # seed 1's recall at 0.8 is under 0.4: the target is not met
+    assert "(confidence ≥ 0.8): precision ≥ 0.8 at recall ≥ 0.4 in every stage: 0.85 at 0.45, 0.81 at 0.3 — not met" in text
+    assert map_labels_table([{"stage": "p", "seed": 0}], 0.8) == ""  # no ground truth: no section
 
 
 def _fresh(work: Path, names: list[str]) -> StageContext:

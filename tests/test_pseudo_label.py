@@ -10,6 +10,7 @@ import pytest
 
 from curator.labeling.map_labels import Quality, frame_label_rows, map_objects, object_of_rows, pixel_objects, propagation_grid
 from curator.pipeline.runner import StageFailed
+from curator.stages.pseudo_label import CONFIDENCE_FLOORS
 from support.labeling import run_stage_fn, write_stage
 from support.pipelines import read_table, run_pipeline
 
@@ -109,6 +110,14 @@ def test_stage_on_a_perfect_detector_labels_objects_precisely(simulated):
     quality = summary["quality"]["all"]
     assert quality["precision"] >= 0.8 and quality["recall"] >= 0.3, summary["quality"]
     assert "precision" in summary["report"]
+    # by confidence floor: the labels of the objects at least that confident, what min_confidence keeps
+    by_floor = {q["min_confidence"]: q for q in summary["quality_by_confidence"]}
+    assert sorted(by_floor) == list(CONFIDENCE_FLOORS)
+    for floor, q in by_floor.items():
+        assert q["labels"] == sum(o["frames"] for o in objects if o["confidence"] >= floor), (floor, q, objects)
+        assert q["truth"] == quality["truth"]
+    top = max(o["confidence"] for o in objects)
+    assert all(q["labels"] == 0 and q["recall"] == 0 for f, q in by_floor.items() if f > top)
 
 
 def test_stage_refuses_frames_without_depth_and_warns_on_episodes_without_objects(simulated, tmp_path):

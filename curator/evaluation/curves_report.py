@@ -230,3 +230,33 @@ def plot(stats: pd.DataFrame, points: pd.DataFrame, spec: CurveSpec) -> Any:
     ax.set_title("AP50 against labeled frames, per selection rule")
     ax.legend(fontsize=7)
     return fig
+
+
+MAP_LABEL_TARGET = (0.8, 0.4)
+"""(precision, recall) the kept map labels should reach against the simulator's ground truth."""
+
+
+def map_labels_table(rows: list[dict[str, Any]], kept: float | None) -> str:
+    """Map labels' precision and recall by object-confidence floor: ``rows`` (stage, seed, and a
+    pseudo_label summary's ``quality_by_confidence`` entries); ``kept``, the floor the fine-tunes
+    keep, gets the target line. Empty when no row has ground truth."""
+    rows = [r for r in rows if r.get("quality_by_confidence")]
+    if not rows:
+        return ""
+    floors = [q["min_confidence"] for q in rows[0]["quality_by_confidence"]]
+    lines = ["### Map labels against the simulator's ground truth (IoU 0.5), by the object confidence kept\n",
+             ("Precision / recall of every map label of the pool whose 3D object is at least that confident "
+              "(a stacked fine-tune uses them only on frames no person labeled); each cell: precision / recall (labels).\n"),
+             "| stage | seed | " + " | ".join(f"≥ {f:g}" for f in floors) + " |", "|---|---|" + "---|" * len(floors)]
+    for r in rows:
+        by = {q["min_confidence"]: q for q in r["quality_by_confidence"]}
+        cells = [f"{by[f]['precision'] if by[f]['precision'] is not None else '-'} / {by[f]['recall']} ({by[f]['labels']:,})"
+                 for f in floors]
+        lines.append(f"| {r['stage']} | {r['seed']} | " + " | ".join(cells) + " |")
+    if kept is not None and kept in floors:
+        want_p, want_r = MAP_LABEL_TARGET
+        got = [{q["min_confidence"]: q for q in r["quality_by_confidence"]}[kept] for r in rows]
+        met = all((q["precision"] or 0) >= want_p and (q["recall"] or 0) >= want_r for q in got)
+        lines.append(f"\n- kept map labels (confidence ≥ {kept:g}): precision ≥ {want_p} at recall ≥ {want_r} in every stage: "
+                     + ", ".join(f"{q['precision']} at {q['recall']}" for q in got) + f" — {'met' if met else 'not met'}")
+    return "\n".join(lines) + "\n"

@@ -24,6 +24,7 @@ from curator.evaluation.curves_report import (
     categories_present,
     curve_stats,
     header,
+    map_labels_table,
     markdown,
     metrics_per_seed,
     needed_table,
@@ -63,6 +64,12 @@ class LabelEfficiencyParams(StageParams):
     auto_cover_below: int | None = Field(
         None, ge=1, description="targets 'regime': the crossover of the auto row (default: the select stage's, "
         "curator.selection.rules.AUTO_COVER_BELOW).", json_schema_extra={"cache": "when_set"})
+    map_labels: dict[str, int] = Field(
+        default_factory=dict, description="pseudo_label stages (inputs too) -> their seed: the report tabulates their map labels' "
+        "precision and recall by object confidence, where the frames had ground truth.", json_schema_extra={"cache": "when_set"})
+    map_min_confidence: float | None = Field(
+        None, gt=0, le=1, description="The object confidence the stacked fine-tunes keep (their min_confidence): the map "
+        "labels' target line is read there.", json_schema_extra={"cache": "when_set"})
     run_notes: str | None = Field(None, description="A Markdown file of hand-written notes on this run: its text goes under "
                                   "'## Notes' at the end of <prefix>.md (edit this file, never the report); its content "
                                   "enters the cache key.", json_schema_extra={"cache": "when_set"})
@@ -129,6 +136,9 @@ def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     target_lines, extra = None, []
     if params.targets == "regime":
         spec, points, target_lines, extra = regime_sections(ctx, params, spec, points, bootstrap, metrics)
+    if params.map_labels:
+        rows = [{"stage": n, "seed": seed, **ctx.inputs[n].manifest.summary} for n, seed in params.map_labels.items()]
+        extra.append(map_labels_table(rows, params.map_min_confidence))
     stats = curve_stats(points, params.reference)
     if stats.empty or params.reference not in set(stats.rule):
         raise StageInputError(f"stage {ctx.stage_name!r}: no '<rule>@<budget>' models of the reference rule "

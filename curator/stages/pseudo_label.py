@@ -71,7 +71,13 @@ def frame_voxel_rows(row: dict, vmap) -> np.ndarray:
     return rows.cpu().numpy()
 
 
-@stage("pseudo_label", params=PseudoLabelParams, outputs=("labels", "map_objects"), version="1", needs=("frames", "detections"),
+CONFIDENCE_FLOORS = (0.7, 0.75, 0.8, 0.85, 0.9, 0.95)
+"""Object confidences at which the summary gives the map labels' precision and recall (where the
+frames have ground truth): what each ``min_confidence`` of a stacked fine-tune would keep."""
+
+
+# version 2: the summary gains quality_by_confidence
+@stage("pseudo_label", params=PseudoLabelParams, outputs=("labels", "map_objects"), version="2", needs=("frames", "detections"),
        categories=follows_categories)
 def pseudo_label(ctx: StageContext, params: PseudoLabelParams) -> dict:
     """Labels from the 3D map: confident voxels -> 3D objects -> a mask in every frame that sees each."""
@@ -127,7 +133,11 @@ def pseudo_label(ctx: StageContext, params: PseudoLabelParams) -> dict:
     summary["report"] = (f"{ctx.stage_name}: {summary['objects']} 3D objects, {summary['labels']} labels in "
                          f"{summary['frames_labeled']} frames")
     if has_truth:
-        summary["quality"] = label_quality(ctx, frames, labels, params.min_area).table(ctx.categories.names)
+        confidence = {(o["scene_id"], o["episode_index"], o["object_id"]): o["confidence"] for o in objects_table.to_dict("records")}
+        by_floor = label_quality(ctx, frames, labels, params.min_area, confidence=confidence, floors=CONFIDENCE_FLOORS)
+        summary["quality"] = by_floor[0.0].table(ctx.categories.names)
+        summary["quality_by_confidence"] = [{"min_confidence": f, **by_floor[f].table(ctx.categories.names)["all"]}
+                                            for f in CONFIDENCE_FLOORS]
         q = summary["quality"]["all"]
         summary["report"] += f"; against ground truth (IoU 0.5) precision {q['precision']}, recall {q['recall']}"
     if empty:
@@ -145,9 +155,14 @@ def _written(ctx: StageContext, table: str):
     return TableReader(ctx.stage_dir, get_table(table), shards).read().to_pandas()
 
 
-def label_quality(ctx: StageContext, frames, labels, min_area: int, only_labeled: bool = False):
+def label_quality(ctx: StageContext, frames, labels, min_area: int, only_labeled: bool = False,
+                  confidence: dict[tuple, float] | None = None, floors: tuple[float, ...] = ()):
     """Precision and recall of written labels against the oracle's, over every frame (or, with
-    ``only_labeled``, the frames the labels cover: propagation never claims to label the rest)."""
+    ``only_labeled``, the frames the labels cover: propagation never claims to label the rest).
+
+    With ``confidence`` (a map object's, by (scene_id, episode_index, object_id)) and ``floors``:
+    {floor: Quality of the labels whose object's confidence is at least floor} (0.0 every label),
+    what a fine-tune's ``min_confidence`` keeps, from one pass over the frames."""
     from curator.store.frames import iter_frames, key_of
     from curator.labeling.map_labels import Quality
     from curator.labeling.oracle import instance_categories, oracle_frame_labels
@@ -157,10 +172,14 @@ def label_quality(ctx: StageContext, frames, labels, min_area: int, only_labeled
     by_key = defaultdict(list)
     for r in labels.to_dict("records"):
         by_key[key_of(r)].append(r)
-    quality = Quality.empty()
+    qualities = {f: Quality.empty() for f in (0.0, *floors)}
     for row in iter_frames(frames, set(by_key) if only_labeled else None, columns=("source", "width", "height", "instance_ids")):
         h, w = row["height"], row["width"]
         truth = [(t["category_id"], rle_to_mask(t["mask_rle"], h, w)) for t in oracle_frame_labels(row, categories, min_area)
                  if t["category_id"]]
-        quality.add([(r["category_id"], rle_to_mask(r["mask_rle"], h, w)) for r in by_key.get(key_of(row), [])], truth)
-    return quality
+        written = [(r, rle_to_mask(r["mask_rle"], h, w)) for r in by_key.get(key_of(row), [])]
+        for floor, quality in qualities.items():
+            kept = written if floor == 0.0 else [
+                (r, m) for r, m in written if confidence.get((r["scene_id"], r["episode_index"], r["annotation_index"]), 0.0) >= floor]
+            quality.add([(r["category_id"], m) for r, m in kept], truth)
+    return qualities if floors else qualities[0.0]

@@ -100,10 +100,14 @@ def build_stacked(preset: StackedPreset = STACKED, selection: SelectionPreset = 
                             [*names, "eval_collect", "eval_label"], seed))
         evaluations.append(ev)
         seeds.append(seed)
+    map_labels = {f"pseudo_pool_s{seed}{r}": seed for seed in preset.seeds for r in ("", "_r2")}
     report = {"title": f"curator's levers at {b} human labels, alone and stacked",
+              "map_labels": map_labels, "map_min_confidence": preset.min_confidence,
               "evaluations": evaluations, "evaluation_seeds": seeds, "rules": ROWS, "budgets": [b],
               "no_budget": [MAP_ONLY], "frames": frames, "paper_rule": None, "own_rule": None, "files_prefix": "stacked"}
-    stages.append(curves_stage("stacked_report", report, evaluations, frames, preset.publish_dir))
+    out = curves_stage("stacked_report", report, evaluations, frames, preset.publish_dir)
+    out["inputs"] = [*out["inputs"], *map_labels]
+    stages.append(out)
     return {"workdir": selection.workdir, "seed": 0, "settings": dict(selection.settings), "stages": stages}
 
 
