@@ -12,6 +12,8 @@ import numpy as np
 import pyarrow.compute as pc
 import pytest
 import rerun as rr
+from support.pipelines import read_table
+from support.viz_run import MAP_PARAMS, write_synthetic_run
 from typer.testing import CliRunner
 
 from curator.categories import CATEGORIES, CATEGORY_COLORS
@@ -23,8 +25,6 @@ from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
 from curator.viz.recording import inspect_run, sidecar_path
 from curator.viz.run_data import find_stages, list_episodes, load_episode
-from support.pipelines import read_table
-from support.viz_run import MAP_PARAMS, write_synthetic_run
 
 FRAMES = 12
 SCENES = {0: "scene-000", 1: "scene-001"}  # support.viz_run: episode e is in scene e % 2
@@ -270,3 +270,57 @@ def test_collect_picks_the_frames_stage_and_what_reads_it(tmp_path):
     res = CliRunner().invoke(app, ["inspect", str(run), "--collect", "recorded", "--save", str(tmp_path / "r.rrd")])
     assert res.exit_code == 0, res.output
     assert "recorded" in json.loads(sidecar_path(tmp_path / "r.rrd").read_text())["stages"]
+
+
+OWN = ["person", "mug", "door"]
+
+
+def _with_own_categories(work):
+    """The synthetic run as a team's own three categories would have made it: every manifest
+    records them and the detections carry 4-entry distributions (background + 3)."""
+    import shutil
+
+    from support.labeling import write_stage
+
+    from curator.pipeline.manifest import read_manifest, write_manifest
+
+    dets = read_table(work, "detect", "detections").to_pylist()
+    for d in dets:
+        q = np.asarray(d["probs"][:4], np.float64)
+        q /= q.sum()
+        d["probs"], d["label"] = q.tolist(), int(np.argmax(q[1:]) + 1)
+    shutil.rmtree(work / "detect")
+    write_stage(work, "detect", "detect", {"detections": dets}, categories=OWN)
+    for name in ("collect", "score", "select"):
+        m = read_manifest(work / name)
+        m.categories = list(OWN)
+        write_manifest(work / name, m)
+    return work
+
+
+def test_a_run_with_its_own_categories_is_drawn_with_their_names_and_colours(tmp_path):
+    from curator.categories import category_set
+
+    work = _with_own_categories(write_synthetic_run(tmp_path / "work", episodes=1, frames=4))
+    result = inspect_run(work)
+    rec = read_recording(result.meta["rrd"])
+    (ctx,) = rec.column("/", "AnnotationContext:context", static=True)
+    by_id = {c["class_id"]: c["class_description"]["info"] for c in ctx[0]}
+    assert {cid: info["label"] for cid, info in by_id.items()} == {0: "background", 1: "person", 2: "mug", 3: "door"}
+    assert by_id[3]["color"] == _rgba(category_set(OWN).colors[3])
+    p = EpisodePaths.of(SCENES[0], 0)
+    labels = [text for row in rec.column("/" + p.detections, "Boxes2D:labels") for text in row]
+    assert labels and all(text.split()[0] in OWN for text in labels), labels
+    assert result.meta["categories"] == OWN and result.meta["episodes"][0]["map_voxels"] > 0  # the map replayed with 3 channels
+
+
+def test_stages_of_other_categories_are_refused_by_name(tmp_path):
+    from curator.pipeline.manifest import read_manifest, write_manifest
+    from curator.viz.run_data import InspectError
+
+    work = _with_own_categories(write_synthetic_run(tmp_path / "work", episodes=1, frames=4))
+    m = read_manifest(work / "score")
+    m.categories = None  # made with the paper's six
+    write_manifest(work / "score", m)
+    with pytest.raises(InspectError, match=r"stage 'score' ran with categories \[chair, .*, tv\] instead of \[person, mug, door\]"):
+        find_stages(work)

@@ -6,13 +6,14 @@ from types import SimpleNamespace
 
 import pyarrow.compute as pc
 import pytest
+from support.pipelines import read_table
+from support.viz_run import MAP_PARAMS, write_synthetic_run
 
+from curator.categories import PAPER_CATEGORIES
 from curator.scoring.episode import ScoreSettings, make_map, score_episode
 from curator.viz.live import LIVE_RRD, live_recorder
 from curator.viz.paths import EpisodePaths
 from curator.viz.readback import read_recording
-from support.pipelines import read_table
-from support.viz_run import MAP_PARAMS, write_synthetic_run
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def run(tmp_path_factory):
 
 
 def _ctx(tmp_path):
-    return SimpleNamespace(stage_dir=tmp_path / "stage", stage_name="collect")
+    return SimpleNamespace(stage_dir=tmp_path / "stage", stage_name="collect", categories=PAPER_CATEGORIES)
 
 
 def test_disabled_recorder_writes_nothing(run, tmp_path):

@@ -32,6 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import rerun as rr
 
+from curator.categories import PAPER_CATEGORIES, CategorySet
 from curator.geometry import frame_pose
 from curator.viz import log as vlog
 from curator.viz.blueprint import build_blueprint
@@ -55,7 +56,9 @@ def _rows(rows: Rows) -> list[dict[str, Any]]:
 class LiveRecorder:
     """Rows in, Rerun out. With ``enabled=False`` every method returns at once."""
 
-    def __init__(self, path: Path | None = None, url: str | None = None, enabled: bool = True, recording_id: str | None = None):
+    def __init__(self, path: Path | None = None, url: str | None = None, enabled: bool = True, recording_id: str | None = None,
+                 categories: CategorySet = PAPER_CATEGORIES):
+        self.categories = categories
         self.enabled = enabled and (path is not None or url is not None)
         self.path = Path(path) if path is not None else None
         self._rec: rr.RecordingStream | None = None
@@ -72,7 +75,7 @@ class LiveRecorder:
         if url:
             sinks.append(rr.GrpcSink(url))
         rec.set_sinks(*sinks)
-        vlog.log_static_context(rec)
+        vlog.log_static_context(rec, categories)
         self._rec = rec
 
     # ------------------------------------------------------------------ what stages call
@@ -109,7 +112,7 @@ class LiveRecorder:
                 r["instance_index"], np.asarray(r["box"], np.float32), r["mask_rle"], float(r["score"]), int(r["label"]),
                 np.asarray(r["probs"], np.float32)))
         for (scene, ep, frame), dets in sorted(by_frame.items()):
-            vlog.log_detections(self._rec, self._episode((scene, ep)), frame, dets, height, width)
+            vlog.log_detections(self._rec, self._episode((scene, ep)), frame, dets, height, width, self.categories)
 
     def log_scores(self, rows: Rows) -> None:
         """``scores`` rows: one point per frame on each score's time series."""
@@ -135,7 +138,7 @@ class LiveRecorder:
                     semantic_2d=np.asarray(export["semantic_2d"], np.float32), disagreement=disagreement, source="live")
         p = self._episode((scene_id, episode))
         vlog.log_map(self._rec, p, m)
-        vlog.log_topdown(self._rec, p, m, self._positions.get((scene_id, episode), {}))
+        vlog.log_topdown(self._rec, p, m, self._positions.get((scene_id, episode), {}), self.categories.colors)
 
     def close(self) -> None:
         if self._rec is not None:
@@ -166,4 +169,4 @@ def live_recorder(ctx: Any, enabled: bool) -> LiveRecorder:
     if not enabled:
         return LiveRecorder(enabled=False)
     return LiveRecorder(path=Path(ctx.stage_dir) / LIVE_RRD, url=os.environ.get(URL_ENV) or None,
-                        recording_id=f"live-{ctx.stage_name}")
+                        recording_id=f"live-{ctx.stage_name}", categories=ctx.categories)

@@ -16,9 +16,9 @@ import pyarrow as pa
 import rerun as rr
 import torch
 
-from curator.categories import CATEGORIES, CATEGORY_COLORS, category_name
-from curator.mapping import decode_masks
+from curator.categories import PAPER_CATEGORIES, CategorySet
 from curator.geometry import frame_intrinsics, frame_pose
+from curator.mapping import decode_masks
 from curator.measures import category_probs, entropy, second_max
 from curator.store.codecs import DEPTH_SCALE_MM, decode_ids
 from curator.viz import paths
@@ -34,16 +34,17 @@ IMAGE_PLANE_M = 0.3
 RULE_PATTERN = re.compile(r"([A-Za-z_]+)>([-+0-9.eE]+)")
 
 
-def annotation_context() -> rr.AnnotationContext:
-    """The one annotation context: every category id with its name and colour (0 = background)."""
-    infos = [rr.AnnotationInfo(id=0, label="background", color=CATEGORY_COLORS[0])]
-    infos += [rr.AnnotationInfo(id=i + 1, label=name, color=CATEGORY_COLORS[i + 1]) for i, name in enumerate(CATEGORIES)]
+def annotation_context(categories: CategorySet = PAPER_CATEGORIES) -> rr.AnnotationContext:
+    """The one annotation context: every category id of the run with its name and colour (0 = background)."""
+    colors = categories.colors
+    infos = [rr.AnnotationInfo(id=0, label="background", color=colors[0])]
+    infos += [rr.AnnotationInfo(id=i + 1, label=name, color=colors[i + 1]) for i, name in enumerate(categories.names)]
     return rr.AnnotationContext(infos)
 
 
-def log_static_context(rec: rr.RecordingStream) -> None:
-    """Static, recording-wide: the annotation context at the root."""
-    rec.log(paths.ANNOTATIONS, annotation_context(), static=True)
+def log_static_context(rec: rr.RecordingStream, categories: CategorySet = PAPER_CATEGORIES) -> None:
+    """Static, recording-wide: the annotation context of the run's categories at the root."""
+    rec.log(paths.ANNOTATIONS, annotation_context(categories), static=True)
 
 
 def log_episode_static(rec: rr.RecordingStream, p: EpisodePaths, frames: pa.Table) -> bool:
@@ -98,7 +99,8 @@ def detection_measures(d: Detection) -> tuple[float, float]:
     return float(second_max(category_probs(p))), float(entropy(p))
 
 
-def log_detections(rec: rr.RecordingStream, p: EpisodePaths, frame: int, dets: Sequence[Detection], height: int, width: int) -> None:
+def log_detections(rec: rr.RecordingStream, p: EpisodePaths, frame: int, dets: Sequence[Detection], height: int, width: int,
+                   categories: CategorySet = PAPER_CATEGORIES) -> None:
     """Boxes labelled with class, score, u and entropy; masks painted as the predicted segmentation."""
     rec.set_time(paths.TIMELINE, sequence=int(frame))
     if not dets:
@@ -108,7 +110,7 @@ def log_detections(rec: rr.RecordingStream, p: EpisodePaths, frame: int, dets: S
     labels = []
     for d in dets:
         u, h = detection_measures(d)
-        labels.append(f"{category_name(d.label)} {d.score:.2f} u={u:.2f} H={h:.2f}")
+        labels.append(f"{categories.name_of(d.label)} {d.score:.2f} u={u:.2f} H={h:.2f}")
     rec.log(p.detections, rr.Boxes2D(array=np.stack([d.box for d in dets]), array_format=rr.Box2DFormat.XYXY,
                                      class_ids=[d.label for d in dets], labels=labels, show_labels=True))
     masks = decode_masks([d.mask_rle for d in dets], height, width)
@@ -207,8 +209,9 @@ def log_map(rec: rr.RecordingStream, p: EpisodePaths, m: MapView) -> None:
                 static=True)
 
 
-def log_topdown(rec: rr.RecordingStream, p: EpisodePaths, m: MapView, positions: dict[int, np.ndarray]) -> None:
-    rec.log(p.topdown_map, rr.Image(topdown_image(m, CATEGORY_COLORS)), static=True)
+def log_topdown(rec: rr.RecordingStream, p: EpisodePaths, m: MapView, positions: dict[int, np.ndarray],
+                colors: Sequence[tuple[int, int, int]] = PAPER_CATEGORIES.colors) -> None:
+    rec.log(p.topdown_map, rr.Image(topdown_image(m, colors)), static=True)
     if not positions:
         return
     frames = sorted(positions)
@@ -239,7 +242,8 @@ def log_episode(rec: rr.RecordingStream, data: EpisodeData, m: MapView | None) -
         for row in batch.to_pylist():
             log_frame(rec, p, row, static_pinhole, data.instance_categories)
             positions[row["frame_index"]] = frame_pose(row)[:3, 3]
-            log_detections(rec, p, row["frame_index"], data.detections.get(row["frame_index"], []), row["height"], row["width"])
+            log_detections(rec, p, row["frame_index"], data.detections.get(row["frame_index"], []), row["height"], row["width"],
+                           data.categories)
             if data.map_labels:
                 log_map_labels(rec, p, row["frame_index"], data.map_labels.get(row["frame_index"], []), row["height"], row["width"])
     if data.scores is not None and data.scores.num_rows:
@@ -249,7 +253,7 @@ def log_episode(rec: rr.RecordingStream, data: EpisodeData, m: MapView | None) -
         log_selections(rec, p, data.selections, data.scores, positions, data.select_params)
     if m is not None:
         log_map(rec, p, m)
-        log_topdown(rec, p, m, positions)
+        log_topdown(rec, p, m, positions, data.categories.colors)
     return {"frames": frames.num_rows, "detections": sum(len(v) for v in data.detections.values()),
             "selections": len(data.selections), "map_voxels": 0 if m is None else len(m.voxel_index),
             "map_labels": sum(len(v) for v in data.map_labels.values())}

@@ -119,7 +119,7 @@ def replay_map(data: EpisodeData, settings: ScoreSettings | None = None) -> MapV
     rows = data.frames.select(FRAME_COLUMNS).to_pylist()
     if not rows:
         raise ValueError("episode has no frames")
-    vmap = make_map(settings or ScoreSettings())
+    vmap = make_map(settings or ScoreSettings(), num_classes=data.categories.num_classes)
     first = frame_pose(rows[0])
     vmap.reset(origins_xy=torch.tensor([[first[0, 3], first[1, 3]]]))
     C = vmap.num_classes

@@ -140,7 +140,7 @@ def inspect_run(
 
 def _log_run(rec, stages, chosen, keys, recording_id, workdir, target, viewer, replay, on_episode) -> Inspection:
     """Log the chosen episodes into the open recording; the Inspection of ``inspect_run``."""
-    log_static_context(rec)
+    log_static_context(rec, stages.categories)
     logged = []
     for i, info in enumerate(chosen):
         data = load_episode(stages, info)
@@ -159,6 +159,7 @@ def _log_run(rec, stages, chosen, keys, recording_id, workdir, target, viewer, r
         "workdir": str(workdir.resolve()),
         "episodes": logged,
         "stages": keys,
+        "categories": list(stages.categories.names),
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     if target is not None:

@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curator.categories import PAPER_CATEGORIES
+from curator.categories import PAPER_CATEGORIES, PAPER_NAMES, CategorySet, category_set
 from curator.pipeline.manifest import Manifest, read_manifest
 from curator.store.tables import TableReader
 
@@ -54,6 +54,8 @@ class RunStages:
     selects: list[StageRef] = field(default_factory=list)
     map_labels: StageRef | None = None
     """A pseudo_label stage: the 3D map's labels, shown beside the detector's and the ground truth."""
+    categories: CategorySet = PAPER_CATEGORIES
+    """What the stages ran with (settings.categories): names and colours of the class ids shown."""
 
     def used(self) -> list[StageRef]:
         return [s for s in (self.frames, self.detect, self.score, *self.selects, self.map_labels) if s is not None]
@@ -104,11 +106,7 @@ def find_stages(workdir: Path, collect: str | None = None) -> RunStages:
     if frames is None:
         raise InspectError(f"{workdir} has no finished stage with a frames table (run `curator run` first; "
                            f"found: {', '.join(r.name for r in refs) or 'no finished stage'})")
-    other = [r for r in refs if PAPER_CATEGORIES.mismatch(r.manifest.categories) is not None]
-    if other:
-        raise InspectError(f"{workdir}: stage {other[0].name!r} ran with categories {other[0].manifest.categories}; inspect "
-                           f"draws the paper's six ({PAPER_CATEGORIES.describe()}) only so far")
-    return RunStages(
+    stages = RunStages(
         workdir=workdir,
         frames=frames,
         detect=pick(("detect",), "detections"),
@@ -116,6 +114,19 @@ def find_stages(workdir: Path, collect: str | None = None) -> RunStages:
         selects=[r for r in by_type.get("select", []) if "selections" in r.manifest.tables],
         map_labels=pick(("pseudo_label",), "labels"),
     )
+    stages.categories = run_categories(workdir, stages.used())
+    return stages
+
+
+def run_categories(workdir: Path, used: list[StageRef]) -> CategorySet:
+    """The categories the inspected stages ran with (a manifest without a record: the paper's
+    six); InspectError naming two stages that disagree (their class ids would mean other things)."""
+    first = used[0]
+    for r in used[1:]:
+        if (why := category_set(first.manifest.categories or PAPER_NAMES).mismatch(r.manifest.categories)) is not None:
+            raise InspectError(f"{workdir}: stage {r.name!r} ran with categories {why} of stage {first.name!r}; inspect one "
+                               f"run's stages at a time (--collect NAME picks the frames and what reads them)")
+    return category_set(first.manifest.categories or PAPER_NAMES)
 
 
 def downstream_of(refs: list[StageRef], name: str) -> set[str]:
@@ -204,6 +215,7 @@ class EpisodeData:
     instance_categories: dict[int, int]  # GT instance id -> category id (empty: no ground truth)
     select_params: dict[str, dict[str, Any]]  # select stage name -> its params
     map_labels: dict[int, list[tuple[int, str]]] = field(default_factory=dict)  # frame -> (category id, mask RLE)
+    categories: CategorySet = PAPER_CATEGORIES
 
     @property
     def frame_indices(self) -> list[int]:
@@ -242,7 +254,7 @@ def load_episode(stages: RunStages, info: EpisodeInfo) -> EpisodeData:
     for r in (labels.to_pylist() if labels is not None else []):
         map_labels.setdefault(r["frame_index"], []).append((int(r["category_id"]), r["mask_rle"]))
     return EpisodeData(info, frames, detections, scores, selections, cats, {s.name: s.manifest.params for s in stages.selects},
-                       map_labels)
+                       map_labels, stages.categories)
 
 
 
