@@ -7,6 +7,8 @@ import sys
 
 import pyarrow as pa
 import pytest
+from support.images import assert_figure
+from support.pipelines import write_table_stage
 
 from curator import studies
 from curator.pipeline import load_pipeline
@@ -15,8 +17,6 @@ from curator.studies import benchmark, table1
 from curator.studies.__main__ import main as studies_main
 from curator.studies.common import EXTRA_CLASSES_ROW, PIPELINES
 from curator.studies.selection import build_selection
-from support.images import assert_figure
-from support.pipelines import write_table_stage
 
 
 def test_generated_benchmark_pipelines_are_fresh_and_valid():
@@ -118,17 +118,37 @@ def test_report_means_stds_and_plots(tmp_path):
     assert_figure(pub / "ap50_vs_images.png", 660, 440)
 
 
+def test_the_report_has_a_column_per_category_of_the_run(tmp_path):
+    from curator.pipeline.config import Settings
+    from curator.pipeline.context import InputStage, StageContext
+    from curator.pipeline.manifest import read_manifest
+    from curator.stages.report import ReportParams, report
+
+    own = ["person", "mug", "door"]
+    work = tmp_path / "work"
+    _metrics_stage(work, "ev0", [{"model": m, "task": t, "category": c, "ap50": ap + k, "n_images": 10}
+                                 for m, ap in (("A", 30.0), ("B", 20.0)) for t in ("bbox", "segm")
+                                 for k, c in enumerate([*own, "average"])])
+    ctx = StageContext(stage_name="report", stage_type="report", stage_dir=work / "report", workdir=work, seed=0,
+                       settings=Settings(categories=own), outputs=(), cache_key="abc",
+                       inputs={"ev0": InputStage("ev0", work / "ev0", read_manifest(work / "ev0"))})
+    (work / "report").mkdir()
+    text = report(ctx, ReportParams(tables=[{"title": "T", "methods": ["A", "B"]}]))["report"]
+    assert "| Task | Method | Images | person | mug | door | average |" in text
+    assert "| bbox | B | - | 20.00 ± 0.00 | 21.00 ± 0.00 | 22.00 ± 0.00 | 23.00 ± 0.00 |" in text and "chair" not in text
+
+
 def test_report_includes_run_notes_and_names_the_measured_commits(tmp_path):
     """A hand-written note lives in its own file (the report is never edited); its text enters
     the report under '## Notes' and its content the cache key; the stamp names the commits the
     measured stages ran at ('unknown' for a manifest written before manifests carried one)."""
     import pytest
+    from support.reports import set_commit, stage_key
 
     from curator.pipeline.config import Settings
     from curator.pipeline.context import InputStage, StageContext
     from curator.pipeline.manifest import read_manifest
     from curator.stages.report import ReportParams, report
-    from support.reports import set_commit, stage_key
 
     work = tmp_path / "work"
     rows = [{"model": m, "task": "bbox", "category": "average", "ap50": ap, "n_images": 10} for m, ap in (("A", 30.0), ("B", 20.0))]

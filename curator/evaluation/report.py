@@ -63,14 +63,16 @@ def _seeds(stats: pd.DataFrame, model: str) -> int:
     return int(row["n"].iloc[0]) if not row.empty else 0
 
 
-def markdown_table(stats: pd.DataFrame, table: ReportTable, counts: dict[str, list[int]]) -> str:
-    head = "| Task | Method | Images | " + " | ".join(COLUMNS) + " |\n|" + "---|" * (len(COLUMNS) + 3) + "\n"
+def markdown_table(stats: pd.DataFrame, table: ReportTable, counts: dict[str, list[int]],
+                   columns: Sequence[str] = COLUMNS) -> str:
+    """One table: a row per task and method, a column per category of the run (``columns``) and the average."""
+    head = "| Task | Method | Images | " + " | ".join(columns) + " |\n|" + "---|" * (len(columns) + 3) + "\n"
     lines = []
     for task in ["bbox"] if table.bbox_only else ["bbox", "segm"]:
         for m in table.methods:
             n = counts.get(m)
             imgs = f"{np.mean(n):.0f}" if n else "-"
-            lines.append(f"| {task} | {m} | {imgs} | " + " | ".join(_cell(stats, m, task, c) for c in COLUMNS) + " |")
+            lines.append(f"| {task} | {m} | {imgs} | " + " | ".join(_cell(stats, m, task, c) for c in columns) + " |")
     return f"### {table.title}\n\n{head}" + "\n".join(lines) + "\n"
 
 
@@ -129,15 +131,17 @@ def seeds_per_row(stats: pd.DataFrame) -> int:
 
 def benchmark_markdown(*, title: str, stamp: str, stats: pd.DataFrame, tables: list[ReportTable],
                        counts: dict[str, list[int]], budget: int | None = None, notes: Sequence[str] = (),
-                       reference: str | None = None, paired: pd.DataFrame | None = None) -> str:
+                       reference: str | None = None, paired: pd.DataFrame | None = None,
+                       categories: Sequence[str] = CATEGORIES) -> str:
     """The whole report: heading, stamp, notes, the tables, the differences to ``reference`` (and the
-    paired section when ``paired`` rows are given) and the two plots' links."""
+    paired section when ``paired`` rows are given) and the two plots' links; a column per category
+    of ``categories`` (the run's)."""
     parts = [f"# {title}\n",
              f"{stamp}, {seeds_per_row(stats)} seed(s) per row; AP50 in percent, "
              f"mean ± standard deviation over seeds, on the same held-out `test`-house frames for every row."
              + (f" Label budget: {budget} frames per method (except Table III)." if budget else "") + "\n",
              *(f"{note}\n" for note in notes)]
-    parts += [markdown_table(stats, t, counts) for t in tables]
+    parts += [markdown_table(stats, t, counts, [*categories, "average"]) for t in tables]
     methods = methods_of(tables)
     if reference:
         parts.append("### Differences to " + reference + "\n\n" + "\n".join(comparisons(stats, reference, methods)) + "\n")

@@ -19,9 +19,17 @@ import json
 import pandas as pd
 from pydantic import Field
 
-from curator.evaluation.report import (ReportTable, benchmark_markdown, methods_of, paired_rows, plot_methods,
-                                       plot_vs_images, seeds_per_row, summarize)
-from curator.pipeline import StageContext, StageParams, stage
+from curator.evaluation.report import (
+    ReportTable,
+    benchmark_markdown,
+    methods_of,
+    paired_rows,
+    plot_methods,
+    plot_vs_images,
+    seeds_per_row,
+    summarize,
+)
+from curator.pipeline import StageContext, StageParams, follows_categories, stage
 from curator.pipeline.manifest import path_params_fingerprint
 from curator.store.reports import notes_section, publish, read_notes, save_figure, stamp
 
@@ -43,7 +51,7 @@ class ReportParams(StageParams):
 
 
 @stage("report", params=ReportParams, outputs=(), version="2", needs=("metrics",),
-       fingerprint=path_params_fingerprint("run_notes"))
+       fingerprint=path_params_fingerprint("run_notes"), categories=follows_categories)
 def report(ctx: StageContext, params: ReportParams) -> dict:
     """Benchmark report: paper-shaped AP50 tables (mean ± std over seeds), comparisons, PNG plots."""
     metrics = pd.concat([t.read().to_pandas() for t in ctx.input_tables("metrics")], ignore_index=True)
@@ -58,7 +66,8 @@ def report(ctx: StageContext, params: ReportParams) -> dict:
     paired = paired_rows(pd.concat(diffs, ignore_index=True), params.reference, methods) if params.reference and diffs else None
     commit, line = stamp(ctx.cache_key, (inp.manifest.commit for inp in ctx.inputs.values()))
     text = benchmark_markdown(title=params.title, stamp=line, stats=stats, tables=params.tables, counts=counts,
-                              budget=params.budget, notes=params.notes, reference=params.reference, paired=paired)
+                              budget=params.budget, notes=params.notes, reference=params.reference, paired=paired,
+                              categories=ctx.categories.names)
     text += notes_section(notes)
 
     files = ["report.md", "ap50_by_method.png", "ap50_vs_images.png", "ap50_summary.csv", "counts.json"]
