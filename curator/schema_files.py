@@ -15,12 +15,18 @@ SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
 
 
 def table_schema_json(table: TableSchema) -> dict:
-    return {
+    """One table's file; a class-distribution field is shown at the paper's C + 1 = 7 and says that
+    its length follows the run's categories (settings.categories: C + 1 entries, background first)."""
+    out = {
         "table": table.name,
         "version": table.version,
         "doc": table.doc,
         "fields": [{"name": f.name, "type": str(f.type), "nullable": f.nullable} for f in table.schema],
     }
+    for f in out["fields"]:
+        if f["name"] in table.class_fields:
+            f["length"] = "C + 1: the run's categories (settings.categories) plus background; 7 for the paper's six"
+    return out
 
 
 def expected_files() -> dict[str, str]:
