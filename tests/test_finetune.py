@@ -14,7 +14,7 @@ from curator.detectors.builtin.model import DenseDetectorNet
 from curator.pipeline.runner import StageFailed
 from curator.sim.catalog import CATALOG_VERSION
 from curator.detectors.builtin.configuration import TrainConfig
-from curator.detectors.builtin.finetune import EpochRecord, History, finetune_config, holdout_split
+from curator.detectors.builtin.finetune import EMA_SHARE, EpochRecord, History, finetune_config, holdout_split
 from support.images import assert_figure
 from support.labeling import run_stage_fn, synthetic_frames, write_stage
 from support.pipelines import read_table
@@ -94,12 +94,26 @@ def test_resume_after_a_kill_gives_the_same_model(world, monkeypatch, ema_decay)
 def test_weight_average_is_kept_instead_of_the_last_weights(world):
     tmp, collect, train_labels, _, pretrain = world
     params = {**PARAMS, "epochs": 2, "holdout_fraction": 0.0}
-    last, _ = run_stage_fn(tmp, "ft_last", "finetune", params, [pretrain, collect, train_labels], seed=4)
+    last, _ = run_stage_fn(tmp, "ft_last", "finetune", {**params, "ema_decay": 0.0}, [pretrain, collect, train_labels], seed=4)
     averaged, _ = run_stage_fn(tmp, "ft_avg", "finetune", {**params, "ema_decay": 0.8}, [pretrain, collect, train_labels], seed=4)
-    assert averaged["steps"] == last["steps"] and averaged["model_id"] != last["model_id"]
-    a = read_table(tmp, "ft_last", "loss_curve").to_pylist()
-    b = read_table(tmp, "ft_avg", "loss_curve").to_pylist()
-    assert a == b  # the same training; only the kept weights differ
+    default, _ = run_stage_fn(tmp, "ft_default", "finetune", params, [pretrain, collect, train_labels], seed=4)
+    assert averaged["steps"] == last["steps"] == default["steps"]
+    assert len({last["model_id"], averaged["model_id"], default["model_id"]}) == 3
+    # unset: the average over the last fifth of the steps, whatever the length
+    assert (last["weight_average_decay"], averaged["weight_average_decay"]) == (0.0, 0.8)
+    assert default["weight_average_decay"] == pytest.approx(1 - 1 / (EMA_SHARE * default["steps"]))
+    a, b, c = (read_table(tmp, name, "loss_curve").to_pylist() for name in ("ft_last", "ft_avg", "ft_default"))
+    assert a == b == c  # the same training; only the kept weights differ
+
+
+def test_ema_share_gives_a_decay_by_the_length():
+    from curator.detectors.builtin.configuration import TrainConfig
+    from curator.detectors.builtin.train import ema_decay_of
+
+    assert ema_decay_of(TrainConfig(ema_share=0.2), 720) == pytest.approx(1 - 1 / 144)
+    assert ema_decay_of(TrainConfig(ema_share=0.2), 5500) == pytest.approx(1 - 1 / 1100)
+    assert ema_decay_of(TrainConfig(ema_share=0.2), 3) == 0.0  # too short to average: the last weights
+    assert ema_decay_of(TrainConfig(ema_decay=0.9), 720) == 0.9 and ema_decay_of(TrainConfig(), 720) == 0.0
 
 
 def test_holdout_is_each_episodes_tail():

@@ -67,9 +67,11 @@ class FinetuneParams(StageParams, TargetSettings):
                                     "stopping (default 0: none, all epochs; on a few hundred frames the held-out loss stops far "
                                     "too early, see curator.detectors.builtin.finetune).")
     patience: int = Field(8, ge=1, description="Stop after this many epochs without a better held-out loss.")
-    ema_decay: float = Field(0.0, ge=0, lt=1, description="Keep the exponential moving average of the weights, this decay "
-                             "per step, instead of the last weights (0: the last weights). Averages out the last steps' noise, so "
-                             "a fine-tune's AP50 hangs less on its seed.", json_schema_extra={"cache": "when_set"})
+    ema_decay: float | None = Field(
+        None, ge=0, lt=1, description="Keep the exponential moving average of the weights, this decay per step, instead of the "
+        "last weights (0: the last weights; unset: an average over the last fifth of the steps, EMA_SHARE in "
+        "curator.detectors.builtin.finetune, whatever the length). Averages out the last steps' noise, so a fine-tune's "
+        "AP50 hangs less on its seed.", json_schema_extra={"cache": "when_set"})
     source_weights: dict[str, float] | None = Field(
         None, description="Presentations per epoch of a frame by where its labels came from (label_source: 'simulator', "
         "'coco', 'map', 'propagated', ...), e.g. {map: 0.5}: half of the map-labeled frames, drawn once by the seed, "
@@ -105,8 +107,9 @@ class FinetuneParams(StageParams, TargetSettings):
 
 
 # version 4: unset epochs follow default_epochs' 3/4-power rule; a cache key holds the params as
-# written (epochs unset), so the version carries the rule and a fine-tune of the old length reruns
-@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="4", needs=("frames", "labels"),
+# written (epochs unset), so the version carries the rule and a fine-tune of the old length reruns.
+# version 5: unset ema_decay keeps the weight average over the last fifth of the steps (EMA_SHARE)
+@stage("finetune", params=FinetuneParams, outputs=("loss_curve",), version="5", needs=("frames", "labels"),
        fingerprint=path_params_fingerprint("checkpoint"), categories=builtin_model_params("checkpoint"))
 def finetune(ctx: StageContext, params: FinetuneParams) -> dict:
     """Fine-tune the detector on labeled frames (fixed or cosine lr, seeded, held-out early stopping, resumable)."""

@@ -125,6 +125,10 @@ class TrainConfig:
     ema_decay: float = 0.0
     """Keep an exponential moving average of the weights (torch.optim.swa_utils, buffers too) with
     this decay per step; 0: none. :meth:`Trainer.use_average` puts the average into the net."""
+    ema_share: float = 0.0
+    """Instead of ``ema_decay`` (when > 0): average over about this share of the run's steps, a
+    decay of 1 - 1 / (ema_share x total steps), so the average forgets its start (the pre-trained
+    weights weigh e^(-1 / ema_share) at the end) at any length."""
     patience: int = 8
     """Fine-tuning with a held-out set: stop after this many epochs without a better held-out loss
     (no held-out set: never)."""

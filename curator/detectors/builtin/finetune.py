@@ -51,11 +51,19 @@ with it the same recipe lifts a pre-trained model at 23.67 by +6.04, +5.22 and +
 a frozen stem and first three encoder stages +1.71 (section 0.8). The paper fine-tunes Mask
 R-CNN at a fixed 1e-3 with SGD, a different optimiser on a different model.
 
-Why no weight average by default (``ema_decay`` 0): on one set of 150 random frames, three
-fine-tune seeds spread by SD 1.13 AP50 bbox with the last weights and 0.83 with an average of
-decay 0.99 (about the last 100 of 720 steps), on 400 frames of 10 `test` houses; the same-seed
-difference was +0.23 ± 0.76 (n = 3; benchmarks/results/archive/2026-12-22_finetune_stability.md). Three seeds cannot
-tell 1.13 from 0.83, so the average stays a choice (``ema_decay``) until more seeds say it helps.
+Why a weight average by default (``ema_decay`` unset: the average over the last fifth of the
+steps, ``EMA_SHARE``): at a fixed rate the last weights hang on the fine-tune's seed. On the
+regime study's 2,400 random frames (seed 0, 20 epochs, 5,500 steps), three fine-tune seeds
+scored 36.03, 33.73 and 31.18 AP50 bbox with the last weights (SD 2.43; toilet, 81 labeled
+objects, 24.6 / 15.2 / 12.7) and 34.17, 33.90 and 31.97 with the average (SD 1.20), the
+same-seed difference -0.30 +- 0.80 (n = 3; 1,000 frames of 20 `test` houses,
+benchmarks/results/regime/weight_average_2400_3_seeds.txt). On 150 random frames three seeds
+spread by SD 1.13 with the last weights and 0.83 with an average of decay 0.99 (about the last
+100 of 720 steps), same-seed difference +0.23 +- 0.76 (n = 3;
+benchmarks/results/archive/2026-12-22_finetune_stability.md). The average halved the seed's
+spread at 2,400 frames and cut it by a quarter at 150, without moving the mean; three seeds each
+cannot prove the variances differ, but the average costs nothing and both budgets point the same
+way. ``ema_decay: 0`` keeps the last weights.
 """
 
 from __future__ import annotations
@@ -82,6 +90,10 @@ from curator.store.frames import FrameKey, key_of
 from curator.store.tables import TableReader, atomic_path, atomic_write_bytes
 
 # -- training length ---------------------------------------------------------------------------
+
+EMA_SHARE = 0.2
+"""A fine-tune with ``ema_decay`` unset keeps the moving average of its weights over about the
+last fifth of its steps (decay 1 - 1 / (0.2 x steps): 0.993 for 720 steps, 0.9991 for 5,500)."""
 
 PRESENTATIONS_AT_150 = 6000
 """Labeled-frame presentations of a fine-tune on 150 frames: 150 x 40 epochs, the demo's length
@@ -327,6 +339,7 @@ def finetune_metrics(data: FinetuneData, run: FinetuneRun, best: EpochRecord | N
         "final_train_loss": run.history.epochs[-1].train_loss if run.history.epochs else None,
         "best_holdout_loss": best.holdout_loss if best else None,
         "stopped_early": epochs_run < epochs,
+        "weight_average_decay": run.trainer.ema_decay,  # 0: the last weights were kept
     }
 
 
@@ -361,7 +374,8 @@ def finetune_config(settings: Any, seed: int, precision: str) -> TrainConfig:
         epochs=settings.epochs, batch_size=settings.batch_size, lr=settings.lr, weight_decay=settings.weight_decay,
         warmup_steps=settings.warmup_steps, schedule=settings.schedule, seed=seed, checkpoint_every=50, precision=precision,
         augment=finetune_augmentation(settings.augment), loss=LossConfig(small_instance_weight=settings.small_instance_weight),
-        ema_decay=settings.ema_decay, patience=settings.patience,
+        ema_decay=settings.ema_decay or 0.0, ema_share=EMA_SHARE if settings.ema_decay is None else 0.0,
+        patience=settings.patience,
     )
 
 

@@ -154,6 +154,14 @@ def _epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch, 0x5EED]).permutation(n)
 
 
+def ema_decay_of(config: TrainConfig, total_steps: int) -> float:
+    """The weight average's decay per step: ``ema_share``'s (about that share of ``total_steps``
+    averaged) when set, else ``ema_decay``; 0 for none."""
+    if config.ema_share > 0:
+        return max(0.0, 1.0 - 1.0 / max(config.ema_share * total_steps, 1.0))
+    return config.ema_decay
+
+
 class Trainer:
     """The training loop, one epoch at a time, checkpointed and resumable.
 
@@ -183,10 +191,11 @@ class Trainer:
         )
         self.step, self.step_losses = 0, []
         self.average = None
-        if config.ema_decay > 0:
+        self.ema_decay = ema_decay_of(config, self.total_steps)
+        if self.ema_decay > 0:
             from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-            self.average = AveragedModel(net, device=self.device, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay),
+            self.average = AveragedModel(net, device=self.device, multi_avg_fn=get_ema_multi_avg_fn(self.ema_decay),
                                          use_buffers=True)
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         if self.checkpoint_path is not None and self.checkpoint_path.is_file():
