@@ -119,8 +119,10 @@ def default_epochs(labeled_frames: int) -> int:
     frames 27 epochs scored +0.54 ± 1.01 against 40 (converged); at 2,400 frames a square-root
     rule's 10 epochs were still gaining (7 epochs −2.54 ± 1.20 against 10), hence the 3/4 power.
     At 2,400 frames AP50 bbox is 27.7, 30.2, 31.6, 36.0 and 37.2 at 7, 10, 13, 20 and 40 epochs
-    (seed 0, benchmarks/results/regime/finetune_convergence.md): this rule's 20 epochs sit at the
-    knee, 40 add +1.17 ± 1.79 (within one SE) for twice the time.
+    (seed 0, one fine-tune seed each, benchmarks/results/regime/finetune_convergence.md); but two
+    more fine-tune seeds at 20 epochs scored 33.7 and 31.2, so the steps past 10 epochs are within
+    the seed's spread there (SD 2.4 with the last weights, 1.2 with the weight average that is now
+    the default): whether 20 epochs are enough at 2,400 frames is still open.
     """
     if labeled_frames < 1:
         raise ValueError(f"default_epochs: {labeled_frames} labeled frames; a fine-tune needs at least one")
