@@ -155,20 +155,41 @@ def test_the_variance_split_separates_the_finetune_seed_from_the_pool():
 def test_a_partial_run_file_keeps_the_finished_cells_only(tmp_path):
     import yaml
 
-    from curator.studies.regime import partial, render_partial
+    from curator.studies.regime import current_evaluations, finished_evaluations, partial, render_partial
 
     for name in ("evaluate_b150_s0", "evaluate_b2400_s0", "evaluate_eits_s0", "evaluate_checks_b150_s0", "evaluate_b150_s1"):
         write_stage(tmp_path, name, "evaluate", {"metrics": _metrics({"Pre-trained": 1.0})})
     (tmp_path / "evaluate_b600_s0").mkdir()  # begun, not finished: no manifest
     cut = partial({"evaluate_b150_s0", "evaluate_b2400_s0", "evaluate_eits_s0", "evaluate_checks_b150_s0"})
     assert (cut.seeds, cut.budgets, cut.check_budgets, cut.eits, cut.all_pass) == ((0,), (150, 2400), (150,), True, False)
-    spec = yaml.safe_load(render_partial(tmp_path))
+    spec = yaml.safe_load(render_partial(tmp_path, finished_evaluations(tmp_path)))
     # seed 1 finished only 150: the budgets every begun seed finished
     report = next(s for s in spec["stages"] if s["name"] == "regime_report")["params"]
     assert spec["workdir"] == str(tmp_path) and report["budgets"] == [150] and report["evaluation_seeds"] == [0, 1]
     assert "(preset partial: seeds 0, 1; budgets 150)" in report["title"]
     with pytest.raises(ValueError, match="no budget has finished"):
         partial(set())
+    # those folders were not made by the regime pipeline's stages: none is current, so by default
+    # nothing is reported (a stale cell would be trained again, not read)
+    assert finished_evaluations(tmp_path) and current_evaluations(tmp_path) == set()
+    with pytest.raises(ValueError, match="no budget has finished"):
+        render_partial(tmp_path)
+
+
+def test_current_evaluations_are_the_evaluate_stages_the_plan_skips(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from curator.pipeline import runner
+    from curator.studies.regime import current_evaluations
+
+    real_plan = runner.plan
+
+    def plan_with_two_cached(pipeline, *args, **kwargs):  # as if b50 of seed 0 had run and the rest had not
+        cached = {"evaluate_b50_s0", "finetune_random_50_s0"}
+        return [replace(i, action="skip") if i.stage.name in cached else i for i in real_plan(pipeline, *args, **kwargs)]
+
+    monkeypatch.setattr(runner, "plan", plan_with_two_cached)
+    assert current_evaluations(tmp_path) == {"evaluate_b50_s0"}
 
 
 def test_per_category_table_lists_the_pretrained_model_and_each_rule():

@@ -227,10 +227,22 @@ def finished_evaluations(workdir: str | Path) -> set[str]:
     return {d.name for d in Path(workdir).glob("evaluate_*") if read_manifest(d) is not None}
 
 
-def render_partial(workdir: str | Path) -> str:
-    """A run file of the cells finished in ``workdir`` so far: every stage of those cells is cached
-    there, so running it renders the regime report over what has finished, marked partial."""
-    preset = partial(finished_evaluations(workdir))
+def current_evaluations(workdir: str | Path) -> set[str]:
+    """The evaluate stages of ``workdir`` that are finished and current: pipelines/regime.yaml's
+    plan would skip them (a cell whose code or params changed since it ran is not among them)."""
+    from curator.pipeline.config import load_pipeline
+    from curator.pipeline.runner import plan
+    from curator.studies.common import PIPELINES
+
+    pipeline = load_pipeline(PIPELINES / "regime.yaml", workdir=workdir, check_paths=False)
+    return {i.stage.name for i in plan(pipeline) if i.action == "skip" and i.stage.spec.type == "evaluate"}
+
+
+def render_partial(workdir: str | Path, done: set[str] | None = None) -> str:
+    """A run file of the cells finished in ``workdir`` so far (``done``; default: the current ones,
+    so that no stale cell is trained again): every stage of those cells is cached there, so running
+    it renders the regime report over what has finished, marked partial."""
+    preset = partial(current_evaluations(workdir) if done is None else done)
     spec = {**build_regime(preset), "workdir": str(workdir)}
     comment = (f"# pipelines/regime.yaml cut to the cells finished in {workdir}: seeds {', '.join(map(str, preset.seeds))}, "
                f"budgets {', '.join(map(str, preset.budgets))}.\n# Rendered by `python -m curator.studies --regime-partial "
