@@ -60,7 +60,9 @@ same-seed difference -0.30 +- 0.80 (n = 3; 1,000 frames of 20 `test` houses,
 benchmarks/results/regime/weight_average_2400_3_seeds.txt). On 150 random frames three seeds
 spread by SD 1.13 with the last weights and 0.83 with an average of decay 0.99 (about the last
 100 of 720 steps), same-seed difference +0.23 +- 0.76 (n = 3;
-benchmarks/results/archive/2026-12-22_finetune_stability.md). The average halved the seed's
+benchmarks/results/archive/2026-12-22_finetune_stability.md); on the regime study's 150 random
+frames (seed 0) 21.36, 22.59, 20.48 with the last weights (SD 1.06) and 21.56, 22.06, 21.56 with
+this default (SD 0.29; its evaluate_checks_b150_s0). The average halved the seed's
 spread at 2,400 frames and cut it by a quarter at 150, without moving the mean; three seeds each
 cannot prove the variances differ, but the average costs nothing and both budgets point the same
 way. ``ema_decay: 0`` keeps the last weights.
