@@ -94,12 +94,15 @@ def test_a_signal_to_curator_inspect_serve_ends_the_server(tmp_path, sig):
     tree: set[int] = set()
     said: list[str] = []
     try:
-        # the signal comes once curator serves (it prints "Ctrl-C stops"), the case the CLI documents
+        # the signal comes once curator serves (it prints "Ctrl-C stops"), the case the CLI documents;
+        # read the pipe's fd itself: a readline() could leave that line in the text wrapper's buffer,
+        # where select() does not see it
         deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and not any("Ctrl-C stops" in line for line in said):
+        fd = proc.stdout.fileno()
+        while time.monotonic() < deadline and "Ctrl-C stops" not in "".join(said):
             assert proc.poll() is None, "".join(said) + proc.stdout.read()
-            if select.select([proc.stdout], [], [], 0.3)[0]:
-                said.append(proc.stdout.readline())
+            if select.select([fd], [], [], 0.3)[0]:
+                said.append(os.read(fd, 65536).decode(errors="replace"))
         assert ("127.0.0.1", grpc_port) in _listening(proc.pid), "".join(said)
         tree = {proc.pid, *(c.pid for c in psutil.Process(proc.pid).children(recursive=True))}
         assert len(tree) >= 2, "the viewer never started"
