@@ -275,5 +275,6 @@ def test_self_training_and_stability_presets_share_the_selection_benchmarks_stag
         assert ignore["params"] == {**self_training[twin]["params"], "unlabeled_pixels": "ignore"}
     stability = {s["name"]: s for s in build_finetune_stability()["stages"]}
     seeds = {s["seed"] for n, s in stability.items() if n.startswith("finetune_")}
-    assert seeds == {0, 100, 101} and sum(s["params"].get("ema_decay", 0) > 0 for n, s in stability.items()
-                                          if n.startswith("finetune_")) == 3
+    finetunes = [s for n, s in stability.items() if n.startswith("finetune_")]
+    # three seeds keep the last weights (ema_decay 0), three the stage's default average (unset)
+    assert seeds == {0, 100, 101} and [s["params"].get("ema_decay") for s in finetunes] == [0.0] * 3 + [None] * 3
