@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curator.categories import PAPER_CATEGORIES, PAPER_NAMES, CategorySet, category_set
+from curator.categories import PAPER_CATEGORIES, PAPER_NAMES, CategorySet
 from curator.pipeline.manifest import Manifest, read_manifest
 from curator.store.tables import TableReader
 
@@ -122,11 +122,13 @@ def run_categories(workdir: Path, used: list[StageRef]) -> CategorySet:
     """The categories the inspected stages ran with (a manifest without a record: the paper's
     six); InspectError naming two stages that disagree (their class ids would mean other things)."""
     first = used[0]
+    names = tuple(first.manifest.categories or PAPER_NAMES)
+    drawn = PAPER_CATEGORIES if names == PAPER_NAMES else CategorySet(names, (None,) * len(names))  # names and colours only
     for r in used[1:]:
-        if (why := category_set(first.manifest.categories or PAPER_NAMES).mismatch(r.manifest.categories)) is not None:
+        if (why := drawn.mismatch(r.manifest.categories)) is not None:
             raise InspectError(f"{workdir}: stage {r.name!r} ran with categories {why} of stage {first.name!r}; inspect one "
                                f"run's stages at a time (--collect NAME picks the frames and what reads them)")
-    return category_set(first.manifest.categories or PAPER_NAMES)
+    return drawn
 
 
 def downstream_of(refs: list[StageRef], name: str) -> set[str]:
