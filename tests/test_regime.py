@@ -7,7 +7,7 @@ import math
 import pandas as pd
 import pytest
 
-from curator.evaluation.regime import difference_target, seeds_needed, with_auto
+from curator.evaluation.regime import bootstrap_se, difference_target, seeds_needed, with_auto
 from curator.pipeline.config import Settings
 from curator.pipeline.context import InputStage, StageContext
 from curator.pipeline.manifest import read_manifest
@@ -62,6 +62,16 @@ def test_seeds_needed_and_a_target_line():
     one = difference_target("r − pre", pd.Series([11.5]).to_numpy(), 8.0, 0.5, [1.82])
     assert one == ("- r − pre ≥ +8.0, SE ≤ 0.5: 11.50 (n = 1 seed; per seed +11.50; bootstrap SE over the evaluation episodes "
                    "1.82) — not met; one seed has no SE over seeds")
+
+
+def test_bootstrap_se_counts_each_seed_once():
+    # u@2400 against random@2400 is in the 2,400-label cell and in the EITS arm's evaluate stage of the same seed
+    row = {"task": "bbox", "category": "average", "model": "u@2400", "reference": "random@2400"}
+    boot = pd.DataFrame([{**row, "seed": 0, "se": 1.05}, {**row, "seed": 0, "se": 1.05}, {**row, "seed": 1, "se": 0.9},
+                         {**row, "model": "random@2400", "reference": "u@2400", "seed": 2, "se": 0.8},
+                         {**row, "task": "segm", "seed": 3, "se": 0.7}])
+    assert bootstrap_se(boot, "u@2400", "random@2400") == [1.05, 0.9, 0.8]
+    assert bootstrap_se(None, "u@2400", "random@2400") == []
 
 
 def _metrics(models: dict[str, float]) -> list[dict]:

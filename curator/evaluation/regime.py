@@ -52,12 +52,14 @@ def seeds_needed(se: float, seeds: int, target_se: float) -> int | None:
 
 
 def bootstrap_se(bootstrap: pd.DataFrame | None, model: str, reference: str) -> list[float]:
-    """Each seed's bootstrap SE of AP50 bbox ``model`` − ``reference`` over the evaluation set (either order)."""
+    """Each seed's bootstrap SE of AP50 bbox ``model`` − ``reference`` over the evaluation set (either
+    order), once per seed: two evaluate stages of one seed can hold the same pair (u@2400 against
+    random@2400 sits in the 2,400-label cell and in the EITS arm's)."""
     if bootstrap is None or bootstrap.empty:
         return []
     d = bootstrap[(bootstrap.task == "bbox") & (bootstrap.category == "average")]
     pair = d[((d.model == model) & (d.reference == reference)) | ((d.model == reference) & (d.reference == model))]
-    return pair.sort_values("seed").se.dropna().tolist()
+    return pair.dropna(subset=["se"]).drop_duplicates("seed").sort_values("seed").se.tolist()
 
 
 def difference_target(label: str, diffs: np.ndarray, at_least: float, max_se: float | None,
