@@ -119,7 +119,8 @@ def regime_sections(ctx: StageContext, params: LabelEfficiencyParams, spec: Curv
     return spec, points, regime_targets(points, bootstrap, params.budgets, cover), [e for e in extra if e]
 
 
-@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="3", needs=("metrics",),
+# version 4: the regime targets list each seed's bootstrap SE of a pair once
+@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="4", needs=("metrics",),
        fingerprint=path_params_fingerprint("run_notes"), categories=follows_categories)
 def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     """AP50-versus-labels curves per selection rule, paired with random: tables, targets, a plot."""
