@@ -62,10 +62,10 @@ RULE_COLUMNS: dict[str, str] = {"u": "u_max", "entropy": "entropy_max", "disagre
 
 AUTO_COVER_BELOW = 100
 """Budgets below this take ``spread``, the rest ``u`` best first: where the regime study's curves
-cross (benchmarks/results/regime/regime.md, seed 0 of 3, AP50 bbox spread − u at 50 / 150 / 600 /
-2,400 labels: +0.39, −0.21, −0.47, −1.04, crossing at about 100 in log budget). One seed, and each
-difference lies within that seed's bootstrap SE (1-2 points): the default follows the curves as
-measured so far."""
+cross (benchmarks/results/regime/regime.md, seed 0 of 3, today's fine-tune defaults; AP50 bbox
+spread − u at 50 / 150 / 600 / 2,400 labels: +1.26, −0.38, −0.02, −0.88, crossing at about 115 in
+log budget; the earlier last-weights run crossed at about 100). One seed, and each difference lies
+within that seed's bootstrap SE (1-2 points): the default follows the curves as measured so far."""
 SPREAD_COLUMNS = ("places", "places_u")
 
 
