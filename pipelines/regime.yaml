@@ -494,9 +494,12 @@ stages:
   params:
     names:
       finetune_all_s0: u > 0.1, all
+      finetune_random_2400_s0: random@2400
     resamples: 1000
+    reference: random@2400
   inputs:
   - finetune_all_s0
+  - finetune_random_2400_s0
   - eval_collect
   - eval_label
   seed: 0
@@ -1139,9 +1142,12 @@ stages:
   params:
     names:
       finetune_all_s1: u > 0.1, all
+      finetune_random_2400_s1: random@2400
     resamples: 1000
+    reference: random@2400
   inputs:
   - finetune_all_s1
+  - finetune_random_2400_s1
   - eval_collect
   - eval_label
   seed: 1
@@ -1736,9 +1742,12 @@ stages:
   params:
     names:
       finetune_all_s2: u > 0.1, all
+      finetune_random_2400_s2: random@2400
     resamples: 1000
+    reference: random@2400
   inputs:
   - finetune_all_s2
+  - finetune_random_2400_s2
   - eval_collect
   - eval_label
   seed: 2

@@ -36,6 +36,9 @@ def test_the_regime_pipeline_leaves_epochs_to_the_finetune_stage_and_runs_cell_b
     ev = stages["evaluate_b2400_s0"]
     assert ev["params"]["reference"] == "random@2400" and set(ev["params"]["names"].values()) == {
         "Pre-trained", "random@2400", "u@2400", "spread@2400"}
+    # the no-budget row is paired with random frames at the largest budget
+    every = stages["evaluate_all_s1"]["params"]
+    assert every["reference"] == "random@2400" and set(every["names"].values()) == {"u > 0.1, all", "random@2400"}
 
     # one cell runs alone: evaluate_b2400_s0 needs nothing of another budget or seed
     pipeline = validate_pipeline(spec)

@@ -162,7 +162,9 @@ def build_regime(preset: RegimePreset = REGIME) -> dict[str, Any]:
             evaluate(f"evaluate_b{budget}_s{seed}", names, f"random@{budget}", seed)
         if preset.all_pass:
             everything = {"rules": ["u"], "u_threshold": preset.delta, "min_frame_gap": preset.min_frame_gap}
-            evaluate(f"evaluate_all_s{seed}", {cell("all", pool, everything, preset.finetune, ALL_PASS, seed): ALL_PASS}, None, seed)
+            # paired with random frames at the largest budget, the budgeted row nearest its count
+            evaluate(f"evaluate_all_s{seed}", {cell("all", pool, everything, preset.finetune, ALL_PASS, seed): ALL_PASS,
+                                              f"finetune_random_{top}_s{seed}": f"random@{top}"}, f"random@{top}", seed)
         for budget in preset.check_budgets:
             random_labels = f"label_random_{budget}_s{seed}"
             names = {f"finetune_random_{budget}_s{seed}": f"random@{budget}"}
