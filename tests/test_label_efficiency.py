@@ -278,3 +278,20 @@ def test_self_training_and_stability_presets_share_the_selection_benchmarks_stag
     finetunes = [s for n, s in stability.items() if n.startswith("finetune_")]
     # three seeds keep the last weights (ema_decay 0), three the stage's default average (unset)
     assert seeds == {0, 100, 101} and [s["params"].get("ema_decay") for s in finetunes] == [0.0] * 3 + [None] * 3
+
+
+def test_a_pair_two_evaluations_of_a_seed_both_score_counts_once(tmp_path):
+    """The regime's u@2400 against random@2400 is in its 2,400-label cell and in its EITS arm: one row per seed."""
+    work = tmp_path / "work"
+    pair = {"model": "u@2400", "reference": "random@2400", "task": "bbox", "category": "average", "diff": -0.2,
+            "se": 1.05, "low": -2.3, "high": 1.7, "unit": "episode", "n_units": 40, "resamples": 1000}
+    eits = {**pair, "model": "eits_u@2400", "diff": -3.0}
+    write_stage(work, "evaluate_b2400_s0", "evaluate", {"metrics": _metrics({"random@2400": 34.5}), "ap50_differences": [pair]})
+    write_stage(work, "evaluate_eits_s0", "evaluate", {"metrics": _metrics({"random@2400": 34.5}), "ap50_differences": [pair, eits]})
+    names = ["evaluate_b2400_s0", "evaluate_eits_s0"]
+    params = le.LabelEfficiencyParams(evaluations=names, evaluation_seeds=[0, 0], budgets=[2400], rules={"random": "R"})
+    ctx = StageContext(stage_name="r", stage_type="label_efficiency", stage_dir=work / "r", workdir=work, seed=0,
+                       settings=Settings(), outputs=(), cache_key="abc",
+                       inputs={n: InputStage(n, work / n, read_manifest(work / n)) for n in names})
+    rows = le.bootstrap_differences(ctx, params)
+    assert sorted(rows.model) == ["eits_u@2400", "u@2400"] and set(rows.seed) == {0}

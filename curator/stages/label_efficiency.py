@@ -82,13 +82,19 @@ class LabelEfficiencyParams(StageParams):
 
 
 def bootstrap_differences(ctx: StageContext, params: LabelEfficiencyParams) -> pd.DataFrame:
-    """The evaluations' ap50_differences rows (evaluate v5 and later) with their seed; empty when none has them."""
+    """The evaluations' ap50_differences rows (evaluate v5 and later) with their seed, one per pair
+    and seed: two evaluate stages of a seed can score the same pair (the regime's u@2400 against
+    random@2400 is in its 2,400-label cell and its EITS arm), and a pair counts once in every
+    table and mean. Empty when none has them."""
     tables = []
     for name, seed in zip(params.evaluations, params.seed_of()):
         inp = ctx.inputs[name]
         if "ap50_differences" in inp.manifest.tables:
             tables.append(inp.table("ap50_differences").read().to_pandas().assign(seed=seed))
-    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+    if not tables:
+        return pd.DataFrame()
+    rows = pd.concat(tables, ignore_index=True)
+    return rows.drop_duplicates(["seed", "model", "reference", "task", "category"], ignore_index=True)
 
 
 def finetune_rows(ctx: StageContext, finetunes: dict[str, list[str]]) -> pd.DataFrame:
@@ -120,7 +126,8 @@ def regime_sections(ctx: StageContext, params: LabelEfficiencyParams, spec: Curv
 
 
 # version 4: the regime targets list each seed's bootstrap SE of a pair once
-@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="4", needs=("metrics",),
+# version 5: a pair two evaluate stages of a seed both score counts once everywhere (bootstrap_differences)
+@stage("label_efficiency", params=LabelEfficiencyParams, outputs=(), version="5", needs=("metrics",),
        fingerprint=path_params_fingerprint("run_notes"), categories=follows_categories)
 def label_efficiency(ctx: StageContext, params: LabelEfficiencyParams) -> dict:
     """AP50-versus-labels curves per selection rule, paired with random: tables, targets, a plot."""
